@@ -1,0 +1,48 @@
+"""The ``testbed`` command. Each subcommand is a module in this package with
+``register(subparsers)`` that adds its parser and sets ``func`` to a callable taking the
+parsed args and returning an exit code."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Subcommand modules, in the order --help lists them.
+COMMANDS = ["sim", "scenes", "calibrate", "realism", "bench", "train", "eval_pred"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="testbed",
+        description="Crowd testbed: simulate crowds, predict them in context, navigate among them.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"testbed.cli.{name}")
+        except ModuleNotFoundError as err:
+            if err.name == f"testbed.cli.{name}":
+                continue  # subcommand not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    from testbed.errors import UserError
+
+    try:
+        return int(args.func(args) or 0)
+    except UserError as err:
+        print(f"testbed {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
