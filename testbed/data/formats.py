@@ -1,0 +1,159 @@
+"""File formats for :class:`~testbed.data.tracks.Tracks`.
+
+- ETH-UCY text: one observation per line, ``frame ped x y`` separated by tabs (or spaces), metres,
+  ``FRAMES_PER_STEP`` = 10 frames per 0.4 s step, as in the files of the ETH/UCY benchmark.
+- npz: the arrays of a Tracks plus its metadata, readable with ``allow_pickle=False``.
+
+Readers reject malformed files with a :class:`~testbed.errors.UserError` naming the file, the line or
+key and the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from testbed.data.tracks import Tracks
+from testbed.errors import UserError
+
+__all__ = ["FRAMES_PER_STEP", "write_eth_ucy", "read_eth_ucy", "write_npz", "read_npz", "read_tracks"]
+
+FRAMES_PER_STEP = 10
+NPZ_FORMAT = "testbed.tracks"
+NPZ_VERSION = 1
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write through a temporary file in the same folder, then rename, so a crash leaves no half file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_eth_ucy(tracks: Tracks, path: str | Path, decimals: int = 4) -> None:
+    """Write ``tracks`` as ETH-UCY text: rows sorted by frame then pedestrian id."""
+    path = Path(path)
+    t_idx, p_idx = np.nonzero(tracks.mask)
+    frames = tracks.frame0 + FRAMES_PER_STEP * t_idx
+    ids = tracks.ids[p_idx]
+    order = np.lexsort((ids, frames))
+    xy = tracks.positions[t_idx, p_idx][order]
+    lines = [
+        f"{f}\t{float(i):.1f}\t{x:.{decimals}f}\t{y:.{decimals}f}\n"
+        for f, i, (x, y) in zip(frames[order], ids[order], xy)
+    ]
+    _atomic_write(path, lambda tmp: tmp.write_text("".join(lines)))
+
+
+def read_eth_ucy(path: str | Path, dt: float = 0.4) -> Tracks:
+    """Read an ETH-UCY text file into Tracks on a grid of ``FRAMES_PER_STEP`` frames.
+
+    Pedestrian ids may be written as floats (``1.0``) but must be integral. Frames of every track
+    must lie on the grid ``frame0 + 10 k``.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise UserError(f"{path}: cannot read: {err.strerror or err}") from None
+    rows = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        if len(fields) != 4:
+            raise UserError(f"{path}:{lineno}: expected 4 columns 'frame ped x y', got {len(fields)}")
+        try:
+            values = [float(v) for v in fields]
+        except ValueError:
+            raise UserError(f"{path}:{lineno}: not a number in {line.strip()!r}") from None
+        if not all(math.isfinite(v) for v in values):
+            raise UserError(f"{path}:{lineno}: non-finite value in {line.strip()!r}")
+        for name, v in (("frame", values[0]), ("ped", values[1])):
+            if v != int(v):
+                raise UserError(f"{path}:{lineno}: {name} must be an integer, got {v}")
+        rows.append(values)
+    if not rows:
+        raise UserError(f"{path}: no observations")
+    data = np.asarray(rows)
+    frames = data[:, 0].astype(np.int64)
+    peds = data[:, 1].astype(np.int64)
+    frame0 = int(frames.min())
+    offset = frames - frame0
+    bad = np.nonzero(offset % FRAMES_PER_STEP)[0]
+    if len(bad):
+        raise UserError(
+            f"{path}: frame {frames[bad[0]]} is not on the {FRAMES_PER_STEP}-frame grid starting at {frame0}"
+        )
+    steps = offset // FRAMES_PER_STEP
+    ids, col = np.unique(peds, return_inverse=True)
+    T, P = int(steps.max()) + 1, len(ids)
+    positions = np.zeros((T, P, 2))
+    mask = np.zeros((T, P), dtype=bool)
+    if len(np.unique(steps * P + col)) != len(steps):
+        raise UserError(f"{path}: a (frame, ped) pair appears twice")
+    positions[steps, col] = data[:, 2:4]
+    mask[steps, col] = True
+    return Tracks(positions, mask, ids, dt=dt, frame0=frame0, meta={"source": str(path)})
+
+
+def write_npz(tracks: Tracks, path: str | Path) -> None:
+    """Write ``tracks`` to ``path`` (.npz, compressed). Array metadata keeps its dtype."""
+    path = Path(path)
+    arrays = {f"meta__{k}": v for k, v in tracks.meta.items() if isinstance(v, np.ndarray)}
+    plain = {k: v for k, v in tracks.meta.items() if not isinstance(v, np.ndarray)}
+    header = {"format": NPZ_FORMAT, "version": NPZ_VERSION, "dt": tracks.dt, "frame0": tracks.frame0,
+              "meta": plain}
+    try:
+        header_json = json.dumps(header)
+    except TypeError as err:
+        raise UserError(f"{path}: Tracks.meta is not JSON-serialisable: {err}") from None
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, positions=tracks.positions, mask=tracks.mask, ids=tracks.ids,
+                                header=np.array(header_json), **arrays)
+
+    _atomic_write(path, write)
+
+
+def read_npz(path: str | Path) -> Tracks:
+    """Read Tracks written by :func:`write_npz`; anything else is rejected with a clear error."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            files = set(f.files)
+            missing = {"positions", "mask", "ids", "header"} - files
+            if missing:
+                raise UserError(f"{path}: not a testbed tracks file (missing {sorted(missing)})")
+            header = json.loads(str(f["header"]))
+            if header.get("format") != NPZ_FORMAT:
+                raise UserError(f"{path}: format is {header.get('format')!r}, expected {NPZ_FORMAT!r}")
+            if header.get("version") != NPZ_VERSION:
+                raise UserError(f"{path}: version {header.get('version')} is not supported (expected {NPZ_VERSION})")
+            meta = dict(header.get("meta", {}))
+            meta.update({k[len("meta__"):]: f[k] for k in files if k.startswith("meta__")})
+            return Tracks(f["positions"], f["mask"], f["ids"], dt=float(header["dt"]),
+                          frame0=int(header["frame0"]), meta=meta)
+    except UserError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+        raise UserError(f"{path}: cannot read tracks: {err}") from None
+
+
+def read_tracks(path: str | Path) -> Tracks:
+    """Read a tracks file by its extension: ``.npz`` or ETH-UCY text (anything else)."""
+    path = Path(path)
+    return read_npz(path) if path.suffix == ".npz" else read_eth_ucy(path)

@@ -1,0 +1,105 @@
+"""Grids over a scene: occupancy rasterisation and continuous lookups.
+
+The routing fields, the wall-distance field of the steering model and the reachability check of the
+scene loader all sample the scene on the same kind of regular grid, defined here once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from testbed.scene import Scene
+
+__all__ = ["Grid", "occupancy_grid", "free_space"]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A regular grid of square cells covering the scene bounds.
+
+    origin: world position [m] of the lower-left corner of cell (0, 0).
+    resolution: cell edge [m].
+    shape: (ny, nx); arrays on the grid are indexed ``[iy, ix]``.
+    """
+
+    origin: tuple[float, float]
+    resolution: float
+    shape: tuple[int, int]
+
+    def cell_centers(self) -> np.ndarray:
+        """World positions of all cell centres, ``(ny, nx, 2)`` [m]."""
+        ny, nx = self.shape
+        xs = self.origin[0] + (np.arange(nx) + 0.5) * self.resolution
+        ys = self.origin[1] + (np.arange(ny) + 0.5) * self.resolution
+        gx, gy = np.meshgrid(xs, ys)
+        return np.stack([gx, gy], axis=-1)
+
+    def to_index(self, points: np.ndarray) -> np.ndarray:
+        """Cell index ``(iy, ix)`` of each point, ``(n, 2)`` int, clipped into the grid."""
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        ix = np.floor((points[:, 0] - self.origin[0]) / self.resolution).astype(np.int64)
+        iy = np.floor((points[:, 1] - self.origin[1]) / self.resolution).astype(np.int64)
+        ny, nx = self.shape
+        return np.stack([np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)], axis=-1)
+
+    def sample(self, field: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Bilinear interpolation of ``field`` ``(ny, nx, ...)`` at ``points`` ``(n, 2)`` [m].
+
+        Values are taken at cell centres; points outside the grid get the nearest edge value.
+        Returns ``(n, ...)``.
+        """
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        ny, nx = self.shape
+        fx = (points[:, 0] - self.origin[0]) / self.resolution - 0.5
+        fy = (points[:, 1] - self.origin[1]) / self.resolution - 0.5
+        fx = np.clip(fx, 0.0, nx - 1.0)
+        fy = np.clip(fy, 0.0, ny - 1.0)
+        x0 = np.minimum(np.floor(fx).astype(np.int64), max(nx - 2, 0))
+        y0 = np.minimum(np.floor(fy).astype(np.int64), max(ny - 2, 0))
+        x1 = np.minimum(x0 + 1, nx - 1)
+        y1 = np.minimum(y0 + 1, ny - 1)
+        tx = fx - x0
+        ty = fy - y0
+        extra = (slice(None),) + (None,) * (field.ndim - 2)
+        tx, ty = tx[extra], ty[extra]
+        return (
+            field[y0, x0] * (1 - tx) * (1 - ty)
+            + field[y0, x1] * tx * (1 - ty)
+            + field[y1, x0] * (1 - tx) * ty
+            + field[y1, x1] * tx * ty
+        )
+
+
+def free_space(scene: Scene):
+    """The walkable area as one shapely geometry: bounds minus all obstacles."""
+    return scene.bounds.to_shapely().difference(scene.obstacle_union())
+
+
+def occupancy_grid(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) -> tuple[Grid, np.ndarray]:
+    """Rasterise the obstacles of ``scene`` onto a grid over its bounds.
+
+    resolution: cell edge [m]. inflate: obstacles and the bounds' walls grow by this much [m]
+    (e.g. a pedestrian radius, so that free cells are where a centre may go).
+    Returns ``(grid, occupied)`` with ``occupied`` ``(ny, nx)`` bool, True where a cell centre lies
+    within ``inflate`` of an obstacle or of the bounds' edge.
+    """
+    if resolution <= 0:
+        raise ValueError(f"occupancy_grid: resolution must be > 0, got {resolution}")
+    b = scene.bounds
+    nx = max(1, int(np.ceil(b.width / resolution)))
+    ny = max(1, int(np.ceil(b.height / resolution)))
+    grid = Grid((b.xmin, b.ymin), float(resolution), (ny, nx))
+    centers = grid.cell_centers()
+    x, y = centers[..., 0], centers[..., 1]
+    occupied = (
+        (x < b.xmin + inflate) | (x > b.xmax - inflate) | (y < b.ymin + inflate) | (y > b.ymax - inflate)
+    )
+    obstacles = scene.obstacle_union()
+    if not obstacles.is_empty:
+        shape = obstacles.buffer(inflate) if inflate > 0 else obstacles
+        shapely.prepare(shape)
+        occupied |= shapely.contains_xy(shape, x, y)
+    return grid, occupied

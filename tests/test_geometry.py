@@ -1,0 +1,37 @@
+"""Occupancy rasterisation and bilinear lookups against direct geometric checks."""
+
+import numpy as np
+
+from testbed.geometry import Grid, occupancy_grid
+from testbed.scene import Bounds, Circle, Rectangle, Scene
+
+
+def scene():
+    return Scene("g", Bounds(0, 0, 10, 6), obstacles=(Circle((3, 3), 1.0), Rectangle((7, 3), (2, 1))))
+
+
+def test_occupancy_matches_point_tests():
+    grid, occ = occupancy_grid(scene(), resolution=0.1)
+    assert occ.shape == (60, 100)
+    c = grid.cell_centers()
+    in_circle = np.linalg.norm(c - [3, 3], axis=-1) < 1.0
+    in_rect = (np.abs(c[..., 0] - 7) < 1) & (np.abs(c[..., 1] - 3) < 0.5)
+    np.testing.assert_array_equal(occ, in_circle | in_rect)
+
+
+def test_inflation_grows_obstacles_and_walls():
+    grid, occ = occupancy_grid(scene(), resolution=0.1, inflate=0.3)
+    c = grid.cell_centers()
+    d_circle = np.linalg.norm(c - [3, 3], axis=-1)
+    assert occ[d_circle < 1.25].all() and not occ[(d_circle > 1.35) & (d_circle < 1.5)].any()
+    assert occ[:, 0].all() and occ[0, :].all() and not occ[30, 50]
+
+
+def test_bilinear_sample_is_exact_for_linear_fields():
+    grid = Grid((0.0, 0.0), 0.5, (8, 10))
+    c = grid.cell_centers()
+    field = 2 * c[..., 0] - 3 * c[..., 1] + 1
+    pts = np.random.default_rng(0).uniform([0.25, 0.25], [4.75, 3.75], size=(50, 2))
+    np.testing.assert_allclose(grid.sample(field, pts), 2 * pts[:, 0] - 3 * pts[:, 1] + 1, atol=1e-9)
+    vec = np.stack([field, -field], -1)
+    assert grid.sample(vec, pts).shape == (50, 2)
