@@ -1,0 +1,158 @@
+"""Real-data evaluation of predictors with the TrajICL protocol.
+
+Per file (one scene): windows of 9 observed + 12 future steps (primary present at all 21 steps);
+identities sorted by first appearance, the windows of the earliest 80% form the example pool, those
+of the latest 20% are the queries (:func:`~testbed.data.windows.split_by_first_appearance`).
+Causality is not enforced in this offline protocol (pool windows may end after a query's present).
+Each predictor is reset, observes the pool, then predicts every query; a query at start step t0 is
+predicted together with everyone observed in its 9 past steps (so interaction-aware predictors see
+the neighbours), and minADE_K / minFDE_K [m] are averaged over the queries.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from testbed import T_OBS, T_PRED
+from testbed.data.tracks import Tracks
+from testbed.data.windows import extract_windows, split_by_first_appearance
+from testbed.metrics import min_ade, min_fde
+from testbed.predict.protocol import Predictor
+
+__all__ = ["PAPER_RESULTS", "FileResult", "evaluate_tracks", "paper_reference", "markdown_table",
+           "plot_results", "write_json"]
+
+PAPER_RESULTS = {
+    # method -> scene -> (minADE20, minFDE20) [m], TrajICL paper, ETH-UCY table (appendix)
+    "TrajICL (paper)": {"eth": (0.34, 0.64), "hotel": (0.10, 0.13), "zara1": (0.21, 0.40)},
+    "Social-Transmotion zero-shot (paper)": {"eth": (0.42, 0.79), "hotel": (0.11, 0.19), "zara1": (0.30, 0.58)},
+}
+
+
+@dataclass
+class FileResult:
+    """Scores of one predictor on one file."""
+
+    file: str
+    scene: str
+    predictor: str
+    min_ade: float
+    min_fde: float
+    n_queries: int
+    n_pool: int
+    k: int
+    seconds: float
+    per_query_ade: list = field(default_factory=list, repr=False)
+
+
+def paper_reference(path: str | Path) -> str | None:
+    """The paper's scene key ("eth", "hotel", "zara1") when the file's name names it, else None."""
+    stem = Path(path).stem.lower()
+    for key in ("hotel", "zara1", "eth"):
+        if key in stem and not (key == "eth" and "hotel" in stem):
+            return key
+    return None
+
+
+def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: str = "", frac: float = 0.8,
+                    t_obs: int = T_OBS, t_pred: int = T_PRED, progress: bool = False) -> list[FileResult]:
+    """Evaluate each predictor on one scene with the protocol of the module docstring."""
+    windows = extract_windows(tracks, t_obs=t_obs, t_pred=t_pred, scene=Path(file).stem)
+    pool, queries = split_by_first_appearance(windows, frac)
+    col_of = {int(i): c for c, i in enumerate(tracks.ids)}
+    starts = np.unique(queries.t0)
+    results = []
+    for name, predictor in predictors.items():
+        t_start = time.perf_counter()
+        predictor.reset()
+        predictor.observe(pool)
+        pred = np.zeros((len(queries), predictor.k, t_pred, 2))
+        it = starts
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(starts, desc=f"{Path(file).name} {name}", leave=False)
+        for t0 in it:
+            rows = np.nonzero(queries.t0 == t0)[0]
+            seg_mask = tracks.mask[t0 : t0 + t_obs]
+            present = np.nonzero(seg_mask.any(0))[0]
+            past = tracks.positions[t0 : t0 + t_obs, present].transpose(1, 0, 2)
+            out = predictor.predict(past, seg_mask[:, present].T)
+            where = np.searchsorted(present, [col_of[int(i)] for i in queries.primary_id[rows]])
+            pred[rows] = out[where]
+        gt = queries.primary_future.astype(np.float64)
+        ade, fde = min_ade(pred, gt), min_fde(pred, gt)
+        results.append(FileResult(str(file), paper_reference(file) or Path(file).stem, name,
+                                  float(ade.mean()) if len(ade) else float("nan"),
+                                  float(fde.mean()) if len(fde) else float("nan"),
+                                  len(queries), len(pool), predictor.k, time.perf_counter() - t_start,
+                                  [float(a) for a in ade]))
+    return results
+
+
+def markdown_table(results: list[FileResult]) -> str:
+    """Markdown table minADE/minFDE per file and predictor, with the paper's numbers where they apply."""
+    names = list(dict.fromkeys(r.predictor for r in results))
+    files = list(dict.fromkeys(r.file for r in results))
+    refs = list(PAPER_RESULTS)
+    head = "| file | queries | pool | " + " | ".join(f"{n} (K={_k(results, n)})" for n in names)
+    head += " | " + " | ".join(refs) + " |"
+    lines = [head, "|" + "---|" * (3 + len(names) + len(refs))]
+    for f in files:
+        row = {r.predictor: r for r in results if r.file == f}
+        any_r = next(iter(row.values()))
+        key = paper_reference(f)
+        cells = [f"{row[n].min_ade:.3f} / {row[n].min_fde:.3f}" if n in row else "" for n in names]
+        paper = [("%.2f / %.2f" % PAPER_RESULTS[m][key]) if key in PAPER_RESULTS[m] else "" for m in refs]
+        lines.append(f"| {Path(f).name} | {any_r.n_queries} | {any_r.n_pool} | " + " | ".join(cells + paper) + " |")
+    return "\n".join(lines) + "\n\nminADE / minFDE [m] over K modes; paper columns: minADE20 / minFDE20."
+
+
+def _k(results, name) -> int:
+    return next(r.k for r in results if r.predictor == name)
+
+
+def write_json(results: list[FileResult], path: str | Path, config: dict | None = None) -> None:
+    """Write the results (and the run's configuration) as JSON."""
+    payload = {"config": config or {}, "paper": {m: {s: list(v) for s, v in d.items()} for m, d in PAPER_RESULTS.items()},
+               "results": [asdict(r) for r in results]}
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(payload, indent=2))
+
+
+def plot_results(results: list[FileResult], path: str | Path) -> None:
+    """Grouped bar plot of minADE and minFDE per file and predictor (paper values hatched) -> PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(dict.fromkeys(r.predictor for r in results))
+    files = list(dict.fromkeys(r.file for r in results))
+    series = names + [m for m in PAPER_RESULTS if any(paper_reference(f) in PAPER_RESULTS[m] for f in files)]
+    fig, axes = plt.subplots(1, 2, figsize=(4 + 2.2 * len(files), 4), squeeze=False)
+    width = 0.8 / max(1, len(series))
+    for ax, metric in zip(axes[0], ("min_ade", "min_fde")):
+        for j, s in enumerate(series):
+            vals = []
+            for f in files:
+                if s in names:
+                    r = next((r for r in results if r.file == f and r.predictor == s), None)
+                    vals.append(getattr(r, metric) if r else np.nan)
+                else:
+                    v = PAPER_RESULTS[s].get(paper_reference(f))
+                    vals.append(v[0 if metric == "min_ade" else 1] if v else np.nan)
+            ax.bar(np.arange(len(files)) + (j - (len(series) - 1) / 2) * width, vals, width, label=s,
+                   hatch="//" if s not in names else None)
+        ax.set_xticks(np.arange(len(files)), [Path(f).stem for f in files])
+        ax.set_ylabel(("minADE" if metric == "min_ade" else "minFDE") + " [m]")
+    axes[0][1].legend(fontsize=7)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
