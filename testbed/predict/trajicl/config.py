@@ -1,0 +1,133 @@
+"""TrajICL network configuration: one frozen dataclass and named presets.
+
+Presets:
+
+- ``paper``: the authors' release (d=128, 4 heads, FFN 1024, 6 temporal + 3 social + 3 in-context
+  layers, post-norm), about 4.2 M parameters.
+- ``cpu``: small enough to train on a 2-core CPU in about an hour (d=64, FFN 256, 2 + 1 + 2 layers,
+  pre-norm, at most 8 agents per window, coordinates scaled by 4 m).
+- ``tiny``: for tests (d=32, 1 + 1 + 1 layers).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from testbed import K_MODES, T_OBS, T_PRED
+from testbed.errors import UserError
+
+__all__ = ["TrajICLConfig", "PRESETS", "preset", "ACTIVATIONS"]
+
+ACTIVATIONS = ("leaky_relu", "relu", "gelu")
+
+
+@dataclass(frozen=True)
+class TrajICLConfig:
+    """Shape and size of the TrajICL network.
+
+    d_model: feature width D of every token.
+    n_heads: attention heads in every transformer layer (must divide d_model).
+    d_ffn: hidden width of the transformer feed-forward blocks.
+    n_temporal_layers: per-agent transformer layers over an agent's T_OBS + T_PRED tokens.
+    n_social_layers: transformer layers over all agents' tokens of one window.
+    n_icl_layers: in-context predictor layers over [example tokens..., query tokens].
+    norm_first: pre-norm (True) trains more stably when small; the release is post-norm (False).
+    activation: feed-forward activation; the paper uses Leaky ReLU.
+    dropout: dropout inside the transformer layers during training.
+    rcpe_hidden: hidden width of the relative context position encoding MLP.
+    rcpe_scale_m: ex_rel is divided by this [m] before the RCPE MLP (keeps inputs O(1)).
+    coord_scale_m: positions are divided by this [m] before the embedding and the heads' outputs
+        multiplied by it (a reparametrisation that keeps inputs and outputs O(1); 1 = none).
+    use_rcpe, use_srpe: switch the two example position encodings (for ablations).
+    max_agents: windows are cut to the primary and its nearest max_agents - 1 neighbours
+        (attention over all agents' tokens costs O((N * T)^2)).
+    k_modes, t_obs, t_pred: output modes and window lengths (the paper's 20, 9, 12).
+    """
+
+    d_model: int = 128
+    n_heads: int = 4
+    d_ffn: int = 1024
+    n_temporal_layers: int = 6
+    n_social_layers: int = 3
+    n_icl_layers: int = 3
+    norm_first: bool = False
+    activation: str = "leaky_relu"
+    dropout: float = 0.1
+    rcpe_hidden: int = 64
+    rcpe_scale_m: float = 10.0
+    coord_scale_m: float = 1.0
+    use_rcpe: bool = True
+    use_srpe: bool = True
+    max_agents: int = 16
+    k_modes: int = K_MODES
+    t_obs: int = T_OBS
+    t_pred: int = T_PRED
+
+    def __post_init__(self) -> None:
+        positive = ("d_model", "n_heads", "d_ffn", "rcpe_hidden", "max_agents", "k_modes", "t_obs", "t_pred")
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise UserError(f"TrajICLConfig.{name} must be a positive integer, got {value!r}")
+        for name in ("n_temporal_layers", "n_social_layers", "n_icl_layers"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise UserError(f"TrajICLConfig.{name} must be a non-negative integer, got {value!r}")
+        if self.d_model % self.n_heads:
+            raise UserError(f"TrajICLConfig.n_heads={self.n_heads} does not divide d_model={self.d_model}")
+        if self.d_model % 2:
+            raise UserError(f"TrajICLConfig.d_model must be even (sinusoidal SRPE), got {self.d_model}")
+        if self.activation not in ACTIVATIONS:
+            raise UserError(f"TrajICLConfig.activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise UserError(f"TrajICLConfig.dropout must be in [0, 1), got {self.dropout!r}")
+        if not self.coord_scale_m > 0:
+            raise UserError(f"TrajICLConfig.coord_scale_m must be > 0 [m], got {self.coord_scale_m!r}")
+        if not self.rcpe_scale_m > 0:
+            raise UserError(f"TrajICLConfig.rcpe_scale_m must be > 0 [m], got {self.rcpe_scale_m!r}")
+
+    @property
+    def t_total(self) -> int:
+        """Tokens per agent: T_OBS past + T_PRED future."""
+        return self.t_obs + self.t_pred
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, source: str = "config") -> "TrajICLConfig":
+        """Build from a mapping (TOML table, checkpoint JSON); unknown keys are an error naming ``source``."""
+        if not isinstance(data, Mapping):
+            raise UserError(f"{source}: TrajICL config must be a table, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise UserError(f"{source}: unknown TrajICL config field(s) {unknown}; known: {sorted(known)}")
+        try:
+            return cls(**dict(data))
+        except UserError as err:
+            raise UserError(f"{source}: {err}") from None
+        except TypeError as err:
+            raise UserError(f"{source}: bad TrajICL config: {err}") from None
+
+
+PRESETS: dict[str, TrajICLConfig] = {
+    "paper": TrajICLConfig(),
+    "cpu": TrajICLConfig(d_model=64, n_heads=4, d_ffn=256, n_temporal_layers=2, n_social_layers=1,
+                         n_icl_layers=2, norm_first=True, dropout=0.0, rcpe_hidden=32, max_agents=8,
+                         coord_scale_m=4.0),
+    "tiny": TrajICLConfig(d_model=32, n_heads=2, d_ffn=64, n_temporal_layers=1, n_social_layers=1,
+                          n_icl_layers=1, norm_first=True, dropout=0.0, rcpe_hidden=16, max_agents=6,
+                          coord_scale_m=4.0),
+}
+
+
+def preset(name: str, **overrides: Any) -> TrajICLConfig:
+    """A named preset (``paper``, ``cpu``, ``tiny``), optionally with some fields replaced."""
+    if name not in PRESETS:
+        raise UserError(f"unknown TrajICL preset {name!r}; choose one of {sorted(PRESETS)}")
+    base = PRESETS[name].to_dict()
+    base.update(overrides)
+    return TrajICLConfig.from_dict(base, source=f"preset {name!r}")

@@ -1,0 +1,179 @@
+"""TrajICLPredictor: the TrajICL network behind the Predictor protocol, with an online example pool.
+
+predict(past, mask) for everyone observed now:
+
+1. one centred query per observed pedestrian (``observed_batch``: the target + nearest neighbours);
+2. examples from the pool (``selection``):
+   - ``"stes"``: the M most STES-similar pool windows;
+   - ``"pg_es"``: predict with the STES top-M, then re-rank the STES top-``pg_candidates`` by
+     prediction-guided similarity (``pg_reduce``: ``"min_similarity"`` = the paper's literal
+     "minimum over K", ``"max_similarity"`` = the closest mode) and predict again; repeated
+     ``pg_iterations`` times (1-3);
+   - ``"random"``: M uniform pool windows (a baseline);
+   - ``"none"``, or an empty pool: zero-shot (no examples);
+3. the network, with encoder features of pool windows cached in the pool (computed once per entry
+   and model; the query is encoded once per call and reused across PG-ES iterations).
+
+Pedestrians with no observed step get zeros (as the baselines). Output is in the world frame [m].
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from testbed import K_MODES
+from testbed.data.windows import WindowSet, observed_batch
+from testbed.errors import UserError
+from testbed.predict.baselines import fill_past
+from testbed.predict.pool import ExamplePool
+from testbed.predict.protocol import check_inputs
+from testbed.predict.selection import PGS_REDUCTIONS, pgs_select, random_select
+from testbed.predict.trajicl.checkpoint import load_checkpoint
+from testbed.predict.trajicl.model import TrajICL
+
+__all__ = ["TrajICLPredictor", "SELECTIONS", "DEFAULT_CHECKPOINT"]
+
+SELECTIONS = ("pg_es", "stes", "random", "none")
+DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "trajicl_cpu.safetensors"
+"""Packaged checkpoint used when none is given (may be absent in a fresh checkout)."""
+
+
+class TrajICLPredictor:
+    """TrajICL with an example pool (see the module docstring).
+
+    checkpoint: path of a TrajICL checkpoint (default: the packaged one); or pass ``model``.
+    selection: ``"pg_es"`` | ``"stes"`` | ``"random"`` | ``"none"``.
+    num_examples: M examples per query (8 in the paper).
+    pg_reduce, pg_iterations, pg_candidates: PG-ES aggregation over K, rounds (1-3), and how many
+        STES candidates it re-ranks.
+    pool: an ExamplePool to share (default: a new one of ``pool_capacity`` entries).
+    radius: neighbour radius [m] for the queries. batch_size: queries per network call.
+    seed: for ``"random"`` selection (re-seeded by ``reset``).
+    """
+
+    def __init__(self, checkpoint: str | Path | None = None, *, model: TrajICL | None = None,
+                 selection: str = "pg_es", num_examples: int = 8, pg_reduce: str = "min_similarity",
+                 pg_iterations: int = 1, pg_candidates: int = 32, pool: ExamplePool | None = None,
+                 pool_capacity: int = 20_000, radius: float = 5.0, batch_size: int = 256, seed: int = 0,
+                 device: str = "cpu"):
+        if selection not in SELECTIONS:
+            raise UserError(f"TrajICLPredictor: selection must be one of {SELECTIONS}, got {selection!r}")
+        if pg_reduce not in PGS_REDUCTIONS:
+            raise UserError(f"TrajICLPredictor: pg_reduce must be one of {PGS_REDUCTIONS}, got {pg_reduce!r}")
+        if not 1 <= pg_iterations <= 3:
+            raise UserError(f"TrajICLPredictor: pg_iterations must be 1, 2 or 3, got {pg_iterations}")
+        if num_examples < 0 or batch_size < 1:
+            raise UserError("TrajICLPredictor: num_examples must be >= 0 and batch_size >= 1")
+        if pg_candidates < num_examples:
+            raise UserError(f"TrajICLPredictor: pg_candidates={pg_candidates} < num_examples={num_examples}")
+        if model is None:
+            path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+            if checkpoint is None and not path.exists():
+                raise UserError(f"TrajICLPredictor: no checkpoint given and no packaged checkpoint at {path}; "
+                                "train one (testbed.predict.trajicl.train) and pass checkpoint=PATH")
+            model, self.meta = load_checkpoint(path)
+            self.checkpoint = path
+        else:
+            self.meta, self.checkpoint = {}, None
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        cfg = model.config
+        self.k = cfg.k_modes if cfg.k_modes else K_MODES
+        self.t_obs, self.t_pred = cfg.t_obs, cfg.t_pred
+        self.selection, self.num_examples = selection, num_examples
+        self.pg_reduce, self.pg_iterations, self.pg_candidates = pg_reduce, pg_iterations, pg_candidates
+        self.radius, self.batch_size, self.seed = radius, batch_size, seed
+        self.pool = pool if pool is not None else ExamplePool(capacity=pool_capacity, n_agents=cfg.max_agents,
+                                                              t_obs=cfg.t_obs, t_pred=cfg.t_pred)
+        self._feature_key = ("trajicl", id(self.model), str(self.checkpoint))
+        self._rng = np.random.default_rng(seed)
+
+    # -- protocol --------------------------------------------------------------------------------
+    def observe(self, windows: WindowSet) -> None:
+        """Add completed windows (past and future observed) to the pool."""
+        self.pool.add(windows)
+
+    def reset(self) -> None:
+        """Empty the pool (and its feature cache); re-seed the random selection."""
+        self.pool.reset()
+        self._rng = np.random.default_rng(self.seed)
+
+    def predict(self, past: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """past ``(N, T_OBS, 2)`` world [m], mask ``(N, T_OBS)`` -> ``(N, K, T_PRED, 2)`` world [m]."""
+        past, mask = check_inputs(past, mask, self.t_obs)
+        N = len(past)
+        out = np.zeros((N, self.k, self.t_pred, 2))
+        targets = np.nonzero(mask.any(axis=1))[0]
+        if len(targets) == 0:
+            return out
+        queries = observed_batch(past, mask, n_max=self.model.config.max_agents, radius=self.radius,
+                                 targets=targets)
+        filled = fill_past(past[targets], mask[targets])  # (B, T_OBS, 2) world, for similarity
+        for s in range(0, len(targets), self.batch_size):
+            sl = slice(s, s + self.batch_size)
+            pred = self._predict_queries(queries.query[sl], queries.query_mask[sl], queries.origin[sl], filled[sl])
+            out[targets[sl]] = pred
+        return out
+
+    # -- internals -------------------------------------------------------------------------------
+    def _predict_queries(self, query: np.ndarray, query_mask: np.ndarray, origin: np.ndarray,
+                         filled: np.ndarray) -> np.ndarray:
+        """One chunk of queries -> ``(B, K, T_PRED, 2)`` world [m]."""
+        with torch.no_grad():
+            q = torch.from_numpy(np.ascontiguousarray(query, np.float32)).to(self.device)
+            qm = torch.from_numpy(np.ascontiguousarray(query_mask)).to(self.device)
+            q_feat, q_tok_mask = self.model.encode_query(q, qm)
+            m = self.num_examples if (self.selection != "none" and len(self.pool)) else 0
+            if m == 0:
+                return self._run(q_feat, q_tok_mask, np.full((len(query), 0), -1, np.int64), origin)
+            if self.selection == "random":
+                return self._run(q_feat, q_tok_mask, random_select(self._rng, len(self.pool), len(query), m), origin)
+            c = self.pg_candidates if self.selection == "pg_es" else m
+            cand = self.pool.stes_index().select(filled, c)  # (B, <=c) least..most similar
+            pred = self._run(q_feat, q_tok_mask, cand[:, -m:], origin)
+            if self.selection == "stes":
+                return pred
+            pool_past = self.pool.past.astype(np.float64)
+            pool_future = self.pool.future.astype(np.float64)
+            for _ in range(self.pg_iterations):
+                chosen = pgs_select(filled, pred, cand, pool_past, pool_future, m, self.pg_reduce)
+                pred = self._run(q_feat, q_tok_mask, chosen, origin)
+            return pred
+
+    def _run(self, q_feat: torch.Tensor, q_tok_mask: torch.Tensor, index: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """Network on encoded queries with pool examples ``index`` ``(B, m)`` (-1 empty, least..most
+        similar) -> world predictions ``(B, K, T_PRED, 2)``."""
+        B = q_feat.shape[0]
+        M = self.num_examples if index.shape[1] else 0
+        if index.shape[1] < M:  # pool smaller than M: empty slots go first (least similar end)
+            index = np.concatenate([np.full((B, M - index.shape[1]), -1, np.int64), index], axis=1)
+        valid = index >= 0
+        T, D = q_feat.shape[1], q_feat.shape[2]
+        feat = np.zeros((B, M, T, D), np.float32)
+        ex_rel = np.zeros((B, M, 2), np.float32)
+        if valid.any():
+            feat[valid] = self._pool_features(index[valid])
+            ex_rel[valid] = (self.pool.origin[index[valid]] - np.broadcast_to(origin[:, None], (B, M, 2))[valid])
+        pred = self.model.predict_from_features(
+            q_feat, q_tok_mask, torch.from_numpy(feat).to(self.device), torch.from_numpy(ex_rel).to(self.device),
+            torch.from_numpy(valid).to(self.device))
+        return pred.cpu().numpy().astype(np.float64) + origin[:, None, None, :]
+
+    def _pool_features(self, index: np.ndarray) -> np.ndarray:
+        """Encoder features ``(n, T, D)`` of pool entries ``index`` ``(n,)``, computed once per entry."""
+        unique, inverse = np.unique(index, return_inverse=True)
+        cached, have = self.pool.cached_features(self._feature_key, unique)
+        missing = unique[~have]
+        if len(missing):
+            ex = self.pool.gather(missing)
+            feats = []
+            for s in range(0, len(missing), self.batch_size * 4):
+                traj = torch.from_numpy(ex.ex_traj[s:s + self.batch_size * 4]).to(self.device)
+                emask = torch.from_numpy(ex.ex_mask[s:s + self.batch_size * 4]).to(self.device)
+                feats.append(self.model.encode_examples(traj, emask).cpu().numpy())
+            self.pool.store_features(self._feature_key, missing, np.concatenate(feats))
+            cached, have = self.pool.cached_features(self._feature_key, unique)
+        return cached[inverse]

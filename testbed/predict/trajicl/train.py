@@ -1,0 +1,587 @@
+"""Two-stage TrajICL training on windows grouped by scene.
+
+Stage 1 (vanilla trajectory prediction): no examples. Stage 2 (in-context training): initialised
+from stage 1; each query gets M examples chosen by STES among windows of the SAME scene group,
+with example-count dropout (the k least similar dropped).
+
+Example eligibility (``example_rule``), so that no example contains the query's answer: the query
+window itself and any window whose steps overlap the query's future steps are never examples
+(``"no_future_overlap"``, the default; such a window may hold the target's future as its primary's
+or a neighbour's track). ``"causal"`` keeps only windows completed by the query's last observed
+step, as the online pool does. A scene group is one WindowSet's scene index (``t0`` of different
+groups refer to different recordings, so groups are never mixed).
+
+Output directory::
+
+    out_dir/stage1.safetensors, stage2.safetensors   model checkpoints at each stage end
+    out_dir/trajicl.safetensors                      the final model (stage 2)
+    out_dir/state_stage{1,2}.safetensors             training state (model, AdamW, step, torch RNG)
+    out_dir/log.csv, out_dir/loss.png                loss / learning rate / validation log and plot
+
+Determinism: the model init, the window order (one permutation per epoch) and the augmentation
+(one generator per step) derive from ``seed``, so a resumed run continues bit for bit.
+
+Optimiser: AdamW, linear warmup then cosine decay to ``min_lr_ratio * lr``, gradient clipping.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from testbed.data.windows import WindowSet
+from testbed.errors import UserError
+from testbed.predict.selection import stes_scores, top_m
+from testbed.predict.trajicl.batch import AugmentConfig, TrajICLBatch, collate_windows
+from testbed.predict.trajicl.checkpoint import load_checkpoint, load_tensors, save_checkpoint, save_tensors
+from testbed.predict.trajicl.config import PRESETS, TrajICLConfig, preset
+from testbed.predict.trajicl.model import TrajICL, count_parameters
+
+__all__ = ["StageConfig", "TrainConfig", "TrainResult", "train", "load_train_config", "select_training_examples",
+           "lr_at", "EXAMPLE_RULES"]
+
+EXAMPLE_RULES = ("no_future_overlap", "causal")
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """One training stage.
+
+    steps: optimiser steps. batch_size: queries per step. lr: peak learning rate.
+    warmup_steps: linear warmup from 0. min_lr_ratio: final lr / peak lr of the cosine decay.
+    num_examples: M examples per query (0 in stage 1).
+    freeze_encoder: train only RCPE, the in-context predictor and the heads; example features are
+        computed once (this disables rotation of examples, so rotation augmentation is off).
+    """
+
+    steps: int
+    batch_size: int = 64
+    lr: float = 1e-3
+    warmup_steps: int = 200
+    min_lr_ratio: float = 0.0
+    num_examples: int = 0
+    freeze_encoder: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size"):
+            if getattr(self, name) < 1:
+                raise UserError(f"StageConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.warmup_steps < 0 or self.num_examples < 0:
+            raise UserError("StageConfig.warmup_steps and num_examples must be >= 0")
+        if not self.lr > 0 or not 0 <= self.min_lr_ratio <= 1:
+            raise UserError(f"StageConfig: lr must be > 0 and min_lr_ratio in [0, 1] (got {self.lr}, {self.min_lr_ratio})")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (saved into every checkpoint's meta).
+
+    model: network config (default: the ``cpu`` preset). The default stages take about 15 + 50 min
+    on a 2-core CPU (measured about 0.09 s per stage-1 step of 64 and 0.33 s per stage-2 step of
+    32 queries x 8 examples, about 5.6 agents per window).
+    stage1, stage2: the two stages (stage 2 with M = 8 STES examples by default).
+    augment: training augmentation. weight_decay: AdamW decoupled weight decay.
+    grad_clip: max global gradient norm. seed: everything random derives from it.
+    checkpoint_every: steps between training-state checkpoints (also written at stage ends).
+    log_every: steps between log rows. val_groups: scene groups held out for validation (the last
+    ones). val_queries: at most this many validation queries (evaluated at each checkpoint).
+    example_rule: which windows may serve as a query's examples (see the module docstring).
+    threads: torch CPU threads (None: leave torch's default).
+    """
+
+    model: TrajICLConfig = PRESETS["cpu"]
+    stage1: StageConfig = StageConfig(steps=8000, batch_size=64, lr=1e-3, warmup_steps=300)
+    stage2: StageConfig = StageConfig(steps=8000, batch_size=32, lr=5e-4, warmup_steps=300, num_examples=8)
+    augment: AugmentConfig = AugmentConfig()
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    seed: int = 0
+    checkpoint_every: int = 500
+    log_every: int = 25
+    val_groups: int = 0
+    val_queries: int = 1024
+    example_rule: str = "no_future_overlap"
+    threads: int | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.example_rule not in EXAMPLE_RULES:
+            raise UserError(f"TrainConfig.example_rule must be one of {EXAMPLE_RULES}, got {self.example_rule!r}")
+        if self.checkpoint_every < 1 or self.log_every < 1:
+            raise UserError("TrainConfig.checkpoint_every and log_every must be >= 1")
+        if self.val_groups < 0 or self.val_queries < 1:
+            raise UserError("TrainConfig.val_groups must be >= 0 and val_queries >= 1")
+        if not self.grad_clip > 0 or self.weight_decay < 0:
+            raise UserError("TrainConfig.grad_clip must be > 0 and weight_decay >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, source: str = "train config") -> "TrainConfig":
+        """From a mapping (TOML): ``model`` is a preset name or a table (``preset = "cpu"`` + overrides)."""
+        data = dict(data)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise UserError(f"{source}: unknown field(s) {unknown}; known: {sorted(known)}")
+        model = data.pop("model", "cpu")
+        if isinstance(model, str):
+            data["model"] = preset(model)
+        elif isinstance(model, Mapping):
+            model = dict(model)
+            data["model"] = preset(model.pop("preset", "cpu"), **model)
+        else:
+            raise UserError(f"{source}: model must be a preset name or a table")
+        for name, kind in (("stage1", StageConfig), ("stage2", StageConfig), ("augment", AugmentConfig)):
+            if name in data:
+                data[name] = _sub_config(kind, data[name], f"{source} [{name}]")
+        try:
+            return cls(**data)
+        except TypeError as err:
+            raise UserError(f"{source}: {err}") from None
+
+
+def _sub_config(kind, value, source: str):
+    if not isinstance(value, Mapping):
+        raise UserError(f"{source}: expected a table")
+    known = {f.name for f in dataclasses.fields(kind)}
+    unknown = sorted(set(value) - known)
+    if unknown:
+        raise UserError(f"{source}: unknown field(s) {unknown}; known: {sorted(known)}")
+    try:
+        return kind(**value)
+    except (TypeError, UserError) as err:
+        raise UserError(f"{source}: {err}") from None
+
+
+def load_train_config(path: str | Path) -> TrainConfig:
+    """Read a TrainConfig from a TOML file (errors name the file and field)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path}: train config not found") from None
+    except tomllib.TOMLDecodeError as err:
+        raise UserError(f"{path}: invalid TOML: {err}") from None
+    return TrainConfig.from_dict(data, source=str(path))
+
+
+def lr_at(stage: StageConfig, step: int) -> float:
+    """Learning rate at ``step`` (0-based): linear warmup, then cosine to ``min_lr_ratio * lr``."""
+    if step < stage.warmup_steps:
+        return stage.lr * (step + 1) / stage.warmup_steps
+    span = max(1, stage.steps - stage.warmup_steps)
+    progress = min(1.0, (step - stage.warmup_steps) / span)
+    floor = stage.lr * stage.min_lr_ratio
+    return floor + (stage.lr - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+# -- data ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Corpus:
+    """All windows in one array, world frame, cut to the model's agents; ``group`` = scene group id."""
+
+    traj: np.ndarray  # (W, N, T, 2) float32
+    mask: np.ndarray  # (W, N, T) bool
+    t0: np.ndarray  # (W,) int64
+    group: np.ndarray  # (W,) int64
+    group_names: list[str]
+    t_obs: int
+
+    def rows_of_groups(self, groups: np.ndarray) -> np.ndarray:
+        return np.nonzero(np.isin(self.group, groups))[0]
+
+
+def _gather_corpus(data, n_agents: int, t_obs: int, t_total: int) -> _Corpus:
+    if callable(data):
+        data = data()
+    trajs, masks, t0s, groups, names = [], [], [], [], []
+    for i, ws in enumerate(data):
+        if not isinstance(ws, WindowSet):
+            raise UserError(f"train: data item {i} is a {type(ws).__name__}, expected a WindowSet")
+        if ws.t_obs != t_obs or ws.num_steps != t_total:
+            raise UserError(f"train: data item {i} has t_obs={ws.t_obs}, T={ws.num_steps}; "
+                            f"the model expects t_obs={t_obs}, T={t_total}")
+        if len(ws) == 0:
+            continue
+        ws = ws.with_agents(n_agents)
+        for s in np.unique(ws.scene):
+            rows = ws.scene == s
+            groups.append(np.full(int(rows.sum()), len(names), np.int64))
+            names.append(f"{i}:{ws.scene_names[s]}")
+            trajs.append(ws.traj[rows])
+            masks.append(ws.mask[rows])
+            t0s.append(ws.t0[rows])
+    if not trajs:
+        raise UserError("train: no windows in the training data")
+    return _Corpus(np.concatenate(trajs), np.concatenate(masks), np.concatenate(t0s), np.concatenate(groups),
+                   names, t_obs)
+
+
+def select_training_examples(primary_past: np.ndarray, t0: np.ndarray, group: np.ndarray, m: int, *,
+                             t_obs: int, t_total: int, rule: str = "no_future_overlap",
+                             chunk: int = 256) -> np.ndarray:
+    """STES examples for every window among the eligible windows of its own scene group.
+
+    primary_past: ``(W, T_OBS, 2)`` world [m]; t0: ``(W,)`` first step of each window; group: ``(W,)``.
+    Scores are C2's ``stes_scores`` normalised over the whole group; ineligible windows (see the
+    module docstring) are then excluded. Returns ``(W, m)`` int64 row indices ordered least..most
+    similar, -1 (at the front) where fewer than m windows are eligible.
+    """
+    if rule not in EXAMPLE_RULES:
+        raise UserError(f"select_training_examples: rule must be one of {EXAMPLE_RULES}, got {rule!r}")
+    W = len(t0)
+    t_pred = t_total - t_obs
+    out = np.full((W, m), -1, np.int64)
+    if m == 0:
+        return out
+    for g in np.unique(group):
+        rows = np.nonzero(group == g)[0]
+        pool_past, pool_t0 = primary_past[rows], t0[rows]
+        for s in range(0, len(rows), chunk):
+            q = rows[s:s + chunk]
+            scores = stes_scores(primary_past[q], pool_past)  # (q, P)
+            dt = pool_t0[None, :] - t0[q][:, None]  # candidate start - query start
+            if rule == "causal":
+                eligible = dt <= -t_pred  # finished by the query's last observed step
+            else:
+                eligible = (dt <= -t_pred) | (dt >= t_total)  # no step inside the query's future
+            scores = np.where(eligible, scores, -np.inf)
+            local = top_m(scores, m)  # (q, <=m) ascending similarity
+            ok = np.isfinite(np.take_along_axis(scores, local, axis=1))
+            chosen = np.where(ok, rows[local], -1)
+            out[q, m - chosen.shape[1]:] = chosen
+    return out
+
+
+def _epoch_rows(n: int, batch: int, seed: int, stage: int, step: int, cache: dict) -> np.ndarray:
+    """Rows of batch ``step``: consecutive slices of one seeded permutation per epoch."""
+    start = step * batch
+    idx = np.arange(start, start + batch)
+    epochs, pos = idx // n, idx % n
+    out = np.empty(batch, np.int64)
+    for e in np.unique(epochs):
+        if e not in cache:
+            cache.clear()
+            cache[e] = np.random.default_rng([seed, stage, int(e)]).permutation(n)
+        out[epochs == e] = cache[e][pos[epochs == e]]
+    return out
+
+
+# -- state files -----------------------------------------------------------------------------------
+
+
+def _save_state(path: Path, model: TrajICL, optimizer: torch.optim.Optimizer, stage: int, step: int,
+                config: TrainConfig) -> None:
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    opt = optimizer.state_dict()
+    for pid, state in opt["state"].items():
+        for key, value in state.items():
+            tensors[f"optim.{pid}.{key}"] = value if isinstance(value, torch.Tensor) else torch.tensor(value)
+    tensors["rng.torch"] = torch.get_rng_state()
+    groups = [{k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()} for g in opt["param_groups"]]
+    header = {"format": "trajicl-train-state", "format_version": 1, "stage": stage, "step": step,
+              "param_groups": groups, "train_config": config.to_dict()}
+    save_tensors(path, tensors, header)
+
+
+def _load_state(path: Path, model: TrajICL, optimizer: torch.optim.Optimizer, stage: int) -> int:
+    """Restore model, optimizer and torch RNG from ``path``; returns the next step to run."""
+    tensors, header = load_tensors(path)
+    if header.get("format") != "trajicl-train-state" or header.get("stage") != stage:
+        raise UserError(f"{path}: not a stage-{stage} TrajICL training state")
+    model_state = {k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")}
+    expected = model.state_dict()
+    if set(model_state) != set(expected) or any(model_state[k].shape != v.shape for k, v in expected.items()):
+        raise UserError(f"{path}: training state does not match the configured model (was the config changed?)")
+    model.load_state_dict(model_state)
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for name, value in tensors.items():
+        if name.startswith("optim."):
+            _, pid, key = name.split(".", 2)
+            state.setdefault(int(pid), {})[key] = value
+    groups = header["param_groups"]
+    for g in groups:
+        if "betas" in g:
+            g["betas"] = tuple(g["betas"])
+    try:
+        optimizer.load_state_dict({"state": state, "param_groups": groups})
+    except (ValueError, KeyError) as err:
+        raise UserError(f"{path}: optimizer state does not match the configured model: {err}") from None
+    torch.set_rng_state(tensors["rng.torch"])
+    return int(header["step"])
+
+
+# -- logging ---------------------------------------------------------------------------------------
+
+_LOG_FIELDS = ["stage", "step", "loss", "lr", "grad_norm", "queries_per_s", "elapsed_s", "val_minade", "val_minfde"]
+
+
+class _Log:
+    """log.csv, truncated on resume to the rows before the resumed point."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        if not path.exists():
+            with path.open("w", newline="") as f:
+                csv.writer(f).writerow(_LOG_FIELDS)
+
+    def truncate_after(self, stage: int, step: int) -> None:
+        rows = self.rows()
+        keep = [r for r in rows if (int(r["stage"]), int(r["step"])) <= (stage, step)]
+        with self.path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, _LOG_FIELDS)
+            writer.writeheader()
+            writer.writerows(keep)
+
+    def write(self, **row) -> None:
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, _LOG_FIELDS).writerow({k: row.get(k, "") for k in _LOG_FIELDS})
+
+    def rows(self) -> list[dict[str, str]]:
+        with self.path.open(newline="") as f:
+            return list(csv.DictReader(f))
+
+
+def _plot(log: _Log, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = log.rows()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    offset = 0
+    for stage in (1, 2):
+        r = [x for x in rows if x["stage"] == str(stage)]
+        train = [x for x in r if x["loss"]]
+        if train:
+            ax.plot([offset + int(x["step"]) for x in train], [float(x["loss"]) for x in train],
+                    label=f"stage {stage} train (WTA minADE)")
+        val = [x for x in r if x["val_minade"]]
+        if val:
+            ax.plot([offset + int(x["step"]) for x in val], [float(x["val_minade"]) for x in val], "o-",
+                    label=f"stage {stage} val minADE")
+        if r:
+            offset += max(int(x["step"]) for x in r)
+    ax.set_xlabel("step (stages concatenated)")
+    ax.set_ylabel("[m]")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# -- the loop --------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    """Paths and final numbers of a training run."""
+
+    checkpoint: Path
+    stage_checkpoints: dict[int, Path]
+    final_loss: dict[int, float] = field(default_factory=dict)
+    val: dict[int, dict[str, float]] = field(default_factory=dict)
+    num_parameters: int = 0
+    complete: bool = True
+
+
+def _evaluate(model: TrajICL, corpus: _Corpus, rows: np.ndarray, examples: np.ndarray | None,
+              batch_size: int) -> dict[str, float]:
+    """minADE / minFDE [m] over ``rows`` without augmentation."""
+    model.eval()
+    ade, fde = [], []
+    with torch.no_grad():
+        for s in range(0, len(rows), batch_size):
+            r = rows[s:s + batch_size]
+            batch = collate_windows(corpus.traj, corpus.mask, r, None if examples is None else examples[r],
+                                    t_obs=corpus.t_obs)
+            pred = model(batch).pred
+            err = torch.linalg.vector_norm(pred - batch.target[:, None], dim=-1)  # (B, K, T)
+            ade.append(err.mean(-1).min(1).values)
+            fde.append(err[..., -1].min(1).values)
+    model.train()
+    return {"minade": float(torch.cat(ade).mean()), "minfde": float(torch.cat(fde).mean())}
+
+
+def _precompute_example_features(model: TrajICL, corpus: _Corpus, rows: np.ndarray, chunk: int = 256) -> torch.Tensor:
+    """Encoder features ``(W, T, D)`` of the windows in ``rows`` (other rows stay 0), unaugmented."""
+    feat = torch.zeros(len(corpus.traj), corpus.traj.shape[2], model.config.d_model)
+    model.eval()
+    with torch.no_grad():
+        for s in range(0, len(rows), chunk):
+            r = rows[s:s + chunk]
+            traj, mask = corpus.traj[r], corpus.mask[r]
+            origin = traj[:, 0, corpus.t_obs - 1]
+            traj = np.where(mask[..., None], traj - origin[:, None, None], 0.0).astype(np.float32)
+            feat[torch.from_numpy(r)] = model.encode_examples(torch.from_numpy(traj), torch.from_numpy(mask))
+    model.train()
+    return feat
+
+
+def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, corpus: _Corpus, train_rows: np.ndarray,
+               val_rows: np.ndarray, examples: np.ndarray | None, config: TrainConfig, out_dir: Path,
+               log: _Log, budget: int | None) -> tuple[float, dict[str, float], int]:
+    """Run (the rest of) one stage, at most ``budget`` steps; returns (last logged loss, last
+    validation, steps run)."""
+    trainable = model.parameters()
+    if stage.freeze_encoder:
+        for p in list(model.embedding.parameters()) + list(model.encoder.parameters()):
+            p.requires_grad_(False)
+        trainable = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trainable, lr=stage.lr, weight_decay=config.weight_decay)
+    state_path = out_dir / f"state_stage{stage_id}.safetensors"
+    start = 0
+    if state_path.exists():
+        start = _load_state(state_path, model, optimizer, stage_id)
+        log.truncate_after(stage_id, start)
+    augment = config.augment
+    features = None
+    if stage.freeze_encoder and examples is not None:
+        used = np.unique(examples[examples >= 0])
+        features = _precompute_example_features(model, corpus, used)
+        augment = dataclasses.replace(augment, rotate=False)  # cached features cannot be rotated
+
+    perm_cache: dict = {}
+    running, n_running = 0.0, 0
+    last_loss, val = float("nan"), {}
+    t_start = time.perf_counter()
+    model.train()
+    bar = tqdm(total=stage.steps, initial=start, desc=f"stage {stage_id}", disable=not config.progress,
+               dynamic_ncols=True)
+    end = stage.steps if budget is None else min(stage.steps, start + budget)
+    for step in range(start, end):
+        local = _epoch_rows(len(train_rows), stage.batch_size, config.seed, stage_id, step, perm_cache)
+        rows = train_rows[local]
+        rng = np.random.default_rng([config.seed, stage_id, step, 1])
+        ex_rows = None if examples is None else examples[rows]
+        batch = collate_windows(corpus.traj, corpus.mask, rows, ex_rows, t_obs=corpus.t_obs,
+                                max_agents=model.config.max_agents, augment=augment, rng=rng)
+        if features is not None:
+            safe = torch.from_numpy(np.maximum(ex_rows, 0))
+            batch = TrajICLBatch(batch.query, batch.query_mask, None, None, batch.ex_rel, batch.ex_valid,
+                                 batch.target, ex_feat=features[safe] * batch.ex_valid[..., None, None])
+        lr = lr_at(stage, step)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        loss = model(batch).loss
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable if stage.freeze_encoder else model.parameters(),
+                                                         config.grad_clip))
+        optimizer.step()
+        running += loss.item()
+        n_running += 1
+        bar.update(1)
+        done = step + 1
+        if done % config.log_every == 0 or done == stage.steps:
+            last_loss = running / n_running
+            elapsed = time.perf_counter() - t_start
+            bar.set_postfix(loss=f"{last_loss:.3f}", lr=f"{lr:.1e}")
+            log.write(stage=stage_id, step=done, loss=f"{last_loss:.5f}", lr=f"{lr:.3e}", grad_norm=f"{grad_norm:.4f}",
+                      queries_per_s=f"{(done - start) * stage.batch_size / max(elapsed, 1e-9):.1f}",
+                      elapsed_s=f"{elapsed:.1f}")
+            running, n_running = 0.0, 0
+        if done % config.checkpoint_every == 0 or done == end:
+            if len(val_rows) and (done % config.checkpoint_every == 0 or done == stage.steps):
+                val = _evaluate(model, corpus, val_rows, examples, 256)
+                log.write(stage=stage_id, step=done, val_minade=f"{val['minade']:.5f}", val_minfde=f"{val['minfde']:.5f}")
+            _save_state(state_path, model, optimizer, stage_id, done, config)
+    if end > start:
+        _plot(log, out_dir / "loss.png")
+    bar.close()
+    for p in model.parameters():
+        p.requires_grad_(True)
+    return last_loss, val, end - start
+
+
+def _stage_finished(out_dir: Path, stage_id: int, stage: StageConfig) -> bool:
+    path = out_dir / f"state_stage{stage_id}.safetensors"
+    return path.exists() and load_tensors(path)[1].get("step") == stage.steps
+
+
+def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable[WindowSet]],
+          out_dir: str | Path, *, stop_after: int | None = None) -> TrainResult:
+    """Train TrajICL in two stages; resumes from the training state in ``out_dir`` if present.
+
+    stop_after: run at most this many optimiser steps in this call (then save the training state and
+    return with ``complete`` False); a later call with the same arguments continues.
+
+    data: WindowSets (each may hold several scenes; every (WindowSet, scene) pair is one scene group
+    that examples are drawn from), or a callable returning them. Returns a TrainResult with the path
+    of the final checkpoint.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if config.threads is not None:
+        torch.set_num_threads(config.threads)
+    mc = config.model
+    corpus = _gather_corpus(data, mc.max_agents, mc.t_obs, mc.t_total)
+    n_groups = len(corpus.group_names)
+    if config.val_groups >= n_groups:
+        raise UserError(f"train: val_groups={config.val_groups} leaves no training scene (there are {n_groups})")
+    val_group_ids = np.arange(n_groups - config.val_groups, n_groups)
+    train_rows = np.nonzero(~np.isin(corpus.group, val_group_ids))[0]
+    val_rows = corpus.rows_of_groups(val_group_ids)
+    if len(val_rows) > config.val_queries:
+        val_rows = np.sort(np.random.default_rng([config.seed, 99]).choice(val_rows, config.val_queries, replace=False))
+
+    torch.manual_seed(config.seed)
+    model = TrajICL(mc)
+    n_params = count_parameters(model)
+    tqdm.write(f"TrajICL: {n_params:,} parameters; {len(train_rows):,} training windows in "
+               f"{n_groups - config.val_groups} scene groups, {len(val_rows):,} validation queries")
+    log = _Log(out_dir / "log.csv")
+    meta_base = {"train_config": config.to_dict(), "num_parameters": n_params, "seed": config.seed,
+                 "num_train_windows": int(len(train_rows)), "scene_groups": corpus.group_names}
+    result = TrainResult(checkpoint=out_dir / "trajicl.safetensors", stage_checkpoints={}, num_parameters=n_params)
+    budget = stop_after
+
+    for stage_id, stage in ((1, config.stage1), (2, config.stage2)):
+        stage_path = out_dir / f"stage{stage_id}.safetensors"
+        result.stage_checkpoints[stage_id] = stage_path
+        if stage_path.exists():
+            model, meta = load_checkpoint(stage_path, expect_config=mc)
+            model.train()
+            result.final_loss[stage_id] = meta.get("final_loss", float("nan"))
+            continue
+        examples = None
+        if stage.num_examples:
+            past = corpus.traj[:, 0, :mc.t_obs]
+            examples = select_training_examples(past, corpus.t0, corpus.group, stage.num_examples,
+                                                t_obs=mc.t_obs, t_total=mc.t_total, rule=config.example_rule)
+        loss, val, ran = _run_stage(stage_id, stage, model, corpus, train_rows, val_rows, examples, config,
+                                    out_dir, log, budget)
+        if budget is not None:
+            budget -= ran
+            if budget <= 0 and not _stage_finished(out_dir, stage_id, stage):
+                result.complete = False
+                return result
+        result.final_loss[stage_id] = loss
+        loss = loss if math.isfinite(loss) else None
+        if val:
+            result.val[stage_id] = val
+        save_checkpoint(stage_path, model, {**meta_base, "stage": stage_id, "steps": stage.steps,
+                                            "final_loss": loss, "val": val})
+    final = result.final_loss.get(2)
+    save_checkpoint(result.checkpoint, model, {**meta_base, "stage": 2,
+                                               "final_loss": final if final is not None and math.isfinite(final) else None,
+                                               "val": result.val.get(2, {})})
+    _plot(log, out_dir / "loss.png")
+    return result

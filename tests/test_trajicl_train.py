@@ -1,0 +1,123 @@
+"""TrajICL training: example eligibility, a tiny end-to-end run that learns, resume, determinism."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from testbed.errors import UserError
+from testbed.predict.trajicl import load_checkpoint, preset
+from testbed.predict.trajicl.batch import AugmentConfig
+from testbed.predict.trajicl.train import (StageConfig, TrainConfig, load_train_config, lr_at,
+                                           select_training_examples, train)
+from trajicl_synthetic import synthetic_windows
+
+
+def _config(**overrides) -> TrainConfig:
+    base = dict(model=preset("tiny"),
+                stage1=StageConfig(steps=60, batch_size=32, lr=3e-3, warmup_steps=5),
+                stage2=StageConfig(steps=20, batch_size=8, lr=1e-3, warmup_steps=5, num_examples=4),
+                augment=AugmentConfig(noise_std_m=0.01), checkpoint_every=30, log_every=10, val_groups=1,
+                val_queries=32, seed=7, progress=False)
+    base.update(overrides)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic_windows(seed=11, n_scenes=3)
+
+
+def test_examples_come_from_the_same_scene_and_never_overlap_the_future(data):
+    ws = data[0]
+    group = np.r_[np.zeros(len(ws), np.int64), np.ones(len(data[1]), np.int64)]
+    past = np.concatenate([ws.primary_past, data[1].primary_past])
+    t0 = np.r_[ws.t0, data[1].t0]
+    for rule in ("no_future_overlap", "causal"):
+        ex = select_training_examples(past, t0, group, 6, t_obs=9, t_total=21, rule=rule)
+        q, slot = np.nonzero(ex >= 0)
+        e = ex[q, slot]
+        assert (group[e] == group[q]).all() and (e != q).all()
+        start = t0[e] - t0[q]
+        if rule == "causal":
+            assert (start + 20 <= 8).all()  # finished by the query's last observed step
+        else:
+            assert ((start + 20 < 9) | (start > 20)).all()  # no step within the query's future
+        filled = ex >= 0
+        assert (np.diff(filled.astype(int), axis=1) >= 0).all()  # empty slots first
+    # the ordering is least..most similar: compare with brute force on one query
+    from testbed.predict.selection import stes_scores
+    rows = np.nonzero(group == 0)[0]
+    qi = rows[len(rows) // 2]
+    ex = select_training_examples(past, t0, group, 6, t_obs=9, t_total=21)
+    s = stes_scores(past[qi:qi + 1], past[rows])[0]
+    dt = t0[rows] - t0[qi]
+    s[~((dt <= -12) | (dt >= 21))] = -np.inf
+    chosen = ex[qi][ex[qi] >= 0]
+    assert np.all(np.diff(s[np.searchsorted(rows, chosen)]) >= 0)
+    assert s[np.searchsorted(rows, chosen)].min() >= np.sort(s)[-len(chosen)]
+
+
+def test_lr_schedule_warms_up_and_decays():
+    stage = StageConfig(steps=100, lr=1e-3, warmup_steps=10, min_lr_ratio=0.1)
+    lrs = [lr_at(stage, s) for s in range(100)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[9:], lrs[10:])) and lrs[-1] >= 1e-4 * 0.999
+
+
+def test_tiny_training_learns_and_writes_its_files(data, tmp_path):
+    result = train(_config(), data, tmp_path)
+    assert result.complete
+    for name in ("stage1.safetensors", "stage2.safetensors", "trajicl.safetensors", "log.csv", "loss.png"):
+        assert (tmp_path / name).exists(), name
+    rows = list(csv.DictReader((tmp_path / "log.csv").open()))
+    s1 = [float(r["loss"]) for r in rows if r["stage"] == "1" and r["loss"]]
+    assert s1[-1] < 0.6 * s1[0], s1  # the loss goes down
+    model, meta = load_checkpoint(result.checkpoint)
+    assert meta["stage"] == 2 and meta["num_parameters"] == result.num_parameters
+    assert meta["train_config"]["stage2"]["num_examples"] == 4
+    assert result.val[2]["minade"] < 1.0 and result.val[2]["minfde"] > 0
+
+
+def test_resume_continues_bit_for_bit(data, tmp_path):
+    cfg = _config(stage1=StageConfig(steps=20, batch_size=8, warmup_steps=3),
+                  stage2=StageConfig(steps=10, batch_size=4, warmup_steps=3, num_examples=3),
+                  checkpoint_every=10, val_groups=0)
+    full = train(cfg, data, tmp_path / "full")
+    part = train(cfg, data, tmp_path / "part", stop_after=25)  # mid stage 2 (state saved at step 5)
+    assert not part.complete and (tmp_path / "part" / "stage1.safetensors").exists()
+    resumed = train(cfg, data, tmp_path / "part")
+    a, _ = load_checkpoint(full.checkpoint)
+    b, _ = load_checkpoint(resumed.checkpoint)
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(x, y), name
+    log = list(csv.DictReader((tmp_path / "part" / "log.csv").open()))
+    steps = [(r["stage"], r["step"]) for r in log if r["loss"]]
+    assert len(steps) == len(set(steps))  # no duplicated rows after the resume
+
+
+def test_freeze_encoder_stage_trains_only_the_in_context_part(data, tmp_path):
+    cfg = _config(stage1=StageConfig(steps=5, batch_size=8, warmup_steps=2),
+                  stage2=StageConfig(steps=5, batch_size=8, warmup_steps=2, num_examples=3, freeze_encoder=True),
+                  val_groups=0)
+    result = train(cfg, data, tmp_path)
+    s1, _ = load_checkpoint(result.stage_checkpoints[1])
+    s2, _ = load_checkpoint(result.stage_checkpoints[2])
+    for name, x in s1.state_dict().items():
+        same = torch.equal(x, s2.state_dict()[name])
+        assert same == name.startswith(("embedding.", "encoder.")), name
+
+
+def test_bad_train_config_file_names_the_field(tmp_path):
+    path = tmp_path / "train.toml"
+    path.write_text('seed = 3\nmodel = "tiny"\n[stage1]\nsteps = 10\nbatchsize = 4\n')
+    with pytest.raises(UserError, match=r"train.toml \[stage1\].*batchsize"):
+        load_train_config(path)
+    path.write_text('seed = 3\nmodel = { preset = "tiny", d_model = 48 }\n[stage1]\nsteps = 10\n')
+    cfg = load_train_config(path)
+    assert cfg.model.d_model == 48 and cfg.stage1.steps == 10 and cfg.seed == 3
+    with pytest.raises(UserError, match="WindowSet"):
+        train(_config(), [object()], tmp_path / "x")
