@@ -112,3 +112,19 @@ def test_eth_ucy_reader_never_crashes(tmp_path_factory, text):
     except UserError:
         return
     assert tr.mask.any()
+
+
+def test_windows_round_trip_and_rejects_tracks_file(tmp_path):
+    from testbed.data.formats import read_windows, write_windows
+    from testbed.data.windows import extract_windows
+
+    tr = Tracks(np.cumsum(np.ones((30, 3, 2)) * 0.3, axis=0), np.ones((30, 3), bool), ids=[4, 5, 6])
+    ws = extract_windows(tr, scene="line")
+    write_windows(ws, tmp_path / "w.npz", meta={"seed": 3})
+    back, meta = read_windows(tmp_path / "w.npz")
+    assert meta == {"seed": 3} and back.scene_names == ["line"] and back.t_obs == ws.t_obs
+    for name in ("traj", "mask", "primary_id", "t0", "scene"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(ws, name))
+    write_npz(tr, tmp_path / "t.npz")
+    with pytest.raises(UserError, match="not a testbed windows file"):
+        read_windows(tmp_path / "t.npz")

@@ -22,11 +22,14 @@ import numpy as np
 from testbed.data.tracks import Tracks
 from testbed.errors import UserError
 
-__all__ = ["FRAMES_PER_STEP", "write_eth_ucy", "read_eth_ucy", "write_npz", "read_npz", "read_tracks"]
+__all__ = ["FRAMES_PER_STEP", "write_eth_ucy", "read_eth_ucy", "write_npz", "read_npz", "read_tracks",
+           "write_windows", "read_windows"]
 
 FRAMES_PER_STEP = 10
 NPZ_FORMAT = "testbed.tracks"
 NPZ_VERSION = 1
+WINDOWS_FORMAT = "testbed.windows"
+WINDOWS_VERSION = 1
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -157,3 +160,44 @@ def read_tracks(path: str | Path) -> Tracks:
     """Read a tracks file by its extension: ``.npz`` or ETH-UCY text (anything else)."""
     path = Path(path)
     return read_npz(path) if path.suffix == ".npz" else read_eth_ucy(path)
+
+
+def write_windows(windows, path: str | Path, meta: dict | None = None) -> None:
+    """Write a :class:`~testbed.data.windows.WindowSet` (and JSON-able ``meta``) to ``path`` (.npz)."""
+    path = Path(path)
+    header = {"format": WINDOWS_FORMAT, "version": WINDOWS_VERSION, "t_obs": windows.t_obs,
+              "scene_names": list(windows.scene_names), "meta": meta or {}}
+    try:
+        header_json = json.dumps(header)
+    except TypeError as err:
+        raise UserError(f"{path}: window metadata is not JSON-serialisable: {err}") from None
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, traj=windows.traj, mask=windows.mask, primary_id=windows.primary_id,
+                                t0=windows.t0, scene=windows.scene, header=np.array(header_json))
+
+    _atomic_write(path, write)
+
+
+def read_windows(path: str | Path):
+    """Read a WindowSet written by :func:`write_windows`; returns ``(windows, meta)``."""
+    from testbed.data.windows import WindowSet
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            missing = {"traj", "mask", "primary_id", "t0", "scene", "header"} - set(f.files)
+            if missing:
+                raise UserError(f"{path}: not a testbed windows file (missing {sorted(missing)})")
+            header = json.loads(str(f["header"]))
+            if header.get("format") != WINDOWS_FORMAT or header.get("version") != WINDOWS_VERSION:
+                raise UserError(f"{path}: format {header.get('format')!r} v{header.get('version')} is not "
+                                f"{WINDOWS_FORMAT!r} v{WINDOWS_VERSION}")
+            windows = WindowSet(f["traj"], f["mask"], f["primary_id"], f["t0"], f["scene"],
+                                header["scene_names"], int(header["t_obs"]))
+            return windows, header.get("meta", {})
+    except UserError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+        raise UserError(f"{path}: cannot read windows: {err}") from None
