@@ -1,0 +1,83 @@
+"""The scene library: hand-made layouts (``scenes/*.toml``) and procedural families.
+
+A scene is named by a *scene spec*, resolved by :func:`resolve_scene`:
+
+- a built-in name: ``corridor_bidirectional`` (see :func:`list_scenes`);
+- a path to a scene file: ``path/to/my_scene.toml`` (anything ending in ``.toml`` or containing a
+  path separator is read as a file; the format is documented in :mod:`testbed.scene_loader`);
+- a procedural spec: ``procedural:FAMILY`` optionally followed by ``?key=value&key=value``, e.g.
+  ``procedural:corridor?width=4&seed=3``. ``seed`` picks the scene (default: the ``seed`` argument
+  of :func:`resolve_scene`); other keys fix parameters of the family, and parameters not given are
+  drawn from their ranges (:func:`scenes.procedural.sample_scene`). Values are numbers or words
+  (``shapes=circle``). Families and parameters: :data:`scenes.procedural.FAMILIES`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from urllib.parse import parse_qsl
+
+from testbed.errors import UserError
+from testbed.scene import Scene, SceneError, load_scene
+
+__all__ = ["SCENES_DIR", "PROCEDURAL_PREFIX", "list_scenes", "scene_path", "load_builtin", "resolve_scene"]
+
+SCENES_DIR = Path(__file__).resolve().parent
+"""Folder of the built-in scene files."""
+
+PROCEDURAL_PREFIX = "procedural:"
+
+
+def list_scenes() -> list[str]:
+    """Names of the built-in scenes, sorted."""
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+
+
+def scene_path(name: str) -> Path:
+    """Path of the built-in scene ``name``; UserError listing the known names when there is none."""
+    path = SCENES_DIR / f"{name}.toml"
+    if name not in list_scenes():
+        raise UserError(f"unknown scene {name!r}; built-in scenes: {', '.join(list_scenes())}")
+    return path
+
+
+def load_builtin(name: str) -> Scene:
+    """Load and validate the built-in scene ``name``."""
+    return load_scene(scene_path(name))
+
+
+def _parse_value(text: str) -> int | float | str:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def resolve_scene(spec: str, seed: int = 0) -> Scene:
+    """The scene named by ``spec``: a built-in name, a ``.toml`` path or a procedural spec (see the
+    module docstring). ``seed`` is used by procedural specs without their own ``seed``."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise UserError(f"empty scene spec; give a built-in name ({', '.join(list_scenes())}), "
+                        "a .toml path or procedural:FAMILY?key=value")
+    spec = spec.strip()
+    if spec.startswith(PROCEDURAL_PREFIX):
+        from scenes.procedural import FAMILIES, sample_scene
+
+        family, _, query = spec[len(PROCEDURAL_PREFIX):].partition("?")
+        if family not in FAMILIES:
+            raise UserError(f"{spec}: unknown procedural family {family!r}; families: {', '.join(FAMILIES)}")
+        try:
+            pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
+        except ValueError:
+            raise UserError(f"{spec}: cannot parse parameters {query!r}; expected key=value&key=value") from None
+        params = {key: _parse_value(value) for key, value in pairs}
+        if "seed" in params:
+            seed = params.pop("seed")
+            if not isinstance(seed, int):
+                raise SceneError(spec, "seed", f"expected an integer, got {seed!r}")
+        return sample_scene(family, seed, **params)
+    if spec.endswith(".toml") or "/" in spec or "\\" in spec:
+        return load_scene(spec)
+    return load_builtin(spec)

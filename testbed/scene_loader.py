@@ -1,0 +1,807 @@
+"""Scene files: the TOML format, its reader and its validator.
+
+A scene file describes one layout in metres and seconds. Every table and key is listed below;
+keys not listed are errors (with a "did you mean" hint), and every value is checked on load, so a
+scene that loads is one the simulator can run: its regions lie inside the bounds and outside the
+obstacles, and every flow can walk from its source through its waypoints to its sink.
+
+Format
+------
+Top level:
+
+    name         str, required. Short identifier of the scene.
+    description  str, optional. One line shown by ``testbed scenes list``.
+
+``[bounds]`` (required) the walkable rectangle, walled in: ``xmin``, ``ymin``, ``xmax``, ``ymax`` [m].
+
+``[[obstacles]]`` (any number), each with ``type`` and the fields of that type:
+
+    type = "polygon"    vertices = [[x, y], ...]          >= 3 vertices, simple, non-zero area
+    type = "rectangle"  center = [x, y], size = [w, h], angle = 0.0   (angle [deg], optional)
+    type = "circle"     center = [x, y], radius = r
+    type = "wall"       start = [x, y], end = [x, y], thickness = 0.2  (square caps; optional)
+
+``[regions.NAME]`` named areas where people appear, head to, pass through or stand:
+``type = "rectangle"`` (center, size, angle) or ``type = "circle"`` (center, radius), as above.
+
+``[[flows]]`` streams of people, each a Poisson process of arrivals:
+
+    name         str, required, unique among flows
+    source       region name, required: where people appear
+    sink         region name, required: where they leave
+    rate         arrivals [ped/s], required, >= 0 (a group is one arrival)
+    waypoints    [region names], optional: visited in order between source and sink
+    group_share  probability in [0, 1] that an arrival is a group, default 0
+    group_size   [min, max] people per group (integers, 1 <= min <= max), default [2, 3]
+
+``[[attractors]]`` places where some passers-by stop for a while:
+
+    name         str, required, unique among attractors
+    region       region name, required: where they stand
+    probability  chance in [0, 1] that a passer-by of ``flows`` stops, required
+    dwell_mean   pause [s], default 5.0;  dwell_std [s], default 2.0
+    flows        [flow names], optional; empty or absent means every flow
+
+``[pedestrians]`` (optional) per-person parameter distributions (see
+:class:`testbed.scene.PedestrianParams`): ``speed_mean``, ``speed_std``, ``speed_min``,
+``speed_max`` [m/s]; ``radius_min``, ``radius_max`` [m]; ``reaction_time_mean``,
+``reaction_time_std`` [s].
+
+``[domain]`` (optional) shift knobs for adaptation tests: ``speed_scale`` (> 0),
+``flow_mix = {flowname = multiplier}`` (>= 0), ``sensor_noise`` [m] (>= 0).
+
+``[sim]`` (optional): ``max_population`` (int >= 1), ``initial_population`` (int, 0 to max).
+
+Checks beyond types: numbers finite (booleans are not numbers, integers are fine where a float is
+expected), sizes, radii and thicknesses > 0, rates >= 0, probabilities in [0, 1], ``speed_min <=
+speed_mean <= speed_max``, ``radius_min <= radius_max``; names unique; obstacles not entirely
+outside the bounds; regions at least half inside the bounds with their centre inside, not more than
+half covered by obstacles and their centre not inside one; every name a flow, attractor or
+``flow_mix`` refers to exists; each flow's route connected for a disc of the smallest pedestrian
+radius (``radius_min``), on a grid of about 0.1 m (:func:`testbed.geometry.occupancy_grid`).
+
+Example
+-------
+::
+
+    name = "kiosk_corridor"
+    description = "A 30 x 6 m corridor walked both ways, with a kiosk where some people stop"
+
+    [bounds]
+    xmin = 0.0
+    ymin = 0.0
+    xmax = 30.0
+    ymax = 6.0
+
+    [[obstacles]]
+    type = "rectangle"
+    center = [15.0, 5.5]
+    size = [2.0, 1.0]
+
+    [[obstacles]]
+    type = "circle"
+    center = [8.0, 3.0]
+    radius = 0.4
+
+    [[obstacles]]
+    type = "wall"
+    start = [22.0, 0.0]
+    end = [22.0, 1.5]
+    thickness = 0.2
+
+    [[obstacles]]
+    type = "polygon"
+    vertices = [[4.0, 0.0], [5.0, 0.0], [4.5, 0.8]]
+
+    [regions.west]
+    type = "rectangle"
+    center = [1.0, 3.0]
+    size = [1.5, 5.0]
+
+    [regions.east]
+    type = "rectangle"
+    center = [29.0, 3.0]
+    size = [1.5, 5.0]
+
+    [regions.kiosk]
+    type = "circle"
+    center = [15.0, 4.3]
+    radius = 0.6
+
+    [[flows]]
+    name = "eastbound"
+    source = "west"
+    sink = "east"
+    rate = 0.5
+    group_share = 0.2
+    group_size = [2, 3]
+
+    [[flows]]
+    name = "westbound"
+    source = "east"
+    sink = "west"
+    rate = 0.4
+
+    [[attractors]]
+    name = "kiosk"
+    region = "kiosk"
+    probability = 0.15
+    dwell_mean = 8.0
+    dwell_std = 3.0
+    flows = ["eastbound"]
+
+    [pedestrians]
+    speed_mean = 1.34
+    speed_std = 0.26
+    speed_min = 0.5
+    speed_max = 2.2
+    radius_min = 0.2
+    radius_max = 0.3
+
+    [domain]
+    speed_scale = 1.0
+    flow_mix = { westbound = 1.0 }
+    sensor_noise = 0.0
+
+    [sim]
+    max_population = 150
+    initial_population = 20
+
+Errors are :class:`testbed.scene.SceneError` and read ``FILE: FIELD: REASON``, e.g.
+``scenes/x.toml: flows[1].rate: must be >= 0, got -0.5`` or
+``scenes/x.toml: regions.west.cneter: unknown key; did you mean 'center'?``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+import numpy as np
+import shapely
+
+from testbed.scene import (
+    Attractor,
+    Bounds,
+    Circle,
+    DomainShift,
+    Flow,
+    Obstacle,
+    PedestrianParams,
+    Polygon,
+    Rectangle,
+    Region,
+    Scene,
+    SceneError,
+    SimSettings,
+    Wall,
+)
+
+__all__ = [
+    "COORD_LIMIT",
+    "REACH_RESOLUTION",
+    "read_scene_file",
+    "parse_scene",
+    "validate_scene",
+    "scene_to_dict",
+]
+
+COORD_LIMIT = 1.0e5
+"""Largest absolute coordinate or length accepted [m]; beyond it a value is taken as a typo."""
+
+REACH_RESOLUTION = 0.1
+"""Grid cell size [m] of the reachability check; coarser only for very large bounds."""
+
+_MAX_REACH_CELLS = 1_000_000
+"""Cap on grid cells of the reachability check; larger bounds get coarser cells."""
+
+_OBSTACLE_FIELDS = {
+    "polygon": (("vertices",), ()),
+    "rectangle": (("center", "size"), ("angle",)),
+    "circle": (("center", "radius"), ()),
+    "wall": (("start", "end"), ("thickness",)),
+}
+_REGION_FIELDS = {k: _OBSTACLE_FIELDS[k] for k in ("rectangle", "circle")}
+_TOP_REQUIRED = ("name", "bounds")
+_TOP_OPTIONAL = (
+    "description", "obstacles", "regions", "flows", "attractors", "pedestrians", "domain", "sim",
+)
+_FLOW_REQUIRED = ("name", "source", "sink", "rate")
+_FLOW_OPTIONAL = ("waypoints", "group_share", "group_size")
+_ATTRACTOR_REQUIRED = ("name", "region", "probability")
+_ATTRACTOR_OPTIONAL = ("dwell_mean", "dwell_std", "flows")
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading files
+
+
+def read_scene_file(path: str | Path) -> Scene:
+    """Read, parse and validate the TOML scene file at ``path``; raises :class:`SceneError`."""
+    path = Path(path)
+    source = str(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise SceneError(source, "<file>", "no such file") from None
+    except IsADirectoryError:
+        raise SceneError(source, "<file>", "is a directory, expected a .toml file") from None
+    except OSError as err:
+        raise SceneError(source, "<file>", f"cannot read: {err.strerror or err}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise SceneError(source, "<file>", f"not UTF-8 text (byte {err.start})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        message = str(err)
+        where = re.search(r"\(at line (\d+), column (\d+)\)", message)
+        field = f"line {where.group(1)}, column {where.group(2)}" if where else "<toml>"
+        message = re.sub(r"\s*\(at (line \d+, column \d+|end of document)\)", "", message)
+        raise SceneError(source, field, f"invalid TOML: {message}") from None
+    return parse_scene(data, source)
+
+
+def parse_scene(data: Any, source: str | None = None) -> Scene:
+    """Build a :class:`Scene` from a TOML-shaped dict and validate it fully.
+
+    ``source`` names the file (or generator) in errors and is stored as ``Scene.source``.
+    Any invalid input raises :class:`SceneError`; no other exception escapes.
+    """
+    try:
+        scene = _SceneParser(source).scene(data)
+        validate_scene(scene)
+    except SceneError:
+        raise
+    except RecursionError:
+        raise SceneError(source, "<scene>", "nested too deeply") from None
+    except Exception as err:  # a bug in this module: still report it as a scene problem
+        raise SceneError(
+            source, "<scene>", f"internal error while validating: {type(err).__name__}: {err}"
+        ) from err
+    return scene
+
+
+# ---------------------------------------------------------------------------------------------
+# Structural parsing: keys, types, ranges of single values
+
+
+def _typename(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, (list, tuple)):
+        return "an array"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a float"
+    return type(value).__name__
+
+
+def _join(path: str, key: Any) -> str:
+    key = str(key)
+    shown = key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else '"' + key.replace('"', '\\"') + '"'
+    return f"{path}.{shown}" if path else shown
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+class _SceneParser:
+    """Turns a TOML-shaped dict into a Scene; raises SceneError at the first problem."""
+
+    def __init__(self, source: str | None):
+        self.source = source
+
+    def fail(self, field: str, reason: str):
+        raise SceneError(self.source, field, reason)
+
+    # -- generic values -----------------------------------------------------------------------
+
+    def table(self, value: Any, path: str, required=(), optional=()) -> dict:
+        if not isinstance(value, dict):
+            self.fail(path or "<scene>", f"expected a table, got {_typename(value)}")
+        allowed = [*required, *optional]
+        for key in value:
+            if key not in allowed:
+                close = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.6)
+                hint = f"did you mean '{close[0]}'?" if close else "valid keys: " + ", ".join(allowed)
+                self.fail(_join(path, key), f"unknown key; {hint}")
+        for key in required:
+            if key not in value:
+                self.fail(_join(path, key), "missing required key")
+        return value
+
+    def number(self, value: Any, path: str, *, ge=None, gt=None, le=None) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(path, f"expected a number, got {_typename(value)}")
+        try:
+            x = float(value)
+        except OverflowError:
+            x = math.inf
+        if not math.isfinite(x):
+            self.fail(path, f"must be finite, got {value}")
+        if abs(x) > COORD_LIMIT:
+            self.fail(path, f"magnitude must be <= {_fmt(COORD_LIMIT)}, got {_fmt(x)}")
+        if ge is not None and x < ge:
+            self.fail(path, f"must be >= {_fmt(ge)}, got {_fmt(x)}")
+        if gt is not None and x <= gt:
+            self.fail(path, f"must be > {_fmt(gt)}, got {_fmt(x)}")
+        if le is not None and x > le:
+            self.fail(path, f"must be <= {_fmt(le)}, got {_fmt(x)}")
+        return x
+
+    def integer(self, value: Any, path: str, *, ge=None, le=None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(path, f"expected an integer, got {_typename(value)}")
+        if ge is not None and value < ge:
+            self.fail(path, f"must be >= {ge}, got {value}")
+        if le is not None and value > le:
+            self.fail(path, f"must be <= {le}, got {value}")
+        return int(value)
+
+    def string(self, value: Any, path: str, *, nonempty=True) -> str:
+        if not isinstance(value, str):
+            self.fail(path, f"expected a string, got {_typename(value)}")
+        if nonempty and not value.strip():
+            self.fail(path, "must not be empty")
+        return value
+
+    def array(self, value: Any, path: str) -> list:
+        if not isinstance(value, (list, tuple)):
+            self.fail(path, f"expected an array, got {_typename(value)}")
+        return list(value)
+
+    def point(self, value: Any, path: str, *, positive=False) -> tuple[float, float]:
+        items = self.array(value, path)
+        if len(items) != 2:
+            self.fail(path, f"expected 2 numbers [x, y], got {len(items)} values")
+        gt = 0.0 if positive else None
+        return (self.number(items[0], f"{path}[0]", gt=gt), self.number(items[1], f"{path}[1]", gt=gt))
+
+    def names(self, value: Any, path: str) -> tuple[str, ...]:
+        return tuple(self.string(v, f"{path}[{i}]") for i, v in enumerate(self.array(value, path)))
+
+    # -- shapes -------------------------------------------------------------------------------
+
+    def shape(self, value: Any, path: str, kinds: dict) -> Obstacle:
+        if not isinstance(value, dict):
+            self.fail(path, f"expected a table, got {_typename(value)}")
+        if "type" not in value:
+            self.fail(_join(path, "type"), "missing required key; one of: " + ", ".join(kinds))
+        kind = value["type"]
+        if not isinstance(kind, str) or kind not in kinds:
+            close = difflib.get_close_matches(str(kind), list(kinds), n=1, cutoff=0.6)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            self.fail(_join(path, "type"), f"must be one of {', '.join(kinds)}, got {kind!r}{hint}")
+        required, optional = kinds[kind]
+        t = self.table(value, path, ("type", *required), optional)
+        if kind == "polygon":
+            pts = self.array(t["vertices"], _join(path, "vertices"))
+            if len(pts) < 3:
+                self.fail(_join(path, "vertices"), f"a polygon needs >= 3 vertices, got {len(pts)}")
+            return Polygon(tuple(self.point(p, f"{_join(path, 'vertices')}[{i}]") for i, p in enumerate(pts)))
+        if kind == "rectangle":
+            return Rectangle(
+                center=self.point(t["center"], _join(path, "center")),
+                size=self.point(t["size"], _join(path, "size"), positive=True),
+                angle=self.number(t.get("angle", 0.0), _join(path, "angle")),
+            )
+        if kind == "circle":
+            return Circle(
+                center=self.point(t["center"], _join(path, "center")),
+                radius=self.number(t["radius"], _join(path, "radius"), gt=0.0),
+            )
+        start = self.point(t["start"], _join(path, "start"))
+        end = self.point(t["end"], _join(path, "end"))
+        if start == end:
+            self.fail(_join(path, "end"), "a wall needs start != end (zero length)")
+        return Wall(start, end, self.number(t.get("thickness", 0.2), _join(path, "thickness"), gt=0.0))
+
+    # -- tables -------------------------------------------------------------------------------
+
+    def bounds(self, value: Any) -> Bounds:
+        t = self.table(value, "bounds", ("xmin", "ymin", "xmax", "ymax"))
+        b = Bounds(*(self.number(t[k], f"bounds.{k}") for k in ("xmin", "ymin", "xmax", "ymax")))
+        if b.xmax <= b.xmin:
+            self.fail("bounds.xmax", f"must be > xmin ({_fmt(b.xmin)}), got {_fmt(b.xmax)}")
+        if b.ymax <= b.ymin:
+            self.fail("bounds.ymax", f"must be > ymin ({_fmt(b.ymin)}), got {_fmt(b.ymax)}")
+        return b
+
+    def flow(self, value: Any, path: str) -> Flow:
+        t = self.table(value, path, _FLOW_REQUIRED, _FLOW_OPTIONAL)
+        group_size = (2, 3)
+        if "group_size" in t:
+            gpath = _join(path, "group_size")
+            items = self.array(t["group_size"], gpath)
+            if len(items) != 2:
+                self.fail(gpath, f"expected [min, max], got {len(items)} values")
+            lo = self.integer(items[0], f"{gpath}[0]", ge=1, le=50)
+            hi = self.integer(items[1], f"{gpath}[1]", ge=1, le=50)
+            if lo > hi:
+                self.fail(gpath, f"min ({lo}) must be <= max ({hi})")
+            group_size = (lo, hi)
+        return Flow(
+            name=self.string(t["name"], _join(path, "name")),
+            source=self.string(t["source"], _join(path, "source")),
+            sink=self.string(t["sink"], _join(path, "sink")),
+            rate=self.number(t["rate"], _join(path, "rate"), ge=0.0),
+            waypoints=self.names(t.get("waypoints", []), _join(path, "waypoints")),
+            group_share=self.number(t.get("group_share", 0.0), _join(path, "group_share"), ge=0.0, le=1.0),
+            group_size=group_size,
+        )
+
+    def attractor(self, value: Any, path: str) -> Attractor:
+        t = self.table(value, path, _ATTRACTOR_REQUIRED, _ATTRACTOR_OPTIONAL)
+        return Attractor(
+            name=self.string(t["name"], _join(path, "name")),
+            region=self.string(t["region"], _join(path, "region")),
+            probability=self.number(t["probability"], _join(path, "probability"), ge=0.0, le=1.0),
+            dwell_mean=self.number(t.get("dwell_mean", 5.0), _join(path, "dwell_mean"), ge=0.0),
+            dwell_std=self.number(t.get("dwell_std", 2.0), _join(path, "dwell_std"), ge=0.0),
+            flows=self.names(t.get("flows", []), _join(path, "flows")),
+        )
+
+    def pedestrians(self, value: Any) -> PedestrianParams:
+        names = [f.name for f in dataclasses.fields(PedestrianParams)]
+        t = self.table(value, "pedestrians", (), names)
+        defaults = PedestrianParams()
+        lower = {"speed_std": 0.0, "reaction_time_std": 0.0}
+        kw = {}
+        for key in names:
+            path = f"pedestrians.{key}"
+            if key in lower:
+                kw[key] = self.number(t.get(key, getattr(defaults, key)), path, ge=0.0)
+            else:
+                kw[key] = self.number(t.get(key, getattr(defaults, key)), path, gt=0.0)
+        p = PedestrianParams(**kw)
+        if p.speed_min > p.speed_max:
+            self.fail("pedestrians.speed_min", f"must be <= speed_max ({_fmt(p.speed_max)}), got {_fmt(p.speed_min)}")
+        if not p.speed_min <= p.speed_mean <= p.speed_max:
+            self.fail(
+                "pedestrians.speed_mean",
+                f"must lie in [speed_min, speed_max] = [{_fmt(p.speed_min)}, {_fmt(p.speed_max)}], "
+                f"got {_fmt(p.speed_mean)}",
+            )
+        if p.speed_max > 10.0:
+            self.fail("pedestrians.speed_max", f"must be <= 10 m/s for walking people, got {_fmt(p.speed_max)}")
+        if p.radius_min > p.radius_max:
+            self.fail("pedestrians.radius_min", f"must be <= radius_max ({_fmt(p.radius_max)}), got {_fmt(p.radius_min)}")
+        if p.radius_max > 1.0:
+            self.fail("pedestrians.radius_max", f"must be <= 1 m for a person, got {_fmt(p.radius_max)}")
+        return p
+
+    def domain(self, value: Any) -> DomainShift:
+        t = self.table(value, "domain", (), ("speed_scale", "flow_mix", "sensor_noise"))
+        mix = t.get("flow_mix", {})
+        if not isinstance(mix, dict):
+            self.fail("domain.flow_mix", f"expected a table {{flowname = multiplier}}, got {_typename(mix)}")
+        flow_mix = tuple(
+            (str(k), self.number(v, _join("domain.flow_mix", k), ge=0.0)) for k, v in mix.items()
+        )
+        return DomainShift(
+            speed_scale=self.number(t.get("speed_scale", 1.0), "domain.speed_scale", gt=0.0, le=10.0),
+            flow_mix=flow_mix,
+            sensor_noise=self.number(t.get("sensor_noise", 0.0), "domain.sensor_noise", ge=0.0),
+        )
+
+    def sim(self, value: Any) -> SimSettings:
+        t = self.table(value, "sim", (), ("max_population", "initial_population"))
+        d = SimSettings()
+        cap = self.integer(t.get("max_population", d.max_population), "sim.max_population", ge=1, le=100_000)
+        init = self.integer(t.get("initial_population", d.initial_population), "sim.initial_population", ge=0)
+        if init > cap:
+            self.fail("sim.initial_population", f"must be <= max_population ({cap}), got {init}")
+        return SimSettings(max_population=cap, initial_population=init)
+
+    def scene(self, data: Any) -> Scene:
+        t = self.table(data, "", _TOP_REQUIRED, _TOP_OPTIONAL)
+        name = self.string(t["name"], "name")
+        description = self.string(t.get("description", ""), "description", nonempty=False)
+        bounds = self.bounds(t["bounds"])
+        obstacles = tuple(
+            self.shape(v, f"obstacles[{i}]", _OBSTACLE_FIELDS)
+            for i, v in enumerate(self.array(t.get("obstacles", []), "obstacles"))
+        )
+        regions_table = t.get("regions", {})
+        if not isinstance(regions_table, dict):
+            self.fail("regions", f"expected a table of named regions, got {_typename(regions_table)}")
+        regions = []
+        for key, value in regions_table.items():
+            path = _join("regions", key)
+            if not str(key).strip():
+                self.fail(path, "region name must not be empty")
+            regions.append(Region(str(key), self.shape(value, path, _REGION_FIELDS)))
+        flows = tuple(
+            self.flow(v, f"flows[{i}]") for i, v in enumerate(self.array(t.get("flows", []), "flows"))
+        )
+        attractors = tuple(
+            self.attractor(v, f"attractors[{i}]")
+            for i, v in enumerate(self.array(t.get("attractors", []), "attractors"))
+        )
+        return Scene(
+            name=name,
+            description=description,
+            bounds=bounds,
+            obstacles=obstacles,
+            regions=tuple(regions),
+            flows=flows,
+            attractors=attractors,
+            pedestrians=self.pedestrians(t.get("pedestrians", {})),
+            domain=self.domain(t.get("domain", {})),
+            sim=self.sim(t.get("sim", {})),
+            source=self.source,
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Semantic validation: names, geometry, reachability
+
+
+def validate_scene(scene: Scene) -> None:
+    """Check a built :class:`Scene` (from a file or from code) as a scene file is checked.
+
+    Names are unique and every reference resolves; obstacles are valid shapes touching the bounds;
+    regions lie inside the bounds and outside the obstacles; every flow's route (source, waypoints
+    in order, sink) and every attractor it serves are connected for a disc of the smallest
+    pedestrian radius. Raises :class:`SceneError` with ``scene.source`` as the file.
+    """
+    _Validator(scene).run()
+
+
+def _region_path(name: str) -> str:
+    return _join("regions", name)
+
+
+class _Validator:
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        self.source = scene.source
+
+    def fail(self, field: str, reason: str):
+        raise SceneError(self.source, field, reason)
+
+    def run(self) -> None:
+        self.names()
+        self.references()
+        obstacle_geoms = self.obstacles()
+        self.regions(obstacle_geoms)
+        self.reachability()
+
+    def names(self) -> None:
+        for kind, items in (("flows", self.scene.flows), ("attractors", self.scene.attractors)):
+            seen: dict[str, int] = {}
+            for i, item in enumerate(items):
+                if item.name in seen:
+                    self.fail(f"{kind}[{i}].name", f"duplicate name {item.name!r} (also {kind}[{seen[item.name]}])")
+                seen[item.name] = i
+        seen_regions: set[str] = set()
+        for region in self.scene.regions:
+            if region.name in seen_regions:
+                self.fail(_region_path(region.name), "duplicate region name")
+            seen_regions.add(region.name)
+
+    def _known(self, name: str, known: list[str], path: str, what: str) -> None:
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+            if close:
+                hint = f"; did you mean '{close[0]}'?"
+            else:
+                hint = "; known: " + (", ".join(known) if known else f"(no {what}s defined)")
+            self.fail(path, f"unknown {what} {name!r}{hint}")
+
+    def references(self) -> None:
+        regions = [r.name for r in self.scene.regions]
+        flows = [f.name for f in self.scene.flows]
+        for i, f in enumerate(self.scene.flows):
+            self._known(f.source, regions, f"flows[{i}].source", "region")
+            for j, w in enumerate(f.waypoints):
+                self._known(w, regions, f"flows[{i}].waypoints[{j}]", "region")
+            self._known(f.sink, regions, f"flows[{i}].sink", "region")
+            if f.sink == f.source and not f.waypoints:
+                self.fail(f"flows[{i}].sink", f"equals source {f.source!r} and the flow has no waypoints")
+        for i, a in enumerate(self.scene.attractors):
+            self._known(a.region, regions, f"attractors[{i}].region", "region")
+            for j, name in enumerate(a.flows):
+                self._known(name, flows, f"attractors[{i}].flows[{j}]", "flow")
+        for name, _ in self.scene.domain.flow_mix:
+            self._known(name, flows, _join("domain.flow_mix", name), "flow")
+
+    def obstacles(self) -> list:
+        box = self.scene.bounds.to_shapely()
+        geoms = []
+        for i, obstacle in enumerate(self.scene.obstacles):
+            path = f"obstacles[{i}]"
+            if isinstance(obstacle, Polygon):
+                if len(obstacle.vertices) < 3:
+                    self.fail(f"{path}.vertices", f"a polygon needs >= 3 vertices, got {len(obstacle.vertices)}")
+                geom = obstacle.to_shapely()
+                if not geom.is_valid:
+                    self.fail(f"{path}.vertices", f"not a simple polygon ({shapely.is_valid_reason(geom)})")
+                if geom.area <= 1e-9:
+                    self.fail(f"{path}.vertices", "polygon has zero area")
+            else:
+                geom = obstacle.to_shapely()
+                if not geom.is_valid or geom.area <= 1e-12:
+                    self.fail(path, "shape has zero area")
+            if geom.intersection(box).area <= 0.0:
+                self.fail(path, "lies entirely outside the bounds")
+            geoms.append(geom)
+        return geoms
+
+    def regions(self, obstacle_geoms: list) -> None:
+        box = self.scene.bounds.to_shapely()
+        union = shapely.union_all(obstacle_geoms) if obstacle_geoms else shapely.GeometryCollection()
+        for region in self.scene.regions:
+            path = _region_path(region.name)
+            geom = region.to_shapely()
+            if geom.area <= 0.0:
+                self.fail(path, "region has zero area")
+            cx, cy = region.center
+            center = shapely.Point(cx, cy)
+            if not box.covers(center):
+                self.fail(f"{path}.center", f"centre ({_fmt(cx)}, {_fmt(cy)}) lies outside the bounds")
+            inside = geom.intersection(box).area / geom.area
+            if inside < 0.5:
+                self.fail(path, f"lies mostly outside the bounds (only {inside:.0%} of its area inside)")
+            for i, og in enumerate(obstacle_geoms):
+                if og.covers(center):
+                    self.fail(f"{path}.center", f"centre ({_fmt(cx)}, {_fmt(cy)}) lies inside obstacles[{i}]")
+            if obstacle_geoms:
+                covered = geom.intersection(union).area / geom.area
+                if covered > 0.5:
+                    self.fail(path, f"lies mostly inside obstacles ({covered:.0%} of its area covered)")
+
+    def reachability(self) -> None:
+        if not self.scene.flows:
+            return
+        components = _RegionComponents(self.scene)
+        route_components: dict[str, set[int]] = {}
+        for i, f in enumerate(self.scene.flows):
+            stops = [(f.source, f"flows[{i}].source")]
+            stops += [(w, f"flows[{i}].waypoints[{j}]") for j, w in enumerate(f.waypoints)]
+            stops += [(f.sink, f"flows[{i}].sink")]
+            reached = components.of(stops[0][0])
+            if not reached:
+                self.fail(_region_path(f.source), components.no_cell_reason())
+            visited = set(reached)
+            previous = f.source
+            for name, path in stops[1:]:
+                here = components.of(name)
+                if not here:
+                    self.fail(_region_path(name), components.no_cell_reason())
+                reached = reached & here
+                if not reached:
+                    self.fail(
+                        path,
+                        f"region {name!r} cannot be reached from {previous!r}: obstacles separate them "
+                        f"for a pedestrian of radius {components.radius:g} m",
+                    )
+                visited |= reached
+                previous = name
+            route_components[f.name] = visited
+        for i, a in enumerate(self.scene.attractors):
+            here = components.of(a.region)
+            if not here:
+                self.fail(_region_path(a.region), components.no_cell_reason())
+            for name in a.flows or tuple(route_components):
+                if not here & route_components[name]:
+                    self.fail(
+                        f"attractors[{i}].region",
+                        f"region {a.region!r} cannot be reached by flow {name!r} "
+                        f"for a pedestrian of radius {components.radius:g} m",
+                    )
+
+
+class _RegionComponents:
+    """Connected components of free space (obstacles inflated by the smallest pedestrian radius),
+    and which of them each region touches."""
+
+    def __init__(self, scene: Scene):
+        from scipy import ndimage
+
+        from testbed.geometry import occupancy_grid
+
+        self.scene = scene
+        self.radius = scene.pedestrians.radius_min
+        resolution = max(REACH_RESOLUTION, math.sqrt(scene.bounds.area / _MAX_REACH_CELLS))
+        self.grid, blocked = occupancy_grid(scene, resolution, inflate=self.radius)  # (ny, nx) bool
+        self.labels, self.count = ndimage.label(~blocked)
+        self._centres = self.grid.cell_centers()  # (ny, nx, 2) [m]
+        self._cache: dict[str, set[int]] = {}
+
+    def no_cell_reason(self) -> str:
+        return (
+            f"no walkable cell: obstacles or the boundary, inflated by the pedestrian radius "
+            f"{self.radius:g} m, cover the whole region"
+        )
+
+    def of(self, name: str) -> set[int]:
+        """Labels of the free components that region ``name`` touches (empty: none)."""
+        if name not in self._cache:
+            region = self.scene.region(name)
+            xmin, ymin, xmax, ymax = region.to_shapely().bounds
+            (y0, x0), (y1, x1) = self.grid.to_index(np.array([[xmin, ymin], [xmax, ymax]]))
+            window = self._centres[y0 : y1 + 1, x0 : x1 + 1]  # (h, w, 2) [m]
+            labels = self.labels[y0 : y1 + 1, x0 : x1 + 1]
+            inside = region.contains(window.reshape(-1, 2)).reshape(labels.shape)
+            found = np.unique(labels[inside])
+            if found.size == 0:  # a region smaller than a cell: use the cell under its centre
+                (iy, ix), = self.grid.to_index(np.asarray(region.center, dtype=float))
+                found = self.labels[iy, ix : ix + 1]
+            self._cache[name] = {int(v) for v in found if v > 0}
+        return self._cache[name]
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+def _shape_to_dict(shape) -> dict:
+    if isinstance(shape, Polygon):
+        return {"type": "polygon", "vertices": [list(v) for v in shape.vertices]}
+    if isinstance(shape, Rectangle):
+        out = {"type": "rectangle", "center": list(shape.center), "size": list(shape.size)}
+        if shape.angle:
+            out["angle"] = shape.angle
+        return out
+    if isinstance(shape, Circle):
+        return {"type": "circle", "center": list(shape.center), "radius": shape.radius}
+    if isinstance(shape, Wall):
+        return {"type": "wall", "start": list(shape.start), "end": list(shape.end), "thickness": shape.thickness}
+    raise TypeError(f"not a scene shape: {shape!r}")
+
+
+def scene_to_dict(scene: Scene) -> dict:
+    """The TOML-shaped dict of ``scene``: ``parse_scene(scene_to_dict(s))`` rebuilds ``s``
+    (apart from ``source``). Write it with ``tomli_w.dumps`` to get a scene file."""
+    b = scene.bounds
+    out: dict[str, Any] = {"name": scene.name}
+    if scene.description:
+        out["description"] = scene.description
+    out["bounds"] = {"xmin": b.xmin, "ymin": b.ymin, "xmax": b.xmax, "ymax": b.ymax}
+    if scene.obstacles:
+        out["obstacles"] = [_shape_to_dict(o) for o in scene.obstacles]
+    if scene.regions:
+        out["regions"] = {r.name: _shape_to_dict(r.shape) for r in scene.regions}
+    if scene.flows:
+        out["flows"] = [
+            {
+                "name": f.name, "source": f.source, "sink": f.sink, "rate": f.rate,
+                "waypoints": list(f.waypoints), "group_share": f.group_share,
+                "group_size": list(f.group_size),
+            }
+            for f in scene.flows
+        ]
+    if scene.attractors:
+        out["attractors"] = [
+            {
+                "name": a.name, "region": a.region, "probability": a.probability,
+                "dwell_mean": a.dwell_mean, "dwell_std": a.dwell_std, "flows": list(a.flows),
+            }
+            for a in scene.attractors
+        ]
+    out["pedestrians"] = dataclasses.asdict(scene.pedestrians)
+    out["domain"] = {
+        "speed_scale": scene.domain.speed_scale,
+        "flow_mix": dict(scene.domain.flow_mix),
+        "sensor_noise": scene.domain.sensor_noise,
+    }
+    out["sim"] = dataclasses.asdict(scene.sim)
+    return out
