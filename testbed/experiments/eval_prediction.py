@@ -60,10 +60,17 @@ def paper_reference(path: str | Path) -> str | None:
 
 
 def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: str = "", frac: float = 0.8,
-                    t_obs: int = T_OBS, t_pred: int = T_PRED, progress: bool = False) -> list[FileResult]:
-    """Evaluate each predictor on one scene with the protocol of the module docstring."""
+                    t_obs: int = T_OBS, t_pred: int = T_PRED, progress: bool = False,
+                    query_stride: int = 1) -> list[FileResult]:
+    """Evaluate each predictor on one scene with the protocol of the module docstring.
+
+    query_stride: keep the queries of every n-th distinct start step only (a cheaper estimate on
+    long recordings; 1 keeps all).
+    """
     windows = extract_windows(tracks, t_obs=t_obs, t_pred=t_pred, scene=Path(file).stem)
     pool, queries = split_by_first_appearance(windows, frac)
+    if query_stride > 1:
+        queries = queries.subset(np.isin(queries.t0, np.unique(queries.t0)[::query_stride]))
     col_of = {int(i): c for c, i in enumerate(tracks.ids)}
     starts = np.unique(queries.t0)
     results = []

@@ -1,0 +1,219 @@
+"""Adaptation stress test: how much in-context examples help on layouts never seen in training.
+
+Per held-out procedural layout (:func:`scenes.splits.held_out_layouts`): simulate it, then apply
+the TrajICL protocol (identities by first appearance; windows of the earliest 80% form the pool,
+the latest 20% are queries; :func:`~testbed.experiments.eval_prediction.evaluate_tracks`) to
+
+    cv, cvm_s, knn_stes, mix               training-free baselines
+    zero_shot                              TrajICL without examples
+    random, stes, pg_es_min, pg_es_max     TrajICL with M examples chosen from the pool
+    finetune_full, finetune_head           TrajICL's weights tuned on the same pool, then zero-shot
+
+and two curves for PG-ES: error against the share of the pool available (earliest windows first,
+as an online pool grows) and against the number of examples M. Results: a markdown table (mean
+over layouts), JSON with every layout's numbers, and PNG plots.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from testbed.data.simulated import simulate_tracks
+from testbed.data.windows import WindowSet, extract_windows, split_by_first_appearance
+from testbed.experiments.eval_prediction import evaluate_tracks
+
+__all__ = ["AdaptationConfig", "run_adaptation", "METHODS", "markdown_summary"]
+
+METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max",
+           "finetune_full", "finetune_head")
+POOL_FRACTIONS = (0.05, 0.1, 0.2, 0.5, 1.0)
+EXAMPLE_COUNTS = (0, 2, 4, 8, 16)
+
+
+@dataclass(frozen=True)
+class AdaptationConfig:
+    """layouts: number of held-out layouts; duration_s / warmup_s: simulated time per layout [s];
+    query_stride: evaluate every n-th query start step; num_examples: M; curve_layouts: layouts
+    (the first ones) on which the two curves are measured; finetune_steps: optimiser steps of
+    the fine-tuning baselines; seed: simulation and predictor seed."""
+
+    layouts: int = 20
+    duration_s: float = 240.0
+    warmup_s: float = 10.0
+    query_stride: int = 3
+    num_examples: int = 8
+    curve_layouts: int = 6
+    finetune_steps: int = 300
+    seed: int = 0
+
+
+class _EarliestPool:
+    """A predictor that observes only the earliest ``fraction`` of the pool windows it is given."""
+
+    def __init__(self, inner, fraction: float):
+        self.inner, self.fraction, self.k = inner, fraction, inner.k
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def observe(self, windows: WindowSet) -> None:
+        n = max(1, int(round(self.fraction * len(windows))))
+        self.inner.observe(windows.subset(np.argsort(windows.end_step, kind="stable")[:n]))
+
+    def predict(self, past, mask):
+        return self.inner.predict(past, mask)
+
+
+def _trajicl(model, selection: str, m: int, seed: int, reduce: str = "min_similarity"):
+    from testbed.predict.trajicl.predictor import TrajICLPredictor
+
+    return TrajICLPredictor(model=model, selection=selection, num_examples=m, pg_reduce=reduce,
+                            pg_candidates=max(32, 2 * m), seed=seed)
+
+
+def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods) -> dict:
+    from testbed.predict import make_predictor
+    from testbed.predict.trajicl.finetune import finetune
+
+    m, seed = cfg.num_examples, cfg.seed
+    build = {
+        "cv": lambda: make_predictor("cv"),
+        "cvm_s": lambda: make_predictor("cvm_s", seed=seed),
+        "knn_stes": lambda: make_predictor("knn_stes"),
+        "mix": lambda: make_predictor("mix"),
+        "zero_shot": lambda: _trajicl(model, "none", 0, seed),
+        "random": lambda: _trajicl(model, "random", m, seed),
+        "stes": lambda: _trajicl(model, "stes", m, seed),
+        "pg_es_min": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity"),
+        "pg_es_max": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity"),
+        "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed), "none", 0, seed),
+        "finetune_head": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, head_only=True,
+                                                   lr=1e-3, seed=seed), "none", 0, seed),
+    }
+    return {name: build[name]() for name in methods}
+
+
+def run_adaptation(model, cfg: AdaptationConfig, out_dir: str | Path, methods=METHODS,
+                   pg_reduce_for_curves: str = "min_similarity", progress: bool = True) -> dict:
+    """Run the stress test; writes ``adaptation.json``, ``adaptation.md`` and plots into ``out_dir``."""
+    from tqdm import tqdm
+
+    from scenes.procedural import sample_scene
+    from scenes.splits import held_out_layouts
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows, pool_curve, m_curve = [], [], []
+    layouts = held_out_layouts(cfg.layouts)
+    for i, (family, seed) in enumerate(tqdm(layouts, desc="held-out layouts", disable=not progress)):
+        scene = sample_scene(family, seed)
+        t0 = time.perf_counter()
+        tracks = simulate_tracks(scene, duration_s=cfg.duration_s, seed=cfg.seed + seed, warmup_s=cfg.warmup_s)
+        pool, _ = split_by_first_appearance(extract_windows(tracks, scene=scene.name), 0.8)
+        name = f"{family}_{seed}"
+        res = evaluate_tracks(tracks, _predictors(model, pool, cfg, methods), file=name,
+                              query_stride=cfg.query_stride)
+        for r in res:
+            rows.append({"layout": name, "family": family, "method": r.predictor, "min_ade": r.min_ade,
+                         "min_fde": r.min_fde, "queries": r.n_queries, "pool": r.n_pool, "seconds": r.seconds})
+        if i < cfg.curve_layouts:
+            fr = {f"pool_{f:g}": _EarliestPool(_trajicl(model, "pg_es", cfg.num_examples, cfg.seed,
+                                                        pg_reduce_for_curves), f) for f in POOL_FRACTIONS}
+            for r in evaluate_tracks(tracks, fr, file=name, query_stride=cfg.query_stride):
+                pool_curve.append({"layout": name, "fraction": float(r.predictor[5:]), "min_ade": r.min_ade,
+                                   "min_fde": r.min_fde})
+            mc = {f"m_{m}": (_trajicl(model, "pg_es", m, cfg.seed, pg_reduce_for_curves) if m else
+                             _trajicl(model, "none", 0, cfg.seed)) for m in EXAMPLE_COUNTS}
+            for r in evaluate_tracks(tracks, mc, file=name, query_stride=cfg.query_stride):
+                m_curve.append({"layout": name, "num_examples": int(r.predictor[2:]), "min_ade": r.min_ade,
+                                "min_fde": r.min_fde})
+        tqdm.write(f"{name}: {len(tracks.ids)} tracks, {time.perf_counter() - t0:.0f} s")
+    summary = _summarise(rows)
+    payload = {"config": asdict(cfg), "layouts": [list(x) for x in layouts], "summary": summary,
+               "targets": _targets(summary), "per_layout": rows, "pool_curve": pool_curve,
+               "examples_curve": m_curve}
+    (out_dir / "adaptation.json").write_text(json.dumps(payload, indent=1))
+    (out_dir / "adaptation.md").write_text(markdown_summary(payload))
+    _plot(payload, out_dir)
+    return payload
+
+
+def _summarise(rows: list[dict]) -> dict:
+    out = {}
+    for method in dict.fromkeys(r["method"] for r in rows):
+        sel = [r for r in rows if r["method"] == method]
+        out[method] = {"min_ade": float(np.mean([r["min_ade"] for r in sel])),
+                       "min_fde": float(np.mean([r["min_fde"] for r in sel])), "layouts": len(sel)}
+    return out
+
+
+def _targets(summary: dict) -> dict:
+    """The issue's targets, checked on the mean minFDE over layouts."""
+    fde = {k: v["min_fde"] for k, v in summary.items()}
+    t = {}
+    if {"pg_es_min", "pg_es_max", "zero_shot"} <= fde.keys():
+        best = min(fde["pg_es_min"], fde["pg_es_max"])
+        t["pg_es_gain_over_zero_shot"] = 1 - best / fde["zero_shot"]
+        t["pg_es_20pct_below_zero_shot"] = t["pg_es_gain_over_zero_shot"] >= 0.20
+    if {"pg_es_min", "stes", "random"} <= fde.keys():
+        t["pg_es_lt_stes_lt_random"] = min(fde["pg_es_min"], fde.get("pg_es_max", np.inf)) < fde["stes"] < fde["random"]
+    if {"pg_es_min", "finetune_full"} <= fde.keys():
+        t["pg_es_le_finetune_full"] = min(fde["pg_es_min"], fde.get("pg_es_max", np.inf)) <= fde["finetune_full"]
+    if {"pg_es_min", "mix"} <= fde.keys():
+        t["pg_es_lt_mix"] = min(fde["pg_es_min"], fde.get("pg_es_max", np.inf)) < fde["mix"]
+    return t
+
+
+def markdown_summary(payload: dict) -> str:
+    s = payload["summary"]
+    zs = s.get("zero_shot", {}).get("min_fde")
+    lines = ["| method | minADE20 [m] | minFDE20 [m] | minFDE vs zero-shot |", "|---|---|---|---|"]
+    for method, v in s.items():
+        rel = f"{100 * (v['min_fde'] / zs - 1):+.1f}%" if zs else ""
+        lines.append(f"| {method} | {v['min_ade']:.3f} | {v['min_fde']:.3f} | {rel} |")
+    n = len(payload["layouts"])
+    lines.append(f"\nMean over {n} held-out layouts; targets: " +
+                 ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in payload["targets"].items()))
+    for key, col in (("pool_curve", "fraction"), ("examples_curve", "num_examples")):
+        pts = payload[key]
+        if pts:
+            xs = sorted({p[col] for p in pts})
+            lines.append(f"\nPG-ES minFDE against {col}: " + ", ".join(
+                f"{x:g}: {np.mean([p['min_fde'] for p in pts if p[col] == x]):.3f}" for x in xs))
+    return "\n".join(lines) + "\n"
+
+
+def _plot(payload: dict, out_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    s = payload["summary"]
+    names = list(s)
+    axes[0].bar(range(len(names)), [s[n]["min_fde"] for n in names], color="tab:blue")
+    axes[0].set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize=8)
+    axes[0].set_ylabel("minFDE20 [m]")
+    axes[0].set_title(f"held-out layouts (n={len(payload['layouts'])})")
+    for ax, key, col, label in ((axes[1], "pool_curve", "fraction", "share of pool available"),
+                                (axes[2], "examples_curve", "num_examples", "in-context examples M")):
+        pts = payload[key]
+        if not pts:
+            continue
+        xs = sorted({p[col] for p in pts})
+        ax.plot(xs, [np.mean([p["min_fde"] for p in pts if p[col] == x]) for x in xs], "o-", label="minFDE")
+        ax.plot(xs, [np.mean([p["min_ade"] for p in pts if p[col] == x]) for x in xs], "s--", label="minADE")
+        ax.set_xlabel(label)
+        ax.set_ylabel("[m]")
+        ax.legend()
+        if col == "fraction":
+            ax.set_xscale("log")
+    fig.tight_layout()
+    fig.savefig(out_dir / "adaptation.png", dpi=110)
+    plt.close(fig)
