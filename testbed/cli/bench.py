@@ -1,0 +1,93 @@
+"""``testbed bench``: timing benchmarks, one sub-subcommand each.
+
+Examples::
+
+    testbed bench sim
+    testbed bench sim --repeats 5 --json runs/bench_sim.json
+
+Others add their benchmark by appending to :data:`BENCHMARKS` a module path whose module has
+``register(actions)`` (adding its parser with ``set_defaults(action=...)``), e.g. ``bench predict``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+from pathlib import Path
+
+from testbed.errors import UserError
+
+EXAMPLES = """examples:
+  testbed bench sim
+  testbed bench sim --repeats 5 --sizes 50 200 1000 --json runs/bench_sim.json
+
+"""
+
+BENCHMARKS = ["testbed.cli.bench"]
+"""Modules whose ``register(actions)`` adds a ``bench`` action (this one adds ``sim``)."""
+
+
+def register(sub) -> None:
+    parser = sub.add_parser(
+        "bench",
+        help="timing benchmarks (sim, ...)",
+        description="Timing benchmarks; each is an action of its own.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    actions = parser.add_subparsers(dest="bench_command", metavar="BENCHMARK", required=True)
+    for module_name in BENCHMARKS:
+        module = importlib.import_module(module_name)
+        getattr(module, "register_actions", None) and module.register_actions(actions)
+    parser.set_defaults(func=run)
+
+
+def register_actions(actions) -> None:
+    """Add ``bench sim``."""
+    sim = actions.add_parser(
+        "sim",
+        help="ms per 0.4 s step of the crowd simulator vs raw pymunk and pysocialforce",
+        description="Time the crowd simulator at N = 50, 200, 1000 pedestrians against raw pymunk "
+                    "stepping of the same discs (the floor) and pysocialforce (if installed).",
+        epilog="example:\n  testbed bench sim --repeats 5 --json runs/bench_sim.json\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sim.add_argument("--repeats", type=int, default=5, help="repeats per measurement, median reported (default 5)")
+    sim.add_argument("--steps", type=int, default=20, help="observation steps per repeat (default 20)")
+    sim.add_argument("--sizes", type=int, nargs="+", default=[50, 200, 1000], help="pedestrian counts (default 50 200 1000)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--json", type=Path, default=None, help="write results and machine info to this JSON file")
+    sim.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sim.set_defaults(action=run_sim)
+
+
+def run(args) -> int:
+    return args.action(args)
+
+
+def run_sim(args) -> int:
+    from testbed.experiments.bench_sim import format_markdown, machine_info, run_bench
+
+    if args.repeats < 1 or args.steps < 1:
+        raise UserError(f"--repeats and --steps must be >= 1, got {args.repeats}, {args.steps}")
+    if any(n < 1 for n in args.sizes):
+        raise UserError(f"--sizes must be >= 1, got {args.sizes}")
+    results = run_bench(tuple(args.sizes), args.repeats, args.steps, seed=args.seed, progress=not args.no_progress)
+    table = format_markdown(results)
+    print(table)
+    by = {(r.stepper, r.n): r.ms_per_step for r in results}
+    if by.get(("full", 200)) and by.get(("raw", 200)):
+        print(f"\ntarget full/raw <= 3 at N=200: {by[('full', 200)] / by[('raw', 200)]:.2f}")
+    if by.get(("full", 1000)):
+        print(f"target full < 10 ms/step at N=1000 (0.5 ped/m^2): {by[('full', 1000)]:.2f} ms")
+    if args.json is not None:
+        record = {"benchmark": "sim", "unit": "ms per 0.4 s step", "repeats": args.repeats, "steps": args.steps,
+                  "results": [r.__dict__ for r in results], "machine": machine_info(), "markdown": table}
+        try:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(record, indent=2) + "\n")
+        except OSError as err:
+            raise UserError(f"--json {args.json}: cannot write: {err}") from None
+        print(f"wrote {args.json}")
+    return 0

@@ -1,0 +1,205 @@
+"""Benchmark: milliseconds per 0.4 s observation step of the crowd simulator.
+
+For N = 50, 200, 1000 pedestrians, held about constant (each flow arrives faster than people
+leave, and the population cap is N), in a room with a grid of pillars (20 x 20 m for N <= 200,
+sized for 0.5 ped/m^2 above that, about 45 x 45 m at N = 1000), three steppers are timed:
+
+- ``full``: :class:`testbed.sim.Simulator` (routing, social force, wall guard, spawning, physics);
+- ``raw``: the floor: the same discs and obstacles in pymunk, one batch read, a goal force and one
+  batch write per substep, 4 substeps (no neighbours, no routing, no spawning);
+- ``pysocialforce``: the pysocialforce package at the same N (skipped if it is not installed).
+
+Each stepper warms up, then runs ``steps`` observation steps per repeat; the reported number is
+the median over repeats of the mean time per step.
+
+Run: ``testbed bench sim [--repeats 5] [--json PATH]`` or ``python -m testbed.experiments.bench_sim``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from testbed.scene import Bounds, Circle, Flow, Rectangle, Region, Scene, SimSettings
+
+__all__ = ["BenchResult", "bench_scene", "run_bench", "format_markdown", "main"]
+
+SIZES = (50, 200, 1000)
+
+
+def bench_scene(n: int) -> Scene:
+    """Square room with a 4 x 4 grid of pillars and four crossing flows; holds about ``n`` people."""
+    side = 20.0 if n <= 200 else math.sqrt(n / 0.5) * 1.06  # the pillars and margins take ~6 %
+    pillars = tuple(Circle((float(x), float(y)), 0.4)
+                    for x in np.linspace(0.2 * side, 0.8 * side, 4) for y in np.linspace(0.2 * side, 0.8 * side, 4))
+    w = 1.5
+    regions = (
+        Region("west", Rectangle((1.0, side / 2), (w, 0.8 * side))),
+        Region("east", Rectangle((side - 1.0, side / 2), (w, 0.8 * side))),
+        Region("south", Rectangle((side / 2, 1.0), (0.8 * side, w))),
+        Region("north", Rectangle((side / 2, side - 1.0), (0.8 * side, w))),
+    )
+    rate = max(2.0, n / 50.0)  # per flow, above the turnover: arrivals queue, the cap holds n
+    flows = (Flow("we", "west", "east", rate), Flow("ew", "east", "west", rate),
+             Flow("sn", "south", "north", rate), Flow("ns", "north", "south", rate))
+    return Scene(f"bench_{n}", Bounds(0.0, 0.0, side, side), pillars, regions, flows,
+                 sim=SimSettings(max_population=n, initial_population=n),
+                 description="benchmark room: pillars, four crossing flows, constant population")
+
+
+@dataclass
+class BenchResult:
+    """ms per 0.4 s step (median over repeats) for one stepper at one N; None when skipped."""
+
+    stepper: str
+    n: int
+    ms_per_step: float | None
+    mean_population: float | None = None
+    note: str = ""
+
+
+def _time_steps(step, steps: int, repeats: int, warmup: int) -> float:
+    for _ in range(warmup):
+        step()
+    per = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step()
+        per.append((time.perf_counter() - t0) / steps * 1000.0)
+    return float(np.median(per))
+
+
+def _bench_full(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> BenchResult:
+    from testbed.sim import SimConfig, Simulator
+
+    sim = Simulator(scene, seed=seed, config=SimConfig(record=False))
+    counts = []
+
+    def step():
+        sim.step()
+        counts.append(sim.num_pedestrians)
+
+    ms = _time_steps(step, steps, repeats, warmup)
+    return BenchResult("full", scene.sim.max_population, ms, float(np.mean(counts)))
+
+
+def _bench_raw(scene: Scene, steps: int, repeats: int, warmup: int, seed: int, substeps: int = 4) -> BenchResult:
+    """pymunk floor: same discs and obstacles, goal force towards random targets, batch I/O."""
+    from testbed.sim import SimConfig, Simulator
+    from testbed.sim.world import PhysicsWorld
+
+    ref = Simulator(scene, seed=seed, config=SimConfig(record=False))  # same initial discs
+    pos0, _ = ref.world.read_state()
+    radii = ref.agents.radius.copy()
+    rng = np.random.default_rng(seed)
+    world = PhysicsWorld(scene)
+    world.add(pos0, np.zeros_like(pos0), radii)
+    b = scene.bounds
+    lo, hi = np.array([b.xmin + 1, b.ymin + 1]), np.array([b.xmax - 1, b.ymax - 1])
+    goals = rng.uniform(lo, hi, pos0.shape)
+    v0, tau, mass, dt = 1.34, 0.5, world.params.mass, 0.4 / substeps
+
+    def step():
+        nonlocal goals
+        for _ in range(substeps):
+            pos, vel = world.read_state()
+            to_goal = goals - pos
+            dist = np.sqrt(np.einsum("ij,ij->i", to_goal, to_goal))
+            reached = dist < 1.0
+            if reached.any():
+                goals[reached] = rng.uniform(lo, hi, (int(reached.sum()), 2))
+            e = to_goal / np.maximum(dist, 1e-9)[:, None]
+            world.write_forces(mass * (v0 * e - vel) / tau)
+            world.step(dt)
+
+    ms = _time_steps(step, steps, repeats, warmup)
+    return BenchResult("raw", scene.sim.max_population, ms, float(len(pos0)))
+
+
+def _bench_pysocialforce(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> BenchResult:
+    n = scene.sim.max_population
+    try:
+        import pysocialforce as psf
+    except ImportError:
+        return BenchResult("pysocialforce", n, None, note="not installed (pip install pysocialforce)")
+    rng = np.random.default_rng(seed)
+    b = scene.bounds
+    pos = rng.uniform([b.xmin + 1, b.ymin + 1], [b.xmax - 1, b.ymax - 1], (n, 2))
+    goal = rng.uniform([b.xmin + 1, b.ymin + 1], [b.xmax - 1, b.ymax - 1], (n, 2))
+    vel = np.zeros((n, 2))
+    state = np.concatenate([pos, vel, goal], axis=1)
+    obstacles = [[b.xmin, b.xmax, b.ymin, b.ymin], [b.xmin, b.xmax, b.ymax, b.ymax],
+                 [b.xmin, b.xmin, b.ymin, b.ymax], [b.xmax, b.xmax, b.ymin, b.ymax]]
+    try:
+        sim = psf.Simulator(state, obstacles=obstacles)
+    except Exception as err:  # an API this bench does not know
+        return BenchResult("pysocialforce", n, None, note=f"could not construct: {err}")
+    # pysocialforce's default step is 0.4 s (its config); one call = one observation step.
+    ms = _time_steps(lambda: sim.step(1), steps, repeats, warmup)
+    return BenchResult("pysocialforce", n, ms, float(n))
+
+
+def run_bench(sizes=SIZES, repeats: int = 5, steps: int = 20, warmup: int = 5, seed: int = 0,
+              progress: bool = True) -> list[BenchResult]:
+    """Time all steppers at all sizes; returns one :class:`BenchResult` per (stepper, N)."""
+    results = []
+    jobs = [(n, name) for n in sizes for name in ("full", "raw", "pysocialforce")]
+    it = jobs
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(jobs, desc="bench sim", unit="job", leave=False)
+    for n, name in it:
+        scene = bench_scene(n)
+        fn = {"full": _bench_full, "raw": _bench_raw, "pysocialforce": _bench_pysocialforce}[name]
+        # pysocialforce is slow at large N: fewer steps there
+        k = steps if name != "pysocialforce" or n <= 200 else max(3, steps // 5)
+        results.append(fn(scene, k, repeats, warmup if name != "pysocialforce" else 1, seed))
+    return results
+
+
+def machine_info() -> dict:
+    return {"platform": platform.platform(), "processor": platform.processor(), "machine": platform.machine(),
+            "python": platform.python_version(), "cpu_count": os.cpu_count(),
+            "numpy": np.__version__, "pymunk": __import__("pymunk").version}
+
+
+def format_markdown(results: list[BenchResult]) -> str:
+    """Markdown table of ms per step and the ratios full/raw and pysocialforce/full."""
+    by = {(r.stepper, r.n): r for r in results}
+    sizes = sorted({r.n for r in results})
+    lines = ["| N | full [ms/step] | raw pymunk [ms/step] | pysocialforce [ms/step] | full / raw | pysocialforce / full |",
+             "|---:|---:|---:|---:|---:|---:|"]
+
+    def fmt(x):
+        return "skipped" if x is None else f"{x:.2f}"
+
+    for n in sizes:
+        full, raw, psf = (by.get((s, n)) for s in ("full", "raw", "pysocialforce"))
+        f, r_, p = (x.ms_per_step if x else None for x in (full, raw, psf))
+        ratio_raw = f"{f / r_:.2f}" if f and r_ else "-"
+        ratio_psf = f"{p / f:.1f}" if f and p else "-"
+        lines.append(f"| {n} | {fmt(f)} | {fmt(r_)} | {fmt(p)} | {ratio_raw} | {ratio_psf} |")
+    notes = sorted({r.note for r in results if r.note})
+    for note in notes:
+        lines.append(f"\npysocialforce: {note}")
+    pops = [f"N={r.n}: {r.mean_population:.0f}" for r in results if r.stepper == "full" and r.mean_population]
+    if pops:
+        lines.append("\nmean population during the full runs: " + ", ".join(pops))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from testbed.cli import main as cli_main
+
+    return cli_main(["bench", "sim", *(argv or [])])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,123 @@
+"""Signed distance to the nearest obstacle or bounds wall, with the outward normal.
+
+Used by the wall force and wall guard of the steering, by spawning (is this spot free?) and by the
+robot's collision query. Far from obstacles, distances come from a Euclidean distance transform of
+the obstacle raster (the value of the cell a point lies in: accurate to about a cell); points
+closer than ``exact_within`` are
+refined with the exact nearest point on the obstacle outlines (shapely), and the bounds' edges are
+always exact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.ndimage as ndi
+import shapely
+
+from testbed.geometry import Grid, occupancy_grid
+from testbed.scene import Scene
+
+__all__ = ["ObstacleField", "exact_clearance"]
+
+
+class ObstacleField:
+    """Signed clearance [m] from the nearest obstacle surface (negative inside) and its normal.
+
+    resolution: grid cell [m]; coarsened automatically so the grid stays under ``max_cells``.
+    """
+
+    def __init__(self, scene: Scene, resolution: float = 0.05, max_cells: int = 2_000_000,
+                 exact_within: float = 0.6):
+        b = scene.bounds
+        self.exact_within = exact_within
+        union = scene.obstacle_union()
+        self._union = union
+        self._outline = union.boundary if not union.is_empty else None
+        if self._outline is not None:
+            shapely.prepare(union)
+            shapely.prepare(self._outline)
+        resolution = max(resolution, float(np.sqrt(b.area / max_cells)))
+        self.bounds = b
+        self.has_obstacles = len(scene.obstacles) > 0
+        grid, occupied = occupancy_grid(scene, resolution, 0.0)
+        self.grid = grid
+        res = grid.resolution
+        if self.has_obstacles and occupied.any():
+            outside = ndi.distance_transform_edt(~occupied) * res - 0.5 * res
+            inside = ndi.distance_transform_edt(occupied) * res - 0.5 * res
+            signed = np.where(occupied, -inside, outside)
+            gy, gx = np.gradient(signed, res)
+            normal = np.stack([gx, gy], axis=-1)
+            norm = np.linalg.norm(normal, axis=-1, keepdims=True)
+            normal = np.divide(normal, norm, out=np.zeros_like(normal), where=norm > 1e-12)
+            self._field = np.concatenate([signed[..., None], normal], axis=-1)  # (ny, nx, 3)
+        else:
+            self.has_obstacles = False
+            self._field = None
+
+    def clearance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance [m] ``(n,)`` from ``points`` ``(n, 2)`` to the nearest obstacle or bounds
+        edge (negative inside), and the unit normal pointing away from it ``(n, 2)``."""
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        b = self.bounds
+        x, y = p[:, 0], p[:, 1]
+        # Nearest bounds edge: the smaller of the x and y gaps, each with its inward normal.
+        gx = np.minimum(x - b.xmin, b.xmax - x)
+        gy = np.minimum(y - b.ymin, b.ymax - y)
+        use_x = gx <= gy
+        dist = np.where(use_x, gx, gy)
+        normals = np.zeros_like(p)
+        normals[:, 0] = np.where(use_x, np.where(x - b.xmin <= b.xmax - x, 1.0, -1.0), 0.0)
+        normals[:, 1] = np.where(use_x, 0.0, np.where(y - b.ymin <= b.ymax - y, 1.0, -1.0))
+        if self.has_obstacles and len(p):
+            sampled = _nearest_cell(self.grid, self._field, p)
+            d_obs, n_obs = sampled[:, 0], sampled[:, 1:]
+            near = np.flatnonzero(d_obs < self.exact_within)
+            if near.size:
+                d_obs[near], n_obs[near] = self._exact(p[near])
+            closer = d_obs < dist
+            if closer.any():
+                nn = np.sqrt(np.einsum("ij,ij->i", n_obs[closer], n_obs[closer]))[:, None]
+                dist = np.where(closer, d_obs, dist)
+                normals[closer] = n_obs[closer] / np.maximum(nn, 1e-12)
+        return dist, normals
+
+    def _exact(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact signed distance ``(k,)`` and outward normal ``(k, 2)`` to the obstacle outlines."""
+        lines = shapely.shortest_line(self._outline, shapely.points(p))
+        coords = shapely.get_coordinates(lines).reshape(-1, 2, 2)
+        nearest = coords[:, 0]
+        away = p - nearest
+        d = np.sqrt(np.einsum("ij,ij->i", away, away))
+        inside = shapely.contains_xy(self._union, p[:, 0], p[:, 1])
+        sign = np.where(inside, -1.0, 1.0)
+        normal = sign[:, None] * away / np.maximum(d, 1e-12)[:, None]
+        return sign * d, normal
+
+
+def _nearest_cell(grid: Grid, field: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Value of ``field`` ``(ny, nx, C)`` in the cell holding each of ``points`` ``(n, 2)`` [m]
+    (clamped to the grid), ``(n, C)``. Used only beyond ``exact_within``, where the wall force is
+    weak and half a cell of error does not matter."""
+    ny, nx = grid.shape
+    ix = np.minimum(np.maximum(((points[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64), 0), nx - 1)
+    iy = np.minimum(np.maximum(((points[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64), 0), ny - 1)
+    return field[iy, ix]
+
+
+def exact_clearance(scene: Scene, points: np.ndarray) -> np.ndarray:
+    """Exact signed distance [m] ``(n,)`` from ``points`` ``(n, 2)`` to the nearest obstacle surface
+    or bounds edge (negative inside an obstacle or outside the bounds). Slower than the grid; for checks."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    b = scene.bounds
+    dist = np.minimum.reduce([p[:, 0] - b.xmin, b.xmax - p[:, 0], p[:, 1] - b.ymin, b.ymax - p[:, 1]])
+    if scene.obstacles and len(p):
+        union = scene.obstacle_union()
+        shapely.prepare(union)
+        pts = shapely.points(p)
+        d = shapely.distance(union, pts)
+        inside = shapely.contains_xy(union, p[:, 0], p[:, 1])
+        if inside.any():
+            d = np.where(inside, -shapely.distance(union.boundary, pts), d)
+        dist = np.minimum(dist, d)
+    return dist

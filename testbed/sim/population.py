@@ -1,0 +1,387 @@
+"""Who is in the scene: per-person attributes, itineraries, arrivals and placement.
+
+Randomised quantities (all from the simulator's seeded generators):
+
+- arrivals of flow f: Poisson process of rate ``flow.rate * domain.rate_multiplier(f)`` [1/s];
+  an arrival is a group with probability ``group_share``, of size ~ U{group_size} (inclusive),
+  otherwise one person;
+- preferred speed [m/s] ~ N(speed_mean, speed_std) clipped to [speed_min, speed_max], times
+  ``domain.speed_scale`` (one draw per group, shared by its members);
+- radius [m] ~ U(radius_min, radius_max); relaxation time [s] ~ N(mean, std) clipped to [0.2, 2.0];
+- attractors: each attractor that applies to the flow is visited with its probability, inserted
+  into the route where it adds the least geodesic detour; dwell [s] ~ N(mean, std) clipped at 0;
+- spawn spot: uniform in the source region (group members within 1 m of a uniform centre),
+  accepted only where the body overlaps neither obstacles nor other people; arrivals that find no
+  free spot, or would exceed ``SimSettings.max_population``, wait in a FIFO queue (arrivals
+  beyond ``max_queue`` waiting ones are dropped and counted in ``Spawner.rejected``);
+- initial population: flow chosen in proportion to its rate, placed uniformly by arc length along
+  a traced route of that flow (no groups).
+
+A person's route is source -> waypoints (and chosen attractors) -> sink; they despawn on entering
+the sink region.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from testbed.scene import Flow, Scene, SceneError
+from testbed.sim.obstacle_field import ObstacleField
+from testbed.sim.routing import RouteMap
+
+__all__ = ["AgentTable", "Arrival", "Spawner", "STOP_PASS", "STOP_DWELL", "STOP_SINK"]
+
+STOP_PASS, STOP_DWELL, STOP_SINK = 0, 1, 2
+"""Kinds of route entries: pass through a waypoint, stand a while at an attractor, leave at a sink."""
+
+_SPAWN_MARGIN = 0.05  # extra gap [m] required around a new body
+_SPAWN_TRIES = 12
+
+
+@dataclass
+class AgentTable:
+    """Per-slot attributes of the people present (slot order = physics world order), N of them.
+
+    ids, flow, group ``(N,)`` int (group -1: alone); radius, speed (preferred) [m], [m/s];
+    tau [s]; route_region, route_kind, route_dwell ``(N, L)`` (region index, STOP_* kind, dwell [s],
+    padded with -1 / STOP_SINK / 0); leg ``(N,)`` index of the current route entry; standing ``(N,)``
+    bool; dwell_left ``(N,)`` [s]; stand_point ``(N, 2)`` [m] where a standing person stands.
+    """
+
+    route_len: int
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    flow: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    group: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    speed: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tau: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    leg: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    standing: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    dwell_left: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    stand_point: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    route_region: np.ndarray = None
+    route_kind: np.ndarray = None
+    route_dwell: np.ndarray = None
+
+    def __post_init__(self) -> None:
+        if self.route_region is None:
+            self.route_region = np.zeros((0, self.route_len), np.int64)
+            self.route_kind = np.zeros((0, self.route_len), np.int64)
+            self.route_dwell = np.zeros((0, self.route_len))
+
+    _FIELDS = ("ids", "flow", "group", "radius", "speed", "tau", "leg", "standing", "dwell_left", "stand_point",
+               "route_region", "route_kind", "route_dwell")
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def append(self, other: "AgentTable") -> None:
+        for name in self._FIELDS:
+            setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
+
+    def compact(self, keep: np.ndarray) -> None:
+        for name in self._FIELDS:
+            setattr(self, name, getattr(self, name)[keep])
+
+    def target_region(self) -> np.ndarray:
+        """Region index of each person's current route entry, ``(N,)``."""
+        return self.route_region[np.arange(len(self)), self.leg]
+
+    def target_kind(self) -> np.ndarray:
+        return self.route_kind[np.arange(len(self)), self.leg]
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """One queued arrival: ``size`` people of flow index ``flow`` who arrived at ``time`` [s]."""
+
+    time: float
+    flow: int
+    size: int
+
+
+class Spawner:
+    """Arrivals, placement and itineraries of new people for one scene."""
+
+    def __init__(self, scene: Scene, routes: RouteMap, obstacles: ObstacleField,
+                 rng: np.random.Generator, max_queue: int = 1000):
+        self.scene = scene
+        self.routes = routes
+        self.obstacles = obstacles
+        self.rng = rng
+        self.region_names = [r.name for r in scene.regions]
+        self._region_index = {n: i for i, n in enumerate(self.region_names)}
+        self.flows = list(scene.flows)
+        for f_i, flow in enumerate(self.flows):
+            for what, name in [("source", flow.source), ("sink", flow.sink)] + [("waypoints", w) for w in flow.waypoints]:
+                if name not in self._region_index:
+                    raise SceneError(scene.source, f"flows[{f_i}].{what}", f"unknown region {name!r}")
+        for a_i, att in enumerate(scene.attractors):
+            if att.region not in self._region_index:
+                raise SceneError(scene.source, f"attractors[{a_i}].region", f"unknown region {att.region!r}")
+        self._check_reachable()
+        self.route_len = max([len(f.waypoints) + 1 for f in self.flows] + [1]) + len(scene.attractors)
+        self.rates = np.array([max(0.0, f.rate) * scene.domain.rate_multiplier(f.name) for f in self.flows])
+        self._next_arrival = np.array([self._interarrival(r) for r in self.rates])
+        self.queue: deque[Arrival] = deque()
+        self.max_queue = max_queue
+        self.rejected = 0
+        """People who arrived while ``max_queue`` arrivals were already waiting (dropped)."""
+        self._next_id = 0
+        self._next_group = 0
+
+    def _reaches(self, source: str, target: str) -> bool:
+        """Whether some point of region ``source`` connects to region ``target`` through free space."""
+        field = self.routes.field(self.scene.region(target))
+        region = self.scene.region(source)
+        cells = region.contains(self.routes.grid.cell_centers().reshape(-1, 2)).reshape(field.reachable.shape)
+        if cells.any():
+            return bool(field.reachable[cells].any())
+        return bool(field.reachable_at(np.asarray(region.center, float)[None])[0])
+
+    def _check_reachable(self) -> None:
+        """Every flow's sink (and waypoints, and its attractors) must be reachable from its source."""
+        for f_i, flow in enumerate(self.flows):
+            legs = [flow.source, *flow.waypoints, flow.sink]
+            for a, b in zip(legs[:-1], legs[1:]):
+                if not self._reaches(a, b):
+                    raise SceneError(self.scene.source, f"flows[{f_i}]",
+                                     f"flow {flow.name!r}: region {b!r} cannot be reached from {a!r} "
+                                     "through free space")
+        for a_i, att in enumerate(self.scene.attractors):
+            for flow in self.flows:
+                if att.flows and flow.name not in att.flows:
+                    continue
+                if not self._reaches(flow.source, att.region):
+                    raise SceneError(self.scene.source, f"attractors[{a_i}]",
+                                     f"attractor {att.name!r} (region {att.region!r}) cannot be reached "
+                                     f"from flow {flow.name!r}'s source {flow.source!r}")
+
+    # -- arrivals ---------------------------------------------------------------------------------
+
+    def _interarrival(self, rate: float) -> float:
+        return float(self.rng.exponential(1.0 / rate)) if rate > 0 else np.inf
+
+    def arrivals_until(self, t: float) -> None:
+        """Queue every arrival with time <= ``t`` [s], in time order."""
+        new = []
+        for f_i, rate in enumerate(self.rates):
+            flow = self.flows[f_i]
+            while self._next_arrival[f_i] <= t:
+                size = 1
+                if flow.group_share > 0 and self.rng.random() < flow.group_share:
+                    lo, hi = flow.group_size
+                    size = int(self.rng.integers(lo, hi + 1))
+                new.append(Arrival(float(self._next_arrival[f_i]), f_i, size))
+                self._next_arrival[f_i] += self._interarrival(rate)
+        new.sort(key=lambda a: (a.time, a.flow))
+        room = self.max_queue - len(self.queue)
+        if len(new) > room:
+            self.rejected += sum(a.size for a in new[max(room, 0):])
+            new = new[:max(room, 0)]
+        self.queue.extend(new)
+
+    # -- attributes and routes --------------------------------------------------------------------
+
+    def _speeds(self, n: int) -> np.ndarray:
+        p = self.scene.pedestrians
+        s = np.clip(self.rng.normal(p.speed_mean, p.speed_std, n), p.speed_min, p.speed_max)
+        return s * self.scene.domain.speed_scale
+
+    def _new_table(self, flow_idx: np.ndarray, speed: np.ndarray, group: np.ndarray,
+                   starts: np.ndarray, legs_done: np.ndarray | None = None) -> AgentTable:
+        """Attributes and routes for new people of flows ``flow_idx`` ``(k,)`` starting at ``starts``."""
+        k = len(flow_idx)
+        p = self.scene.pedestrians
+        radius = self.rng.uniform(p.radius_min, p.radius_max, k)
+        tau = np.clip(self.rng.normal(p.reaction_time_mean, p.reaction_time_std, k), 0.2, 2.0)
+        L = self.route_len
+        region = np.full((k, L), -1, np.int64)
+        kind = np.full((k, L), STOP_SINK, np.int64)
+        dwell = np.zeros((k, L))
+        legs_done = np.zeros(k, np.int64) if legs_done is None else legs_done
+        # Group members share one itinerary: plan it for the first member, copy to the others.
+        planned: dict[int, tuple] = {}
+        for row in range(k):
+            g = int(group[row])
+            if g >= 0 and g in planned:
+                region[row], kind[row], dwell[row] = planned[g]
+                continue
+            regs, kinds, dwells = self._plan(self.flows[flow_idx[row]], starts[row], int(legs_done[row]))
+            region[row, :len(regs)] = regs
+            kind[row, :len(kinds)] = kinds
+            dwell[row, :len(dwells)] = dwells
+            if g >= 0:
+                planned[g] = (region[row].copy(), kind[row].copy(), dwell[row].copy())
+        ids = np.arange(self._next_id, self._next_id + k, dtype=np.int64)
+        self._next_id += k
+        return AgentTable(L, ids, flow_idx.astype(np.int64), group.astype(np.int64), radius, speed, tau,
+                          np.zeros(k, np.int64), np.zeros(k, bool), np.zeros(k), np.zeros((k, 2)),
+                          region, kind, dwell)
+
+    def _plan(self, flow: Flow, start: np.ndarray, legs_done: int):
+        """Remaining route of one person of ``flow`` at ``start``: region indices, kinds, dwells."""
+        regs = [self._region_index[w] for w in flow.waypoints] + [self._region_index[flow.sink]]
+        kinds = [STOP_PASS] * len(flow.waypoints) + [STOP_SINK]
+        regs, kinds = regs[legs_done:], kinds[legs_done:]
+        dwells = [0.0] * len(regs)
+        for att in self.scene.attractors:
+            if att.flows and flow.name not in att.flows:
+                continue
+            if self.rng.random() >= att.probability:
+                continue
+            a_idx = self._region_index[att.region]
+            a_center = np.asarray(self.scene.regions[a_idx].center, float)
+            field_a = self.routes.field(self.scene.regions[a_idx])
+            # Cheapest insertion position by geodesic detour.
+            prev_pts = [np.asarray(start, float)] + [np.asarray(self.scene.regions[r].center, float) for r in regs]
+            best, best_cost = 0, np.inf
+            for pos in range(len(regs)):
+                nxt = self.routes.field(self.scene.regions[regs[pos]])
+                cost = (field_a.distance_at(prev_pts[pos])[0] + nxt.distance_at(a_center)[0]
+                        - nxt.distance_at(prev_pts[pos])[0])
+                if cost < best_cost:
+                    best, best_cost = pos, cost
+            dwell = max(0.0, float(self.rng.normal(att.dwell_mean, att.dwell_std)))
+            regs.insert(best, a_idx)
+            kinds.insert(best, STOP_DWELL)
+            dwells.insert(best, dwell)
+        return regs, kinds, dwells
+
+    # -- placement --------------------------------------------------------------------------------
+
+    def _free(self, cand: np.ndarray, cand_r: np.ndarray, others: np.ndarray, others_r: np.ndarray) -> np.ndarray:
+        """Which candidate discs ``(k, 2)`` overlap neither obstacles nor ``others`` ``(m, 2)``."""
+        clear, _ = self.obstacles.clearance(cand)
+        ok = clear > cand_r + _SPAWN_MARGIN
+        if len(others):
+            d = np.linalg.norm(cand[:, None, :] - others[None, :, :], axis=-1)
+            ok &= (d > cand_r[:, None] + others_r[None, :] + _SPAWN_MARGIN).all(axis=1)
+        return ok
+
+    def spawn_queued(self, n_present: int, cap: int, occupied: np.ndarray,
+                     occupied_r: np.ndarray) -> tuple[AgentTable | None, np.ndarray]:
+        """Place queued arrivals where free, FIFO, while the population stays within ``cap``.
+
+        occupied ``(m, 2)`` [m] / occupied_r ``(m,)`` [m]: discs already in the scene.
+        Returns the new people (or None) and their positions ``(k, 2)`` [m].
+        """
+        placed_tables, placed_pos = [], []
+        others, others_r = occupied.reshape(-1, 2), occupied_r.reshape(-1)
+        waiting: deque[Arrival] = deque()
+        while self.queue:
+            if n_present + self.queue[0].size > cap:
+                break  # FIFO: the rest keeps waiting behind the head of the queue
+            arr = self.queue.popleft()
+            flow = self.flows[arr.flow]
+            source = self.scene.region(flow.source)
+            p = self.scene.pedestrians
+            ok_pos = None
+            radius_guess = np.full(arr.size, p.radius_max)
+            for _ in range(_SPAWN_TRIES):
+                centre = source.sample(self.rng, 1)[0]
+                if arr.size == 1:
+                    cand = centre[None]
+                else:
+                    ang = self.rng.uniform(0, 2 * np.pi, arr.size)
+                    rad = self.rng.uniform(0.0, 1.0, arr.size)
+                    cand = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
+                ok = self._free(cand, radius_guess, others, others_r)
+                if arr.size > 1:  # members must not overlap each other either
+                    d = np.linalg.norm(cand[:, None] - cand[None], axis=-1) + np.eye(arr.size) * 1e9
+                    ok &= (d > 2 * p.radius_max + _SPAWN_MARGIN).all(axis=1)
+                if ok.all():
+                    ok_pos = cand
+                    break
+            if ok_pos is None:
+                waiting.append(arr)
+                continue
+            if arr.size > 1:
+                group = np.full(arr.size, self._next_group)
+                self._next_group += 1
+            else:
+                group = np.full(1, -1)
+            speed = np.full(arr.size, self._speeds(1)[0])
+            table = self._new_table(np.full(arr.size, arr.flow), speed, group, ok_pos)
+            placed_tables.append(table)
+            placed_pos.append(ok_pos)
+            others = np.concatenate([others, ok_pos])
+            others_r = np.concatenate([others_r, table.radius])
+            n_present += arr.size
+        waiting.extend(self.queue)
+        self.queue = waiting
+        return self._merge(placed_tables, placed_pos)
+
+    def _merge(self, tables, positions):
+        if not tables:
+            return None, np.zeros((0, 2))
+        out = tables[0]
+        for t in tables[1:]:
+            out.append(t)
+        return out, np.concatenate(positions)
+
+    def initial(self, n: int) -> tuple[AgentTable | None, np.ndarray]:
+        """``n`` people placed along their flows' routes at t=0 (fewer if no free spot is found)."""
+        if n <= 0 or not self.flows:
+            return None, np.zeros((0, 2))
+        weights = self.rates if self.rates.sum() > 0 else np.ones(len(self.flows))
+        weights = weights / weights.sum()
+        paths = {f_i: self._route_paths(f_i) for f_i in range(len(self.flows)) if weights[f_i] > 0}
+        p = self.scene.pedestrians
+        positions, flows, legs = [], [], []
+        occupied = np.zeros((0, 2))
+        occ_r = np.zeros(0)
+        tries = 0
+        while len(positions) < n and tries < 20 * n:
+            tries += 1
+            f_i = int(self.rng.choice(len(self.flows), p=weights))
+            pts, cum, leg_of = paths[f_i][int(self.rng.integers(len(paths[f_i])))]
+            s = self.rng.uniform(0, cum[-1])
+            seg = int(np.clip(np.searchsorted(cum, s) - 1, 0, len(pts) - 2))
+            t = (s - cum[seg]) / max(cum[seg + 1] - cum[seg], 1e-9)
+            pos = pts[seg] + t * (pts[seg + 1] - pts[seg]) + self.rng.normal(0, 0.3, 2)
+            if not self._free(pos[None], np.array([p.radius_max]), occupied, occ_r)[0]:
+                continue
+            positions.append(pos)
+            flows.append(f_i)
+            legs.append(leg_of[seg])
+            occupied = np.concatenate([occupied, pos[None]])
+            occ_r = np.concatenate([occ_r, [p.radius_max]])
+        if not positions:
+            return None, np.zeros((0, 2))
+        k = len(positions)
+        pos = np.array(positions)
+        table = self._new_table(np.array(flows), self._speeds(k), np.full(k, -1), pos, np.array(legs))
+        return table, pos
+
+    def _route_paths(self, f_i: int, samples: int = 4):
+        """Traced polylines of flow ``f_i``: list of (points (S, 2), cumulative length (S,), leg (S-1,))."""
+        flow = self.flows[f_i]
+        legs = list(flow.waypoints) + [flow.sink]
+        starts = self.scene.region(flow.source).sample(self.rng, samples)
+        out = []
+        pieces = [[s[None]] for s in starts]
+        leg_ids = [[] for _ in range(samples)]
+        current = starts
+        for leg_i, name in enumerate(legs):
+            trace = self.routes.field(self.scene.region(name)).trace(current, step=0.3)
+            for k in range(samples):
+                path = trace[:, k]
+                moved = np.concatenate([[True], np.linalg.norm(np.diff(path, axis=0), axis=1) > 0])
+                path = path[moved][1:]
+                pieces[k].append(path)
+                leg_ids[k].extend([leg_i] * len(path))
+            current = trace[-1]
+        for k in range(samples):
+            pts = np.concatenate(pieces[k])
+            seg_len = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+            if len(pts) < 2:
+                pts = np.concatenate([pts, pts])
+                seg_len = np.zeros(1)
+                leg_ids[k] = [0]
+            cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+            out.append((pts, cum, np.array(leg_ids[k][:len(pts) - 1] or [0])))
+        return out

@@ -1,0 +1,383 @@
+"""The crowd simulator facade: one object that steps a scene's crowd at the observation rate.
+
+Per observation step (``SimConfig.obs_dt`` = 0.4 s): build the neighbour list and look up the
+routing directions once, then ``substeps`` times: read all pedestrians' positions and velocities
+(one batch call), update the interaction forces (every ``interaction_every`` substeps), add the
+goal term, apply the wall guard (:func:`~testbed.sim.steering.wall_guard`), write the forces (one batch
+call) and step the physics. Then: advance itineraries (waypoint
+reached, attractor dwell, despawn at the sink), queue Poisson arrivals, spawn where free, record.
+
+Example::
+
+    sim = Simulator(scene, seed=0)
+    tracks = sim.run(60.0)          # Tracks at 0.4 s, stable ids
+    s = sim.state()                 # SimState snapshot: positions, velocities, goals, ...
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from testbed import OBS_DT
+from testbed.data.tracks import Tracks
+from testbed.scene import Scene
+from testbed.sim.obstacle_field import ObstacleField
+from testbed.sim.population import STOP_DWELL, STOP_PASS, STOP_SINK, AgentTable, Spawner
+from testbed.sim.recorder import TrackRecorder
+from testbed.sim.robot import RobotBody
+from testbed.sim.routing import RoutingParams, route_map, sample_directions
+from testbed.sim.steering import (Agents, SocialForceParams, clip_norm, goal_force, interaction_force,
+                                  neighbour_pairs, wall_guard)
+from testbed.sim.world import PhysicsParams, PhysicsWorld
+
+__all__ = ["SimConfig", "SimState", "Simulator"]
+
+_ARRIVE_TIME = 1.0  # [s]: standing people approach their spot at distance / this, capped by v0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulator settings (the scene holds the what, this holds the how).
+
+    obs_dt: observation step [s]; one :meth:`Simulator.step` advances this much.
+    substeps: physics and steering updates per observation step (4 x 0.1 s keeps discs from tunnelling).
+    wall_resolution: cell [m] of the obstacle distance grid used by the wall force and spawning.
+    neighbour_margin: the neighbour list is built once per observation step with radius
+        ``social.cutoff`` plus this [m] and reused over the substeps (a Verlet list); it must exceed
+        how much closer two people can get within one observation step for pairs to be exact.
+    interaction_every: the interaction forces (people, robot, walls, groups) are recomputed every
+        this many substeps and held in between; the goal term and the wall guard are updated every
+        substep. 1 (default) is the most faithful; 2 (5 Hz) saves about 10 % of the step time and
+        lets crowds squeeze people harder against door posts.
+    physics_reach: wall clearance is recomputed every substep only for people within
+        ``social.wall_cutoff`` plus this [m] of an obstacle at the start of the observation step
+        (more than anyone moves in one step); the others feel no wall force.
+    record: keep a :class:`Tracks` recording (turn off for long benchmark runs).
+    max_queue: arrivals waiting to spawn beyond this are dropped (``Simulator.spawner.rejected``).
+    """
+
+    obs_dt: float = OBS_DT
+    substeps: int = 4
+    wall_resolution: float = 0.05
+    neighbour_margin: float = 0.5
+    interaction_every: int = 1
+    physics_reach: float = 1.0
+    record: bool = True
+    max_queue: int = 1000
+    physics: PhysicsParams = field(default_factory=PhysicsParams)
+    social: SocialForceParams = field(default_factory=SocialForceParams)
+    routing: RoutingParams = field(default_factory=RoutingParams)
+
+    def __post_init__(self) -> None:
+        if not self.obs_dt > 0:
+            raise ValueError(f"SimConfig.obs_dt must be > 0 [s], got {self.obs_dt}")
+        if self.interaction_every < 1:
+            raise ValueError(f"SimConfig.interaction_every must be >= 1, got {self.interaction_every}")
+        if self.substeps < 1:
+            raise ValueError(f"SimConfig.substeps must be >= 1, got {self.substeps}")
+        if not self.wall_resolution > 0:
+            raise ValueError(f"SimConfig.wall_resolution must be > 0 [m], got {self.wall_resolution}")
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "<config>") -> "SimConfig":
+        """Build from a TOML-shaped dict (tables ``physics``, ``social``, ``routing``); unknown keys
+        raise ``ValueError`` naming ``source`` and the key."""
+        nested = {"physics": PhysicsParams, "social": SocialForceParams, "routing": RoutingParams}
+        kwargs = {}
+        top = {f.name for f in dataclasses.fields(cls)}
+        for key, value in data.items():
+            if key not in top:
+                raise ValueError(f"{source}: sim.{key}: unknown setting (known: {sorted(top)})")
+            if key in nested:
+                known = {f.name for f in dataclasses.fields(nested[key])}
+                bad = set(value) - known
+                if bad:
+                    raise ValueError(f"{source}: sim.{key}.{sorted(bad)[0]}: unknown setting (known: {sorted(known)})")
+                kwargs[key] = nested[key](**value)
+            else:
+                kwargs[key] = value
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class SimState:
+    """A snapshot of the crowd (N people present), safe to keep: arrays are copies.
+
+    time [s]; ids ``(N,)`` int64 stable ids; positions ``(N, 2)`` [m]; velocities ``(N, 2)`` [m/s];
+    radii ``(N,)`` [m]; goals ``(N, 2)`` [m] centre of the region each person heads to now;
+    flow ``(N,)`` int index into ``scene.flows``; standing ``(N,)`` bool (pausing at an attractor);
+    preferred_speed ``(N,)`` [m/s]; group ``(N,)`` int (-1 alone); robot_position ``(2,)`` [m] or None.
+    """
+
+    time: float
+    ids: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    radii: np.ndarray
+    goals: np.ndarray
+    flow: np.ndarray
+    standing: np.ndarray
+    preferred_speed: np.ndarray
+    group: np.ndarray
+    robot_position: np.ndarray | None = None
+    robot_velocity: np.ndarray | None = None
+
+
+class Simulator:
+    """Crowd simulation of ``scene``; same ``seed`` and config give bit-identical trajectories."""
+
+    def __init__(self, scene: Scene, seed: int = 0, config: SimConfig | None = None):
+        self.scene = scene
+        self.seed = int(seed)
+        self.config = config or SimConfig()
+        cfg = self.config
+        seeds = np.random.SeedSequence(self.seed).spawn(3)
+        self._rng_spawn = np.random.default_rng(seeds[0])
+        self._rng_noise = np.random.default_rng(seeds[1])
+        self._rng_stand = np.random.default_rng(seeds[2])
+        self.routes = route_map(scene, cfg.routing)
+        self.obstacles = ObstacleField(scene, cfg.wall_resolution)
+        self.world = PhysicsWorld(scene, cfg.physics)
+        self.spawner = Spawner(scene, self.routes, self.obstacles, self._rng_spawn, cfg.max_queue)
+        targets = sorted({self.spawner._region_index[n] for f in scene.flows for n in (*f.waypoints, f.sink)}
+                         | {self.spawner._region_index[a.region] for a in scene.attractors})
+        self._dir_stack = np.stack([self.routes.field(scene.regions[r]).direction for r in targets]
+                                   ).astype(np.float32) if targets else np.zeros((1, 1, 1, 2), np.float32)
+        self._stack_of_region = np.full(max(len(scene.regions), 1), -1, np.int64)
+        self._stack_of_region[targets] = np.arange(len(targets))
+        self._region_centers = np.array([r.center for r in scene.regions], float).reshape(-1, 2)
+        self.agents = AgentTable(self.spawner.route_len)
+        self.robot: RobotBody | None = None
+        self.time = 0.0
+        self.steps = 0
+        self.spawned = 0
+        self.arrived = 0
+        self._recorder = TrackRecorder(cfg.obs_dt, [f.name for f in scene.flows], scene.name) if cfg.record else None
+        table, pos = self.spawner.initial(min(scene.sim.initial_population, scene.sim.max_population))
+        if table is not None:
+            self._add(table, pos)
+        self._record()
+
+    # -- public API -----------------------------------------------------------------------------
+
+    @property
+    def num_pedestrians(self) -> int:
+        return len(self.agents)
+
+    def step(self) -> SimState:
+        """Advance one observation step (``config.obs_dt``); returns the new :meth:`state`."""
+        cfg = self.config
+        dt = cfg.obs_dt / cfg.substeps
+        mass = cfg.physics.mass
+        for k in range(cfg.substeps):
+            if len(self.agents):
+                pos, vel = self.world.read_state()
+                if k == 0:
+                    plan = self._plan_step(pos)
+                wall = self._wall_clearance(plan, pos)
+                if k % cfg.interaction_every == 0:
+                    self._update_interactions(plan, pos, vel, wall)
+                acc = self._steering(plan, pos, vel, dt, wall)
+                self.world.write_forces(acc * mass)
+            self.world.step(dt)
+        self.time = (self.steps + 1) * cfg.obs_dt
+        self.steps += 1
+        self._advance_itineraries()
+        self.spawner.arrivals_until(self.time)
+        self._spawn()
+        self._record()
+        return self.state()
+
+    def run(self, duration_s: float, progress: bool = False) -> Tracks:
+        """Advance ``duration_s`` [s] (rounded to whole observation steps); returns :meth:`tracks`."""
+        n = int(round(duration_s / self.config.obs_dt))
+        it = range(n)
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(it, desc=f"sim {self.scene.name}", unit="step")
+        for _ in it:
+            self.step()
+        return self.tracks()
+
+    def state(self) -> SimState:
+        """Snapshot of everyone present now."""
+        pos, vel = self.world.read_state() if len(self.agents) else (np.zeros((0, 2)), np.zeros((0, 2)))
+        a = self.agents
+        goals = self._region_centers[a.target_region()] if len(a) else np.zeros((0, 2))
+        return SimState(
+            time=self.time, ids=a.ids.copy(), positions=pos, velocities=vel, radii=a.radius.copy(),
+            goals=goals, flow=a.flow.copy(), standing=a.standing.copy(), preferred_speed=a.speed.copy(),
+            group=a.group.copy(),
+            robot_position=None if self.robot is None else self.robot.position,
+            robot_velocity=None if self.robot is None else self.robot.velocity,
+        )
+
+    def tracks(self) -> Tracks:
+        """The recording so far (one frame per observation step, frame 0 at t=0)."""
+        if self._recorder is None:
+            raise RuntimeError("Simulator.tracks: recording is off (SimConfig.record=False)")
+        return self._recorder.tracks()
+
+    # -- robot ----------------------------------------------------------------------------------
+
+    def add_robot(self, radius: float = 0.3, position=(0.0, 0.0), visible: bool = True) -> RobotBody:
+        """Put the (single) robot into the scene; it moves only as the caller says."""
+        if self.robot is not None:
+            raise RuntimeError("Simulator.add_robot: the scene already has a robot")
+        self.robot = RobotBody(radius, position, visible)
+        self.world.add_body(self.robot.body, self.robot.shape)
+        return self.robot
+
+    def set_robot_velocity(self, velocity) -> None:
+        """Robot velocity [m/s] ``(2,)``, held until changed."""
+        self._require_robot().set_velocity(velocity)
+
+    def set_robot_pose(self, position, velocity=None) -> None:
+        """Teleport the robot to ``position`` [m] ``(2,)``."""
+        self._require_robot().set_pose(position, velocity)
+
+    def robot_clearance(self) -> tuple[float, float]:
+        """(clearance to the nearest pedestrian, clearance to the nearest obstacle) [m]: centre
+        distance minus both radii, and distance to the obstacle surface minus the robot radius.
+        Negative means overlap (a collision). Pedestrian clearance is inf when nobody is present."""
+        robot = self._require_robot()
+        rp = robot.position
+        if len(self.agents):
+            pos, _ = self.world.read_state()
+            d_ped = float(np.min(np.linalg.norm(pos - rp, axis=1) - self.agents.radius) - robot.radius)
+        else:
+            d_ped = float("inf")
+        d_obs, _ = self.obstacles.clearance(rp[None])
+        return d_ped, float(d_obs[0]) - robot.radius
+
+    def _require_robot(self) -> RobotBody:
+        if self.robot is None:
+            raise RuntimeError("Simulator: no robot; call add_robot() first")
+        return self.robot
+
+    # -- internals ------------------------------------------------------------------------------
+
+    def _others(self):
+        """(positions (M, 2), radii (M,), velocities (M, 2)) of what pedestrians avoid besides each
+        other: the visible robot, or (None, None, None)."""
+        if self.robot is not None and self.robot.visible:
+            return self.robot.position[None], np.array([self.robot.radius]), self.robot.velocity[None]
+        return None, None, None
+
+    def _plan_step(self, pos: np.ndarray) -> dict:
+        """What stays fixed over one observation step's substeps: the neighbour list (a Verlet list
+        with ``neighbour_margin``), the routing directions, the preferred speeds, and who is near
+        enough to an obstacle to feel it."""
+        cfg = self.config
+        a = self.agents
+        others = self._others()
+        xa = pos if others[0] is None else np.concatenate([pos, others[0]])
+        region = self._stack_of_region[a.target_region()]
+        direction = sample_directions(self.routes.grid, self._dir_stack, region, pos)
+        speed = a.speed.copy()
+        if a.standing.any():  # standing: walk to the stand point and slow down on it ("arrive")
+            st = np.flatnonzero(a.standing)
+            to = a.stand_point[st] - pos[st]
+            dist = np.sqrt(np.einsum("ij,ij->i", to, to))
+            direction[st] = to / np.maximum(dist, 1e-9)[:, None]
+            speed[st] = np.minimum(a.speed[st], dist / _ARRIVE_TIME) * (dist > 0.05)
+        d_wall, _ = self.obstacles.clearance(pos)
+        return {
+            "others": others,
+            "pairs": neighbour_pairs(xa, cfg.social.cutoff + cfg.neighbour_margin),
+            "agents": Agents(pos, None, a.radius, direction, speed, a.tau, a.group),
+            "near": np.flatnonzero(d_wall < cfg.social.wall_cutoff + cfg.physics_reach),
+        }
+
+    def _wall_clearance(self, plan: dict, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Clearance [m] ``(N,)`` and outward normal ``(N, 2)`` of the nearest obstacle for the
+        people near one (others: inf and zero)."""
+        near = plan["near"]
+        d_wall = np.full(len(pos), np.inf)
+        n_wall = np.zeros_like(pos)
+        if near.size:
+            d_wall[near], n_wall[near] = self.obstacles.clearance(pos[near])
+        return d_wall, n_wall
+
+    def _update_interactions(self, plan: dict, pos: np.ndarray, vel: np.ndarray, wall) -> None:
+        """Recompute the interaction accelerations at ``pos``, ``vel``."""
+        agents = plan["agents"]
+        agents.positions, agents.velocities = pos, vel
+        plan["interaction"] = interaction_force(agents, self.config.social, *wall, self._rng_noise,
+                                                *plan["others"], pairs=plan["pairs"])
+
+    def _steering(self, plan: dict, pos: np.ndarray, vel: np.ndarray, dt: float, wall) -> np.ndarray:
+        """Goal term at the current velocity plus the latest interactions, clipped, then the wall
+        guard (the guard needs the exact clearance of every substep: a linear estimate fails at
+        the corners of door posts)."""
+        agents = plan["agents"]
+        agents.positions, agents.velocities = pos, vel
+        acc = clip_norm(goal_force(agents) + plan["interaction"], self.config.social.max_accel)
+        return wall_guard(vel, acc, agents.radii, *wall, dt)
+
+    def _advance_itineraries(self) -> None:
+        a = self.agents
+        if not len(a):
+            return
+        pos, _ = self.world.read_state()
+        region = a.target_region()
+        kind = a.target_kind()
+        inside = np.zeros(len(a), bool)
+        for r in np.unique(region):
+            sel = region == r
+            inside[sel] = self.scene.regions[r].contains(pos[sel])
+        rows = np.arange(len(a))
+        # Standing people count down; done -> next leg.
+        a.dwell_left[a.standing] -= self.config.obs_dt
+        done = a.standing & (a.dwell_left <= 0)
+        a.standing[done] = False
+        a.leg[done] += 1
+        # Arriving at an attractor: start standing.
+        start = inside & (kind == STOP_DWELL) & ~a.standing & ~done
+        a.standing[start] = True
+        a.dwell_left[start] = a.route_dwell[rows[start], a.leg[start]]
+        for i in np.flatnonzero(start):  # a spot in the region, uniform (few start per step)
+            a.stand_point[i] = self.scene.regions[region[i]].sample(self._rng_stand, 1)[0]
+        # Passing a waypoint.
+        a.leg[inside & (kind == STOP_PASS)] += 1
+        # Leaving at the sink.
+        gone = np.flatnonzero(inside & (kind == STOP_SINK))
+        if gone.size:
+            keep = self.world.remove(gone)
+            a.compact(keep)
+            self.arrived += int(gone.size)
+
+    def _spawn(self) -> None:
+        if not self.spawner.queue:
+            return
+        pos, _ = self.world.read_state() if len(self.agents) else (np.zeros((0, 2)), None)
+        radii = self.agents.radius
+        if self.robot is not None:
+            pos = np.concatenate([pos, self.robot.position[None]])
+            radii = np.concatenate([radii, [self.robot.radius]])
+        table, new_pos = self.spawner.spawn_queued(len(self.agents), self.scene.sim.max_population, pos, radii)
+        if table is not None:
+            self._add(table, new_pos)
+
+    def _add(self, table: AgentTable, positions: np.ndarray) -> None:
+        region = table.target_region()
+        direction = sample_directions(self.routes.grid, self._dir_stack, self._stack_of_region[region], positions)
+        velocities = direction * table.speed[:, None]
+        self.world.add(positions, velocities, table.radius)
+        self.agents.append(table)
+        self.spawned += len(table)
+
+    def _record(self) -> None:
+        if self._recorder is None:
+            return
+        a = self.agents
+        pos, _ = self.world.read_state() if len(a) else (np.zeros((0, 2)), None)
+        robot = self.robot.position if self.robot is not None else None
+        self._recorder.record(a.ids, pos, a.flow, a.radius, a.speed, a.group, robot)

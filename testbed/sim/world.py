@@ -1,0 +1,251 @@
+"""The physical world: a pymunk space with static obstacles and pedestrians as discs.
+
+Pedestrians are dynamic discs (moment of inertia infinite, so they never spin). Their steering
+forces are written and their positions and velocities read for all bodies at once through
+:mod:`pymunk.batch`, which returns records in Chipmunk's internal body order. That order changes
+whenever a body is added or removed (removal swaps the last body into the hole), and the space's
+static body shows up in it too, so :class:`PhysicsWorld` keeps a row map from pedestrian slot to
+batch row and rebuilds it after every add/remove. Forces are cleared by every ``space.step``, so
+they are written before each substep.
+
+Obstacles are static shapes on the space's static body: convex polygons as one ``pymunk.Poly``,
+concave ones as triangles of a constrained Delaunay triangulation, circles as ``pymunk.Circle``;
+the scene bounds are walled in by four thick boxes just outside them. All are rounded outwards by
+``PhysicsParams.obstacle_skin`` so that contact slop stays outside the true outlines.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+import pymunk.batch as pb
+import shapely
+
+from testbed.scene import Circle, Scene
+
+__all__ = ["PhysicsParams", "PhysicsWorld", "PED_CATEGORY", "OBSTACLE_CATEGORY", "ROBOT_CATEGORY",
+           "GHOST_CATEGORY"]
+
+OBSTACLE_CATEGORY = 0b0001
+PED_CATEGORY = 0b0010
+ROBOT_CATEGORY = 0b0100
+"""A robot that pedestrians see and bump into."""
+GHOST_CATEGORY = 0b1000
+"""An invisible robot: it collides with nothing that pedestrians are."""
+
+_BOUNDS_WALL = 1.0  # thickness of the walls around the bounds [m]
+
+
+@dataclass(frozen=True)
+class PhysicsParams:
+    """Rigid-body settings of the world.
+
+    mass: pedestrian mass [kg]; forces are mass times the steering accelerations.
+    friction: Coulomb friction between bodies (low, so people slide past each other and walls).
+    collision_slop: allowed overlap [m] before the solver pushes apart (pymunk's default is in pixels).
+    iterations: solver iterations per substep (more: stiffer contacts, slower).
+    collision_bias: fraction of an overlap left after one second (pymunk's meaning); the default
+        0.7**60 removes about 88 % of an overlap per 0.1 s substep (pymunk's own default, 0.9**60,
+        about 47 %), so people pressed against walls by a crowd stay within about a centimetre.
+    obstacle_skin: obstacles' collision shapes are rounded outwards by this much [m], so that the
+        solver's slop and people pushed against a wall by a crowd stay outside the true outline.
+    """
+
+    mass: float = 80.0
+    friction: float = 0.05
+    collision_slop: float = 0.01
+    iterations: int = 10
+    collision_bias: float = 0.7 ** 60
+    obstacle_skin: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "collision_slop"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PhysicsParams.{name} must be > 0, got {getattr(self, name)}")
+        if self.friction < 0:
+            raise ValueError(f"PhysicsParams.friction must be >= 0, got {self.friction}")
+        if self.obstacle_skin < 0:
+            raise ValueError(f"PhysicsParams.obstacle_skin must be >= 0 [m], got {self.obstacle_skin}")
+        if not 0.0 < self.collision_bias < 1.0:
+            raise ValueError(f"PhysicsParams.collision_bias must be in (0, 1), got {self.collision_bias}")
+        if self.iterations < 1:
+            raise ValueError(f"PhysicsParams.iterations must be >= 1, got {self.iterations}")
+
+
+def _static_shapes(scene: Scene, body: pymunk.Body, skin: float = 0.0) -> list[pymunk.Shape]:
+    """pymunk shapes for every obstacle of ``scene`` and the walls around its bounds, rounded
+    outwards by ``skin`` [m]."""
+    shapes: list[pymunk.Shape] = []
+    for obstacle in scene.obstacles:
+        if isinstance(obstacle, Circle):
+            shapes.append(pymunk.Circle(body, float(obstacle.radius) + skin, tuple(map(float, obstacle.center))))
+            continue
+        geom = obstacle.to_shapely()
+        shapes.extend(_polygon_shapes(geom, body, skin))
+    b = scene.bounds
+    w = _BOUNDS_WALL
+    boxes = [
+        (b.xmin - w, b.ymin - w, b.xmax + w, b.ymin),  # bottom
+        (b.xmin - w, b.ymax, b.xmax + w, b.ymax + w),  # top
+        (b.xmin - w, b.ymin, b.xmin, b.ymax),  # left
+        (b.xmax, b.ymin, b.xmax + w, b.ymax),  # right
+    ]
+    for x0, y0, x1, y1 in boxes:
+        shapes.append(pymunk.Poly(body, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)], radius=skin))
+    return shapes
+
+
+def _polygon_shapes(geom, body: pymunk.Body, skin: float = 0.0) -> list[pymunk.Poly]:
+    """Convex pymunk polygons covering a shapely (multi)polygon."""
+    out = []
+    parts = geom.geoms if hasattr(geom, "geoms") else [geom]
+    for part in parts:
+        if part.is_empty or part.area <= 0:
+            continue
+        hull = part.convex_hull
+        if part.interiors == () or len(part.interiors) == 0:
+            if abs(hull.area - part.area) <= 1e-9 * max(1.0, part.area):
+                out.append(pymunk.Poly(body, [tuple(p) for p in np.asarray(part.exterior.coords)[:-1]], radius=skin))
+                continue
+        triangles = shapely.constrained_delaunay_triangles(part)
+        for tri in triangles.geoms:
+            if tri.area > 1e-12:
+                out.append(pymunk.Poly(body, [tuple(p) for p in np.asarray(tri.exterior.coords)[:-1]], radius=skin))
+    return out
+
+
+class PhysicsWorld:
+    """Pedestrian discs and static obstacles in one pymunk space, with batch access by slot.
+
+    Pedestrians live in slots ``0..n-1`` (compact: removing slot k moves the last one into it, the
+    same way Chipmunk does, and :meth:`remove` says which slot moved). Per substep the caller reads
+    :meth:`read_state` and writes :meth:`write_forces`, then calls :meth:`step`.
+    """
+
+    def __init__(self, scene: Scene, params: PhysicsParams | None = None):
+        self.params = params or PhysicsParams()
+        self.space = pymunk.Space()
+        self.space.collision_slop = self.params.collision_slop
+        self.space.iterations = self.params.iterations
+        self.space.collision_bias = self.params.collision_bias
+        self.space.damping = 1.0  # no damping: the goal force's relaxation handles it
+        static = self.space.static_body  # touch it now, so it is in the batch order from the start
+        shapes = _static_shapes(scene, static, self.params.obstacle_skin)
+        obstacle_filter = pymunk.ShapeFilter(categories=OBSTACLE_CATEGORY)
+        for s in shapes:
+            s.friction = self.params.friction
+            s.elasticity = 0.0
+            s.filter = obstacle_filter
+        self.space.add(*shapes)
+        self._bodies: list[pymunk.Body] = []
+        self._ids = np.zeros(0, dtype=np.uintp)
+        self._rows = np.zeros(0, dtype=np.int64)
+        self._n_records = 0
+        self._fields_state = pb.BodyFields.BODY_ID | pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
+        layout = pb.get_body_layout(self._fields_state)
+        self._stride = layout.float_stride
+        self._pos_off = layout[pb.BodyFields.POSITION][0]
+        self._vel_off = layout[pb.BodyFields.VELOCITY][0]
+        force_layout = pb.get_body_layout(pb.BodyFields.FORCE)
+        self._force_stride = force_layout.float_stride
+        self._force_off = force_layout[pb.BodyFields.FORCE][0]
+        self._read_buf = pb.Buffer()
+        self._write_buf = pb.Buffer()
+        self._force_records = np.zeros((0, self._force_stride), dtype=np.float64)
+        self._dirty = True
+
+    # -- membership -----------------------------------------------------------------------------
+
+    @property
+    def num_pedestrians(self) -> int:
+        return len(self._bodies)
+
+    def add(self, positions: np.ndarray, velocities: np.ndarray, radii: np.ndarray) -> None:
+        """Append pedestrians as new slots. positions, velocities ``(k, 2)`` [m], [m/s]; radii ``(k,)`` [m]."""
+        ped_filter = pymunk.ShapeFilter(categories=PED_CATEGORY,
+                                        mask=pymunk.ShapeFilter.ALL_MASKS() ^ GHOST_CATEGORY)
+        mass = self.params.mass
+        new = []
+        for p, v, r in zip(np.asarray(positions, float), np.asarray(velocities, float), np.asarray(radii, float)):
+            body = pymunk.Body(mass, float("inf"))
+            body.position = (float(p[0]), float(p[1]))
+            body.velocity = (float(v[0]), float(v[1]))
+            shape = pymunk.Circle(body, float(r))
+            shape.friction = self.params.friction
+            shape.elasticity = 0.0
+            shape.filter = ped_filter
+            new.extend((body, shape))
+            self._bodies.append(body)
+        if new:
+            self.space.add(*new)
+            self._ids = np.concatenate([self._ids, np.array([b.id for b in new[::2]], dtype=np.uintp)])
+            self._dirty = True
+
+    def remove(self, slots: np.ndarray) -> np.ndarray:
+        """Remove pedestrians by slot; the survivors are compacted in order.
+
+        Returns ``keep`` ``(n_old,)`` bool over the old slots, so callers can compact their own
+        per-slot arrays with ``array[keep]`` and stay aligned with the world.
+        """
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        keep = np.ones(len(self._bodies), dtype=bool)
+        keep[slots] = False
+        if slots.size:
+            gone = [self._bodies[i] for i in np.unique(slots)]
+            self.space.remove(*[x for b in gone for x in (b, *b.shapes)])
+            self._bodies = [b for b, k in zip(self._bodies, keep) if k]
+            self._ids = self._ids[keep]
+            self._dirty = True
+        return keep
+
+    def add_body(self, body: pymunk.Body, *shapes: pymunk.Shape) -> None:
+        """Add a non-pedestrian body (the robot); invalidates the row map."""
+        self.space.add(body, *shapes)
+        self._dirty = True
+
+    # -- batch access ---------------------------------------------------------------------------
+
+    def _rebuild_rows(self) -> None:
+        self._read_buf.clear()
+        pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, self._read_buf)
+        record_ids = np.frombuffer(self._read_buf.int_buf(), dtype=np.uintp)
+        order = np.argsort(record_ids)
+        where = np.searchsorted(record_ids[order], self._ids)
+        self._rows = order[where].astype(np.int64)
+        self._n_records = len(record_ids)
+        self._force_records = np.zeros((self._n_records, self._force_stride), dtype=np.float64)
+        self._write_buf = pb.Buffer()
+        self._write_buf.set_float_buf(self._force_records)
+        self._dirty = False
+
+    def read_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(n, 2)`` [m] and velocities ``(n, 2)`` [m/s] of all pedestrians, by slot."""
+        if self._dirty:
+            self._rebuild_rows()
+        self._read_buf.clear()
+        pb.get_space_bodies(self.space, self._fields_state, self._read_buf)
+        records = np.frombuffer(self._read_buf.float_buf(), dtype=np.float64).reshape(-1, self._stride)
+        rows = records[self._rows]
+        return (rows[:, self._pos_off:self._pos_off + 2].copy(),
+                rows[:, self._vel_off:self._vel_off + 2].copy())
+
+    def write_forces(self, forces: np.ndarray) -> None:
+        """Set the force [N] on every pedestrian for the next substep, ``(n, 2)`` by slot."""
+        if self._dirty:
+            self._rebuild_rows()
+        self._force_records[self._rows, self._force_off:self._force_off + 2] = forces
+        pb.set_space_bodies(self.space, pb.BodyFields.FORCE, self._write_buf)
+
+    def body_ids(self) -> np.ndarray:
+        """pymunk body ids by slot, ``(n,)`` (for checks against per-body reads)."""
+        return self._ids.copy()
+
+    def bodies(self) -> list[pymunk.Body]:
+        """The pymunk bodies by slot (read-only use)."""
+        return list(self._bodies)
+
+    def step(self, dt: float) -> None:
+        """Advance the space by ``dt`` [s] (one substep)."""
+        self.space.step(dt)
