@@ -10,7 +10,9 @@ from testbed.errors import UserError
 EXAMPLE = """example:
   testbed eval-pred ../shared/data/eth_ucy/{eth,hotel,zara1}.txt \\
       --predictors cvm_s,knn_stes,mix --json results/eval_pred.json
-  (a checkpoint: --predictors mix,trajicl:path/to/model.safetensors)"""
+  testbed eval-pred ../shared/data/eth_ucy/*.txt \
+      --predictors cvm_s,mix,trajicl@none,trajicl@stes,trajicl@pg_es,trajicl@pg_es_max
+  (trajicl@VARIANT[:CHECKPOINT]; VARIANT in none|random|stes|pg_es|pg_es_max; default: the shipped checkpoint)"""
 
 
 def register(sub) -> None:
@@ -26,16 +28,30 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+TRAJICL_VARIANTS = {
+    "pg_es": {"selection": "pg_es", "pg_reduce": "min_similarity"},
+    "pg_es_max": {"selection": "pg_es", "pg_reduce": "max_similarity"},
+    "stes": {"selection": "stes"},
+    "random": {"selection": "random"},
+    "none": {"selection": "none"},
+}
+"""``trajicl@VARIANT``: how the examples are chosen (``none`` = zero-shot)."""
+
+
 def _build(spec: str, seed: int):
+    """A predictor from ``NAME`` or ``trajicl[@VARIANT][:CHECKPOINT]`` (default: PG-ES, shipped checkpoint)."""
     from testbed.predict import make_predictor
 
     name, _, arg = spec.partition(":")
-    if name == "trajicl":
-        if not arg:
-            raise UserError("--predictors: trajicl needs a checkpoint, e.g. trajicl:model.safetensors")
-        if not Path(arg).exists():
+    if name.split("@")[0] == "trajicl":
+        variant = name.partition("@")[2] or "pg_es"
+        if variant not in TRAJICL_VARIANTS:
+            raise UserError(f"--predictors: unknown TrajICL variant {variant!r} in {spec!r}; "
+                            f"known: {', '.join(TRAJICL_VARIANTS)}")
+        if arg and not Path(arg).exists():
             raise UserError(f"--predictors: checkpoint {arg} does not exist")
-        return make_predictor("trajicl", checkpoint=arg)
+        kwargs = {"checkpoint": arg} if arg else {}
+        return make_predictor("trajicl", seed=seed, **kwargs, **TRAJICL_VARIANTS[variant])
     if arg:
         raise UserError(f"--predictors: {name!r} takes no ':' argument (got {spec!r})")
     if name in ("cvm_s", "knn_stes", "mix"):

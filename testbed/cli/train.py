@@ -32,7 +32,8 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=150.0, help="simulated seconds per layout")
     p.add_argument("--stride", type=int, default=2, help="window start stride [steps]")
     p.add_argument("--steps", type=int, nargs=2, metavar=("STAGE1", "STAGE2"), help="optimiser steps per stage")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: on a shared 2-core machine 2 threads ran 10x slower)")
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.set_defaults(func=run)
 
