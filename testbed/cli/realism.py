@@ -1,0 +1,70 @@
+"""``testbed realism``: run every built-in scene and compare its motion statistics with ETH, HOTEL, ZARA1."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from testbed.errors import UserError
+
+EXAMPLES = """examples:
+  testbed realism                                   # 300 s per built-in scene
+  testbed realism --duration 120 --out results/realism
+  testbed realism --scenes corridor_bidirectional,t_junction --sim-config my_sim.toml
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("realism", help="motion statistics of the built-in scenes vs real data, with targets",
+                       description=__doc__, epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--duration", type=float, default=300.0, help="simulated seconds per scene (default: %(default)s)")
+    p.add_argument("--warmup", type=float, default=30.0,
+                   help="seconds left out of the statistics at the start (default: %(default)s)")
+    p.add_argument("--out", type=Path, default=Path("results/realism"),
+                   help="folder for realism.json, realism.md and the plot (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="simulation seed (default: %(default)s)")
+    p.add_argument("--scenes", default=None, help="comma-separated scene specs (default: every built-in scene)")
+    p.add_argument("--data", type=Path, default=None, help="ETH-UCY folder (default: ../shared/data/eth_ucy)")
+    p.add_argument("--sim-config", type=Path, default=None, metavar="TOML",
+                   help="simulator settings (tables physics, social, routing; optional [pedestrians] "
+                        "fields replacing every scene's) instead of the defaults")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import dataclasses
+
+    from scenes import list_scenes, resolve_scene
+    from testbed.cli.calibrate import load_sim_config
+    from testbed.experiments.calibrate import json_ready
+    from testbed.experiments.realism import TARGETS, markdown_report, run_realism
+    from testbed.viz.plots import plot_motion_stats
+
+    if not args.duration > 0:
+        raise UserError(f"--duration: must be > 0 s, got {args.duration}")
+    if not 0 <= args.warmup < args.duration:
+        raise UserError(f"--warmup: must lie in [0, duration={args.duration}) s, got {args.warmup}")
+    names = [s.strip() for s in args.scenes.split(",") if s.strip()] if args.scenes else list_scenes()
+    if not names:
+        raise UserError("--scenes: no scene named")
+    scenes = [resolve_scene(n, seed=args.seed) for n in names]
+    config, pedestrians = load_sim_config(args.sim_config)
+    if pedestrians:  # the given fields replace those of every scene
+        scenes = [dataclasses.replace(s, pedestrians=dataclasses.replace(s.pedestrians, **pedestrians))
+                  for s in scenes]
+    result = run_realism(scenes, args.duration, args.warmup, args.seed, config, args.data, progress=True)
+    report = markdown_report(result)
+    print(report)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = result.to_dict()
+    stats = {s.name: s.stats.as_dict() for s in result.scenes}
+    stats.update({name.upper(): st.as_dict() for name, st in result.real.items()})
+    plot = plot_motion_stats(stats, out / "motion_stats.png", reference_names=[n.upper() for n in result.real],
+                             targets={k: TARGETS[k] for k in ("speed_mean", "standing_share")})
+    data["plots"] = {"motion_stats": str(plot)}
+    (out / "realism.json").write_text(json.dumps(json_ready(data), indent=2, allow_nan=False))
+    (out / "realism.md").write_text(report + "\n")
+    print(f"\nwrote {out / 'realism.json'}, {out / 'realism.md'} and {plot}")
+    return 0

@@ -1,0 +1,168 @@
+"""Report plots as PNG files (matplotlib, Agg backend: no display needed). One function per plot.
+
+Each function takes plain arrays or result dicts, writes ``path`` (parent folders created) and
+returns it. Matplotlib is imported inside the functions, so importing this module is cheap.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_fundamental_diagram", "plot_door_flow", "plot_lane_order", "plot_motion_stats"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    _pyplot().close(fig)
+    return path
+
+
+def plot_fundamental_diagram(density: np.ndarray, speed: np.ndarray, bins: list[dict], path,
+                             reference=None, tolerance: float = 0.2, title: str = "Fundamental diagram") -> Path:
+    """Speed against density.
+
+    density, speed ``(S,)`` step samples [ped/m^2], [m/s] (drawn faintly); bins: dicts with
+    ``density``, ``speed``, ``samples`` (bin means, drawn as dots); reference: callable density ->
+    speed (Weidmann), drawn with a +-``tolerance`` band over the bins' range.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.scatter(density, speed, s=3, alpha=0.15, color="tab:gray", label="sim, per step")
+    filled = [b for b in bins if b["samples"] > 0]
+    if filled:
+        ax.plot([b["density"] for b in filled], [b["speed"] for b in filled], "o-", color="tab:blue",
+                label="sim, bin mean")
+    if reference is not None:
+        rho = np.linspace(0.2, 5.0, 200)
+        v = np.asarray(reference(rho))
+        ax.plot(rho, v, color="tab:red", label="Weidmann")
+        ax.fill_between(rho, v * (1 - tolerance), v * (1 + tolerance), color="tab:red", alpha=0.12,
+                        label=f"+-{tolerance:.0%}")
+    ax.set_xlabel("density [ped/m$^2$]")
+    ax.set_ylabel("speed [m/s]")
+    ax.set_xlim(0, max(3.0, float(np.nanmax(density)) + 0.2) if len(density) else 3.0)
+    ax.set_ylim(0, 2.0)
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_door_flow(crossings: list[np.ndarray], labels: list[str], path, window=None,
+                   reference_specific=(1.5, 1.9), reference_width: float = 1.0) -> Path:
+    """Cumulative door crossings against time, one curve per run.
+
+    crossings: crossing times [s] ``(K,)`` per run; window: (start, end) [s] of the steady window
+    (shaded); reference_specific: [ped/(m s)] slopes drawn for a ``reference_width`` [m] door.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for times, label in zip(crossings, labels):
+        times = np.sort(np.asarray(times))
+        ax.step(times, np.arange(1, len(times) + 1), where="post", label=label)
+    if window is not None:
+        ax.axvspan(window[0], window[1], color="tab:gray", alpha=0.1, label="steady window")
+        t0 = window[0]
+        n0 = 0
+        if crossings and len(crossings[0]):
+            n0 = int((np.asarray(crossings[0]) < t0).sum())
+        t = np.array([t0, window[1]])
+        for js in reference_specific:
+            ax.plot(t, n0 + js * reference_width * (t - t0), "--", color="black", lw=0.8, alpha=0.6)
+        ax.text(window[1], n0 + reference_specific[-1] * reference_width * (window[1] - t0),
+                f" {reference_specific[0]}-{reference_specific[-1]} ped/(m s)\n x {reference_width:g} m", fontsize=7,
+                va="bottom", ha="right")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("people through the door")
+    ax.set_title("Door flow")
+    ax.legend(fontsize=7, loc="upper left")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_lane_order(series: list[tuple[np.ndarray, np.ndarray, np.ndarray]], labels: list[str], path,
+                    snapshot=None) -> Path:
+    """Lane order against time (solid) beside its random-mixing value (dashed), and a snapshot.
+
+    series: per run (time (T,) [s], phi (T,), phi_shuffled (T,)); snapshot: (positions (N, 2) [m],
+    directions (N,) +-1, bounds with xmin/xmax/ymin/ymax), drawn coloured by direction.
+    """
+    plt = _pyplot()
+    rows = 2 if snapshot is not None else 1
+    fig, axes = plt.subplots(rows, 1, figsize=(7.0, 4.0 + 2.2 * (rows - 1)), squeeze=False)
+    ax = axes[0, 0]
+    for k, ((t, phi, mix), label) in enumerate(zip(series, labels)):
+        color = f"C{k}"
+        ax.plot(t, phi, color=color, lw=1, label=f"{label}: sim")
+        ax.plot(t, mix, color=color, lw=1, ls="--", alpha=0.7, label=f"{label}: shuffled")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("lane order $\\phi$")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    if snapshot is not None:
+        pos, direction, b = snapshot
+        ax2 = axes[1, 0]
+        for sense, color, name in ((1, "tab:blue", "+x"), (-1, "tab:orange", "-x")):
+            sel = np.asarray(direction) == sense
+            ax2.scatter(pos[sel, 0], pos[sel, 1], s=14, color=color, label=f"walking {name}")
+        ax2.set_xlim(b.xmin, b.xmax)
+        ax2.set_ylim(b.ymin, b.ymax)
+        ax2.set_aspect("equal")
+        ax2.set_xlabel("x [m]")
+        ax2.set_ylabel("y [m]")
+        ax2.legend(fontsize=7, loc="upper right")
+        ax2.set_title("last frame", fontsize=9)
+    axes[0, 0].set_title("Lane formation")
+    return _save(fig, path)
+
+
+def plot_motion_stats(stats: dict[str, dict], path, keys=None, reference_names=(), targets=None) -> Path:
+    """Bar chart comparing motion statistics, one panel per statistic.
+
+    stats: name -> dict of statistic -> value; keys: statistics to draw (default: a standard set);
+    reference_names: the names that are real data (drawn hatched, grey); targets: statistic ->
+    (lo, hi) band drawn behind the bars.
+    """
+    plt = _pyplot()
+    keys = list(keys or ["speed_mean", "speed_median", "speed_p10", "speed_p90", "standing_share",
+                         "turning_mean_deg", "density_mean", "nn_distance_median"])
+    targets = targets or {}
+    names = list(stats)
+    cols = 4
+    rows = int(np.ceil(len(keys) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.9 * rows), squeeze=False)
+    x = np.arange(len(names))
+    colors = ["tab:gray" if n in reference_names else "tab:blue" for n in names]
+    for k, key in enumerate(keys):
+        ax = axes[k // cols, k % cols]
+        vals = [stats[n].get(key, np.nan) for n in names]
+        bars = ax.bar(x, vals, color=colors)
+        for bar, n in zip(bars, names):
+            if n in reference_names:
+                bar.set_hatch("//")
+        if key in targets:
+            lo, hi = targets[key]
+            ax.axhspan(lo, hi, color="tab:green", alpha=0.12)
+        ax.set_title(key, fontsize=9)
+        ax.set_xticks(x)
+        ax.set_xticklabels(names, rotation=70, fontsize=6)
+        ax.grid(alpha=0.3, axis="y")
+    for k in range(len(keys), rows * cols):
+        axes[k // cols, k % cols].axis("off")
+    fig.suptitle("Motion statistics: simulated scenes (blue) vs real data (grey, hatched)", fontsize=10)
+    return _save(fig, path)
