@@ -112,48 +112,62 @@ def read_eth_ucy(path: str | Path, dt: float = 0.4) -> Tracks:
     return Tracks(positions, mask, ids, dt=dt, frame0=frame0, meta={"source": str(path)})
 
 
-def write_npz(tracks: Tracks, path: str | Path) -> None:
-    """Write ``tracks`` to ``path`` (.npz, compressed). Array metadata keeps its dtype."""
-    path = Path(path)
-    arrays = {f"meta__{k}": v for k, v in tracks.meta.items() if isinstance(v, np.ndarray)}
-    plain = {k: v for k, v in tracks.meta.items() if not isinstance(v, np.ndarray)}
-    header = {"format": NPZ_FORMAT, "version": NPZ_VERSION, "dt": tracks.dt, "frame0": tracks.frame0,
-              "meta": plain}
+def _write_archive(path: Path, what: str, header: dict, arrays: dict) -> None:
+    """Write ``arrays`` plus a JSON ``header`` as a compressed npz, atomically."""
     try:
         header_json = json.dumps(header)
     except TypeError as err:
-        raise UserError(f"{path}: Tracks.meta is not JSON-serialisable: {err}") from None
+        raise UserError(f"{path}: {what} metadata is not JSON-serialisable: {err}") from None
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, positions=tracks.positions, mask=tracks.mask, ids=tracks.ids,
-                                header=np.array(header_json), **arrays)
+            np.savez_compressed(fh, header=np.array(header_json), **arrays)
 
     _atomic_write(path, write)
 
 
-def read_npz(path: str | Path) -> Tracks:
-    """Read Tracks written by :func:`write_npz`; anything else is rejected with a clear error."""
-    path = Path(path)
+def _read_archive(path: Path, what: str, fmt: str, version: int, required: set[str], build):
+    """Open an npz written by :func:`_write_archive`, check its format, and ``build(header, f)``.
+
+    Any failure, including a corrupt or foreign file, is a UserError naming ``path``.
+    """
     try:
         with np.load(path, allow_pickle=False) as f:
-            files = set(f.files)
-            missing = {"positions", "mask", "ids", "header"} - files
+            missing = (required | {"header"}) - set(f.files)
             if missing:
-                raise UserError(f"{path}: not a testbed tracks file (missing {sorted(missing)})")
+                raise UserError(f"{path}: not a testbed {what} file (missing {sorted(missing)})")
             header = json.loads(str(f["header"]))
-            if header.get("format") != NPZ_FORMAT:
-                raise UserError(f"{path}: format is {header.get('format')!r}, expected {NPZ_FORMAT!r}")
-            if header.get("version") != NPZ_VERSION:
-                raise UserError(f"{path}: version {header.get('version')} is not supported (expected {NPZ_VERSION})")
-            meta = dict(header.get("meta", {}))
-            meta.update({k[len("meta__"):]: f[k] for k in files if k.startswith("meta__")})
-            return Tracks(f["positions"], f["mask"], f["ids"], dt=float(header["dt"]),
-                          frame0=int(header["frame0"]), meta=meta)
+            if header.get("format") != fmt:
+                raise UserError(f"{path}: format is {header.get('format')!r}, expected {fmt!r}")
+            if header.get("version") != version:
+                raise UserError(f"{path}: version {header.get('version')} is not supported (expected {version})")
+            return build(header, f)
     except UserError:
         raise
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
-        raise UserError(f"{path}: cannot read tracks: {err}") from None
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as err:
+        raise UserError(f"{path}: cannot read {what}: {err}") from None
+
+
+def write_npz(tracks: Tracks, path: str | Path) -> None:
+    """Write ``tracks`` to ``path`` (.npz, compressed). Array metadata keeps its dtype."""
+    arrays = {f"meta__{k}": v for k, v in tracks.meta.items() if isinstance(v, np.ndarray)}
+    plain = {k: v for k, v in tracks.meta.items() if not isinstance(v, np.ndarray)}
+    header = {"format": NPZ_FORMAT, "version": NPZ_VERSION, "dt": tracks.dt, "frame0": tracks.frame0,
+              "meta": plain}
+    _write_archive(Path(path), "tracks", header,
+                   {"positions": tracks.positions, "mask": tracks.mask, "ids": tracks.ids, **arrays})
+
+
+def read_npz(path: str | Path) -> Tracks:
+    """Read Tracks written by :func:`write_npz`; anything else is rejected with a clear error."""
+
+    def build(header, f):
+        meta = dict(header.get("meta", {}))
+        meta.update({k[len("meta__"):]: f[k] for k in f.files if k.startswith("meta__")})
+        return Tracks(f["positions"], f["mask"], f["ids"], dt=float(header["dt"]),
+                      frame0=int(header["frame0"]), meta=meta)
+
+    return _read_archive(Path(path), "tracks", NPZ_FORMAT, NPZ_VERSION, {"positions", "mask", "ids"}, build)
 
 
 def read_tracks(path: str | Path) -> Tracks:
@@ -164,40 +178,21 @@ def read_tracks(path: str | Path) -> Tracks:
 
 def write_windows(windows, path: str | Path, meta: dict | None = None) -> None:
     """Write a :class:`~testbed.data.windows.WindowSet` (and JSON-able ``meta``) to ``path`` (.npz)."""
-    path = Path(path)
     header = {"format": WINDOWS_FORMAT, "version": WINDOWS_VERSION, "t_obs": windows.t_obs,
               "scene_names": list(windows.scene_names), "meta": meta or {}}
-    try:
-        header_json = json.dumps(header)
-    except TypeError as err:
-        raise UserError(f"{path}: window metadata is not JSON-serialisable: {err}") from None
-
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, traj=windows.traj, mask=windows.mask, primary_id=windows.primary_id,
-                                t0=windows.t0, scene=windows.scene, header=np.array(header_json))
-
-    _atomic_write(path, write)
+    _write_archive(Path(path), "windows", header,
+                   {"traj": windows.traj, "mask": windows.mask, "primary_id": windows.primary_id,
+                    "t0": windows.t0, "scene": windows.scene})
 
 
 def read_windows(path: str | Path):
     """Read a WindowSet written by :func:`write_windows`; returns ``(windows, meta)``."""
     from testbed.data.windows import WindowSet
 
-    path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            missing = {"traj", "mask", "primary_id", "t0", "scene", "header"} - set(f.files)
-            if missing:
-                raise UserError(f"{path}: not a testbed windows file (missing {sorted(missing)})")
-            header = json.loads(str(f["header"]))
-            if header.get("format") != WINDOWS_FORMAT or header.get("version") != WINDOWS_VERSION:
-                raise UserError(f"{path}: format {header.get('format')!r} v{header.get('version')} is not "
-                                f"{WINDOWS_FORMAT!r} v{WINDOWS_VERSION}")
-            windows = WindowSet(f["traj"], f["mask"], f["primary_id"], f["t0"], f["scene"],
-                                header["scene_names"], int(header["t_obs"]))
-            return windows, header.get("meta", {})
-    except UserError:
-        raise
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
-        raise UserError(f"{path}: cannot read windows: {err}") from None
+    def build(header, f):
+        windows = WindowSet(f["traj"], f["mask"], f["primary_id"], f["t0"], f["scene"],
+                            header["scene_names"], int(header["t_obs"]))
+        return windows, header.get("meta", {})
+
+    return _read_archive(Path(path), "windows", WINDOWS_FORMAT, WINDOWS_VERSION,
+                         {"traj", "mask", "primary_id", "t0", "scene"}, build)
