@@ -128,3 +128,23 @@ def test_windows_round_trip_and_rejects_tracks_file(tmp_path):
     write_npz(tr, tmp_path / "t.npz")
     with pytest.raises(UserError, match="not a testbed windows file"):
         read_windows(tmp_path / "t.npz")
+
+
+def test_trajnet_round_trip_and_scenes(tmp_path):
+    import json as _json
+
+    from testbed.data.formats import read_trajnet, write_trajnet
+
+    tr = random_tracks(4, T=40, P=5)
+    write_trajnet(tr, tmp_path / "a.ndjson", decimals=6)
+    back = read_tracks(tmp_path / "a.ndjson")
+    order = np.argsort(tr.ids)
+    first = tr.mask.any(axis=1).argmax()
+    np.testing.assert_array_equal(back.mask, tr.mask[first:, order][: back.num_steps])
+    np.testing.assert_allclose(back.positions, tr.positions[first:, order][: back.num_steps], atol=1e-6)
+    scenes = [_json.loads(l)["scene"] for l in (tmp_path / "a.ndjson").read_text().splitlines() if '"scene"' in l]
+    expected = sum(max(0, run - 20) for run in tr.mask.sum(axis=0))  # each track is one contiguous run
+    assert len(scenes) == expected and all(s["e"] - s["s"] == 200 for s in scenes)
+    (tmp_path / "bad.ndjson").write_text('{"track": {"f": 0, "p": 1, "x": 1.0}}\n')
+    with pytest.raises(UserError, match="bad.ndjson:1: track row needs"):
+        read_trajnet(tmp_path / "bad.ndjson")

@@ -18,7 +18,8 @@ EXAMPLE = """example:
 def register(sub) -> None:
     p = sub.add_parser("eval-pred", help="evaluate predictors on ETH-UCY text files (minADE20/minFDE20)",
                        description=__doc__, epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("files", nargs="+", metavar="FILE", help="ETH-UCY text files (frame ped x y) or .npz tracks")
+    p.add_argument("files", nargs="+", metavar="FILE",
+                   help="ETH-UCY text (frame ped x y), TrajNet++ .ndjson or .npz tracks")
     p.add_argument("--predictors", default="cvm_s,knn_stes,mix",
                    help="comma-separated registry names; 'trajicl:CKPT' passes a checkpoint (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling predictors (default: %(default)s)")

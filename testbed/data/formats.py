@@ -3,6 +3,9 @@
 - ETH-UCY text: one observation per line, ``frame ped x y`` separated by tabs (or spaces), metres,
   ``FRAMES_PER_STEP`` = 10 frames per 0.4 s step, as in the files of the ETH/UCY benchmark.
 - npz: the arrays of a Tracks plus its metadata, readable with ``allow_pickle=False``.
+- TrajNet++ ndjson: one JSON object per line, ``{"track": {"f", "p", "x", "y"}}`` rows and
+  ``{"scene": {"id", "p", "s", "e", "fps", "tag"}}`` rows (one scene per primary pedestrian window
+  of 21 steps), the format of the TrajNet++ benchmark tools.
 
 Readers reject malformed files with a :class:`~testbed.errors.UserError` naming the file, the line or
 key and the reason.
@@ -23,7 +26,7 @@ from testbed.data.tracks import Tracks
 from testbed.errors import UserError
 
 __all__ = ["FRAMES_PER_STEP", "write_eth_ucy", "read_eth_ucy", "write_npz", "read_npz", "read_tracks",
-           "write_windows", "read_windows"]
+           "write_windows", "read_windows", "write_trajnet", "read_trajnet"]
 
 FRAMES_PER_STEP = 10
 NPZ_FORMAT = "testbed.tracks"
@@ -90,7 +93,11 @@ def read_eth_ucy(path: str | Path, dt: float = 0.4) -> Tracks:
         rows.append(values)
     if not rows:
         raise UserError(f"{path}: no observations")
-    data = np.asarray(rows)
+    return _tracks_from_rows(path, np.asarray(rows), dt)
+
+
+def _tracks_from_rows(path: Path, data: np.ndarray, dt: float) -> Tracks:
+    """Rows ``(n, 4)`` of ``frame ped x y`` -> Tracks on the ``FRAMES_PER_STEP`` grid."""
     frames = data[:, 0].astype(np.int64)
     peds = data[:, 1].astype(np.int64)
     frame0 = int(frames.min())
@@ -171,9 +178,69 @@ def read_npz(path: str | Path) -> Tracks:
 
 
 def read_tracks(path: str | Path) -> Tracks:
-    """Read a tracks file by its extension: ``.npz`` or ETH-UCY text (anything else)."""
+    """Read a tracks file by its extension: ``.npz``, ``.ndjson`` (TrajNet++) or ETH-UCY text (anything else)."""
     path = Path(path)
-    return read_npz(path) if path.suffix == ".npz" else read_eth_ucy(path)
+    if path.suffix == ".npz":
+        return read_npz(path)
+    if path.suffix == ".ndjson":
+        return read_trajnet(path)
+    return read_eth_ucy(path)
+
+
+def write_trajnet(tracks: Tracks, path: str | Path, window: int = 21, stride: int = 1, decimals: int = 4) -> None:
+    """Write ``tracks`` as TrajNet++ ndjson: track rows sorted by frame, then one scene row per
+    (pedestrian, start) where the pedestrian is present for ``window`` steps (every ``stride`` steps)."""
+    path = Path(path)
+    fps = 1.0 / tracks.dt
+    t_idx, p_idx = np.nonzero(tracks.mask)
+    frames = tracks.frame0 + FRAMES_PER_STEP * t_idx
+    order = np.lexsort((tracks.ids[p_idx], frames))
+    lines = [json.dumps({"track": {"f": int(frames[i]), "p": int(tracks.ids[p_idx[i]]),
+                                   "x": round(float(tracks.positions[t_idx[i], p_idx[i], 0]), decimals),
+                                   "y": round(float(tracks.positions[t_idx[i], p_idx[i], 1]), decimals)}})
+             for i in order]
+    csum = np.concatenate([np.zeros((1, tracks.num_tracks), np.int64), np.cumsum(tracks.mask, axis=0)])
+    full = (csum[window:] - csum[:-window]) == window if tracks.num_steps >= window else np.zeros((0, tracks.num_tracks), bool)
+    full[np.arange(len(full)) % stride != 0] = False
+    for scene_id, (t0, p) in enumerate(zip(*np.nonzero(full))):
+        start = tracks.frame0 + FRAMES_PER_STEP * int(t0)
+        lines.append(json.dumps({"scene": {"id": scene_id, "p": int(tracks.ids[p]), "s": start,
+                                           "e": start + FRAMES_PER_STEP * (window - 1), "fps": fps, "tag": 0}}))
+    _atomic_write(path, lambda tmp: tmp.write_text("\n".join(lines) + ("\n" if lines else "")))
+
+
+def read_trajnet(path: str | Path, dt: float = 0.4) -> Tracks:
+    """Read the track rows of a TrajNet++ ndjson file into Tracks (scene rows are skipped)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise UserError(f"{path}: cannot read: {err.strerror or err}") from None
+    rows = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as err:
+            raise UserError(f"{path}:{lineno}: not JSON: {err.msg}") from None
+        if not isinstance(obj, dict) or not ({"track", "scene"} & obj.keys()):
+            raise UserError(f"{path}:{lineno}: expected an object with 'track' or 'scene'")
+        if "track" not in obj:
+            continue
+        tr = obj["track"]
+        try:
+            f, p, x, y = tr["f"], tr["p"], float(tr["x"]), float(tr["y"])
+        except (KeyError, TypeError, ValueError):
+            raise UserError(f"{path}:{lineno}: track row needs numeric f, p, x, y, got {tr!r}") from None
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and float(v) == int(v) for v in (f, p)):
+            raise UserError(f"{path}:{lineno}: track f and p must be integers, got f={f!r}, p={p!r}")
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise UserError(f"{path}:{lineno}: non-finite position")
+        rows.append((float(f), float(p), x, y))
+    if not rows:
+        raise UserError(f"{path}: no track rows")
+    return _tracks_from_rows(path, np.asarray(rows), dt)
 
 
 def write_windows(windows, path: str | Path, meta: dict | None = None) -> None:
