@@ -43,8 +43,9 @@ def register(sub) -> None:
     parser.add_argument("--duration", type=float, default=120.0, help="simulated time [s] (default 120)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: print the summary only)")
-    parser.add_argument("--format", choices=("npz", "eth", "both"), default="npz",
-                        help="trajectory file format (default npz)")
+    parser.add_argument("--format", choices=("npz", "eth", "trajnet", "both", "all"), default="npz",
+                        help="trajectory file format: npz, eth (ETH-UCY text), trajnet (TrajNet++ ndjson), "
+                             "both (npz + eth) or all (default npz)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -139,15 +140,16 @@ def run(args) -> int:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise UserError(f"--out {out}: cannot create folder: {err}") from None
-        from testbed.data.formats import write_eth_ucy, write_npz
+        from testbed.data.formats import write_eth_ucy, write_npz, write_trajnet
 
+        writers = {"npz": ("tracks.npz", write_npz), "eth": ("tracks.txt", write_eth_ucy),
+                   "trajnet": ("tracks.ndjson", write_trajnet)}
+        chosen = {"both": ("npz", "eth"), "all": tuple(writers)}.get(args.format, (args.format,))
         written = []
-        if args.format in ("npz", "both"):
-            write_npz(tracks, out / "tracks.npz")
-            written.append("tracks.npz")
-        if args.format in ("eth", "both"):
-            write_eth_ucy(tracks, out / "tracks.txt")
-            written.append("tracks.txt")
+        for kind in chosen:
+            name, write = writers[kind]
+            write(tracks, out / name)
+            written.append(name)
         record = {**summary, "scene_spec": args.scene, "scene_source": scene.source, "files": written,
                   "config": config.to_dict(), "python": platform.python_version()}
         (out / "summary.json").write_text(json.dumps(record, indent=2) + "\n")
