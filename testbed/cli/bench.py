@@ -21,6 +21,7 @@ from testbed.errors import UserError
 EXAMPLES = """examples:
   testbed bench sim
   testbed bench sim --repeats 5 --sizes 50 200 1000 --json runs/bench_sim.json
+  testbed bench predict --threads 1 --json runs/bench_predict.json
 
 """
 
@@ -60,6 +61,19 @@ def register_actions(actions) -> None:
     sim.add_argument("--json", type=Path, default=None, help="write results and machine info to this JSON file")
     sim.add_argument("--no-progress", action="store_true", help="no progress bar")
     sim.set_defaults(action=run_sim)
+
+    from testbed.experiments import bench_predict
+
+    predict = actions.add_parser(
+        "predict",
+        help="ms per batched TrajICL call (zero-shot, STES, PG-ES) and exact retrieval at pool 1k-100k",
+        description="Time TrajICL prediction of 50 pedestrians with M=8 examples at pool sizes 1k/10k/100k, "
+                    "STES and PG-ES, retrieval alone, and the pool's memory.",
+        epilog="example:\n  testbed bench predict --threads 1 --json runs/bench_predict.json\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    bench_predict.add_arguments(predict)
+    predict.set_defaults(action=bench_predict.run_from_args)
 
 
 def run(args) -> int:

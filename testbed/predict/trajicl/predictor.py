@@ -136,10 +136,8 @@ class TrajICLPredictor:
             pred = self._run(q_feat, q_tok_mask, cand[:, -m:], origin)
             if self.selection == "stes":
                 return pred
-            pool_past = self.pool.past.astype(np.float64)
-            pool_future = self.pool.future.astype(np.float64)
-            for _ in range(self.pg_iterations):
-                chosen = pgs_select(filled, pred, cand, pool_past, pool_future, m, self.pg_reduce)
+            for _ in range(self.pg_iterations):  # pool views: pgs_select converts only the candidates
+                chosen = pgs_select(filled, pred, cand, self.pool.past, self.pool.future, m, self.pg_reduce)
                 pred = self._run(q_feat, q_tok_mask, chosen, origin)
             return pred
 
@@ -156,7 +154,9 @@ class TrajICLPredictor:
         ex_rel = np.zeros((B, M, 2), np.float32)
         if valid.any():
             feat[valid] = self._pool_features(index[valid])
-            ex_rel[valid] = (self.pool.origin[index[valid]] - np.broadcast_to(origin[:, None], (B, M, 2))[valid])
+            # primaries' last observed positions of the used entries only (pool.origin copies them all)
+            ex_origin = self.pool.past[index[valid], -1].astype(np.float64)
+            ex_rel[valid] = ex_origin - np.broadcast_to(origin[:, None], (B, M, 2))[valid]
         pred = self.model.predict_from_features(
             q_feat, q_tok_mask, torch.from_numpy(feat).to(self.device), torch.from_numpy(ex_rel).to(self.device),
             torch.from_numpy(valid).to(self.device))

@@ -1,0 +1,100 @@
+"""STESIndex: exact equality with dense STES top-m (random, clustered, tied and degenerate pools)."""
+
+import numpy as np
+import pytest
+
+from testbed.predict.selection import STESIndex, _kd_order, stes_scores, top_m
+
+P = 3000  # above STESIndex.DENSE_BELOW: the block search runs
+
+
+def walks(rng, n, t=9, spread=30.0, speed=0.5, noise=0.05):
+    start = rng.uniform(0, spread, (n, 1, 2))
+    vel = rng.normal(0, speed, (n, 1, 2))
+    return start + vel * np.arange(t)[None, :, None] + rng.normal(0, noise, (n, t, 2))
+
+
+def clustered(rng, n, t=9, clusters=12):
+    """Few places and headings, tiny jitter: many near-equal scores."""
+    centres = walks(rng, clusters, t)
+    return centres[rng.integers(0, clusters, n)] + rng.normal(0, 0.01, (n, t, 2))
+
+
+def assert_same_as_dense(pool, queries, m, block=32):
+    index = STESIndex(pool, block=block)
+    dense = stes_scores(queries, pool)
+    want = top_m(dense, m)
+    got, val = index.select(queries, m, return_scores=True)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_allclose(val, np.take_along_axis(dense, want, 1), atol=1e-9)
+
+
+@pytest.mark.parametrize("m", [1, 8, 32])
+def test_random_pool(m):
+    rng = np.random.default_rng(m)
+    pool = walks(rng, P)
+    queries = np.concatenate([walks(rng, 10), pool[rng.integers(0, P, 5)] + 0.02])
+    assert_same_as_dense(pool, queries, m)
+
+
+@pytest.mark.parametrize("block", [16, 128])
+def test_clustered_pool_and_block_sizes(block):
+    rng = np.random.default_rng(block)
+    pool = clustered(rng, P)
+    queries = np.concatenate([clustered(rng, 8), walks(rng, 4)])  # inside and outside the clusters
+    assert_same_as_dense(pool, queries, 8, block)
+
+
+def test_ties_with_duplicates_prefer_lower_index():
+    rng = np.random.default_rng(7)
+    pool = walks(rng, P)
+    queries = walks(rng, 6)
+    nearest = top_m(stes_scores(queries, pool), 1)[:, 0]
+    for i, j in enumerate(nearest):  # 12 exact copies of each query's best match, spread over the pool
+        pool[rng.choice(P, 12, replace=False)] = pool[j]
+    assert_same_as_dense(pool, queries, 8)
+    got = STESIndex(pool, block=32).select(queries, 8)
+    scores = stes_scores(queries, pool)
+    for i in range(len(queries)):  # the 8 chosen are the 8 lowest indices among the tied copies
+        best = np.flatnonzero(scores[i] == scores[i].max())
+        assert len(best) >= 8 and sorted(got[i]) == sorted(best[:8])
+        assert list(got[i][::-1]) == sorted(got[i])  # lower index = more similar = later
+
+
+def test_degenerate_pools():
+    rng = np.random.default_rng(3)
+    one = walks(rng, 1)
+    shifted = one + rng.uniform(0, 20, (P, 1, 2))  # identical velocities: velocity range 0
+    queries = walks(rng, 4)
+    assert_same_as_dense(shifted, queries, 8)
+    same = np.repeat(one, P, axis=0)  # everything identical: all scores 0, lowest indices win
+    got = STESIndex(same, block=64).select(queries, 5)
+    np.testing.assert_array_equal(got, np.tile([4, 3, 2, 1, 0], (4, 1)))
+
+
+def test_shapes_and_errors():
+    rng = np.random.default_rng(4)
+    index = STESIndex(walks(rng, P))
+    assert index.select(walks(rng, 3), 0).shape == (3, 0)
+    assert index.select(walks(rng, 0), 5).shape == (0, 5)
+    assert index.nbytes > 0
+    with pytest.raises(ValueError, match="steps"):
+        index.select(walks(rng, 2, t=8), 3)
+    with pytest.raises(ValueError, match="block"):
+        STESIndex(walks(rng, 10), block=0)
+
+
+def test_kd_order_is_a_permutation_of_compact_leaves():
+    rng = np.random.default_rng(5)
+    key = rng.normal(size=(1000, 3)) * [10.0, 1.0, 0.1]
+    order = _kd_order(key, 64)
+    assert sorted(order) == list(range(1000))
+    leaves = key[order[:960]].reshape(15, 64, 3)
+    spread = (leaves.max(1) - leaves.min(1))[:, 0]
+    assert spread.mean() < 0.25 * (key[:, 0].max() - key[:, 0].min())  # leaves split the wide axis
+
+
+def test_top_m_boundary_ties_take_lower_indices():
+    s = np.array([[0.5, 0.9, 0.5, 0.5, 0.1, 0.5]])
+    assert list(top_m(s, 3)[0]) == [2, 0, 1]  # of the four 0.5s, indices 0 and 2; index 0 counts as closer
+    assert list(top_m(np.zeros((1, 6)), 4)[0]) == [3, 2, 1, 0]
