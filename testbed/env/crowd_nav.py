@@ -1,0 +1,564 @@
+"""The crowd-navigation environment: a robot among the simulated crowd of a scene (Gymnasium API).
+
+:class:`CrowdNavEnv` is the environment (its docstring is its specification), :class:`CrowdNavConfig`
+and :class:`RewardConfig` its settings, :class:`EpisodeLog` turns the ``info`` dicts of one episode
+into :class:`~testbed.metrics.NavEpisodeMetrics`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from testbed import T_OBS, T_PRED
+from testbed.env.perception import PeopleFrame, Perception, PerceptionConfig, TrackHistory
+from testbed.env.static_map import StaticMap
+from testbed.metrics import DISCOMFORT_DISTANCE, NavEpisodeMetrics, navigation_metrics
+from testbed.scene import Scene
+from testbed.sim import SimConfig, Simulator
+
+__all__ = ["CrowdNavConfig", "RewardConfig", "CrowdNavEnv", "EpisodeLog", "KINEMATICS", "OUTCOMES_RUNNING"]
+
+KINEMATICS = ("holonomic", "unicycle")
+OUTCOMES_RUNNING = ("running", "success", "collision", "timeout")
+"""Values of ``info["outcome"]``."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms (CrowdNav family; see :class:`CrowdNavEnv` "Rewards").
+
+    success: added on the step the goal is reached. collision: added on the step of a collision.
+    discomfort_distance [m] and discomfort_weight [1/(m s)]: while the clearance to the nearest
+    person is d < discomfort_distance (and no collision), add discomfort_weight * (d - discomfort_distance) * dt.
+    progress_weight [1/m]: every step add progress_weight * (phi_before - phi_after), phi the geodesic
+    distance to the goal [m] (potential-based shaping with gamma = 1).
+    """
+
+    success: float = 1.0
+    collision: float = -0.25
+    discomfort_distance: float = DISCOMFORT_DISTANCE
+    discomfort_weight: float = 0.5
+    progress_weight: float = 0.1
+
+
+@dataclass(frozen=True)
+class CrowdNavConfig:
+    """Settings of :class:`CrowdNavEnv` (each documented under "Arguments" there)."""
+
+    scene: str = "plaza_pillars"
+    scene_seed: int = 0
+    density: float = 1.0
+    kinematics: str = "holonomic"
+    v_max: float = 1.0
+    omega_max: float = 2.0
+    robot_radius: float = 0.3
+    robot_visible: bool = True
+    goal_radius: float = 0.3
+    min_goal_distance: float = 6.0
+    max_goal_distance: float = 14.0
+    start_clearance: float = 0.5
+    time_limit: float = 50.0
+    warmup: float = 4.0
+    n_max: int = 16
+    patch_cells: int = 32
+    patch_resolution: float = 0.25
+    n_rays: int = 16
+    ray_range: float = 6.0
+    privileged_future: bool = False
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, what: str) -> None:
+            if not ok:
+                raise ValueError(f"CrowdNavConfig.{name}: expected {what}, got {getattr(self, name)!r}")
+
+        need(self.kinematics in KINEMATICS, "kinematics", f"one of {KINEMATICS}")
+        for name in ("v_max", "omega_max", "robot_radius", "goal_radius", "time_limit", "patch_resolution",
+                     "ray_range", "density"):
+            need(getattr(self, name) > 0, name, "a value > 0")
+        for name in ("warmup", "start_clearance", "min_goal_distance"):
+            need(getattr(self, name) >= 0, name, "a value >= 0")
+        need(self.max_goal_distance >= self.min_goal_distance, "max_goal_distance", ">= min_goal_distance")
+        for name in ("n_max", "patch_cells", "n_rays"):
+            need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "an integer >= 1")
+        if self.privileged_future and self.robot_visible:
+            raise ValueError("CrowdNavConfig.privileged_future=True needs robot_visible=False: the future of a "
+                             "crowd that reacts to the robot depends on the robot's own future actions "
+                             "(use testbed/CrowdNav-invisible-v0)")
+
+    @classmethod
+    def from_overrides(cls, base: "CrowdNavConfig | None" = None, **overrides) -> "CrowdNavConfig":
+        """``base`` (default config) with fields replaced; ``perception``, ``reward`` and ``sim`` may be
+        dicts of their own fields. Unknown names raise ValueError listing the known ones."""
+        base = base or cls()
+        known = {f.name for f in dataclasses.fields(cls)}
+        nested = {"perception": PerceptionConfig, "reward": RewardConfig, "sim": SimConfig}
+        kw = {}
+        for key, value in overrides.items():
+            if key not in known:
+                raise ValueError(f"CrowdNavEnv: unknown argument {key!r}; known: {', '.join(sorted(known))}")
+            if key in nested and isinstance(value, dict):
+                value = (SimConfig.from_dict(value, "CrowdNavEnv") if key == "sim"
+                         else dataclasses.replace(getattr(base, key), **value))
+            kw[key] = value
+        return dataclasses.replace(base, **kw)
+
+
+def _scaled_scene(scene: Scene, density: float) -> Scene:
+    """``scene`` with every arrival rate, the initial population and the population cap times ``density``."""
+    if density == 1.0:
+        return scene
+    flows = tuple(dataclasses.replace(f, rate=f.rate * density) for f in scene.flows)
+    cap = max(1, int(round(scene.sim.max_population * density)))
+    sim = dataclasses.replace(scene.sim, max_population=cap,
+                              initial_population=min(cap, int(round(scene.sim.initial_population * density))))
+    return dataclasses.replace(scene, flows=flows, sim=sim, name=f"{scene.name}@density={density:g}")
+
+
+def _true_crowd(sim: Simulator) -> PeopleFrame:
+    """Everyone present in ``sim`` now (true positions)."""
+    s = sim.state()
+    return PeopleFrame.of(s.ids, s.positions, s.radii)
+
+
+def _swept_clearance(r0: np.ndarray, r1: np.ndarray, robot_radius: float, c0: PeopleFrame, c1: PeopleFrame) -> float:
+    """Smallest robot-pedestrian clearance [m] while the robot moves r0 -> r1 and everyone present at
+    both instants moves linearly between their positions (people who just appeared: at the end)."""
+    both, i0, i1 = np.intersect1d(c0.ids, c1.ids, assume_unique=True, return_indices=True)
+    best = np.inf
+    if len(both):
+        d0 = c0.positions[i0] - r0  # (n, 2) relative position at the start
+        dd = (c1.positions[i1] - r1) - d0  # its change over the step
+        den = np.einsum("ij,ij->i", dd, dd)
+        t = np.clip(-np.einsum("ij,ij->i", d0, dd) / np.maximum(den, 1e-12), 0.0, 1.0)
+        closest = np.linalg.norm(d0 + t[:, None] * dd, axis=1)
+        best = float(np.min(closest - c1.radii[i1]))
+    new = np.setdiff1d(np.arange(len(c1.ids)), i1, assume_unique=True)
+    if len(new):
+        best = min(best, float(np.min(np.linalg.norm(c1.positions[new] - r1, axis=1) - c1.radii[new])))
+    return best - robot_radius
+
+
+class CrowdNavEnv(gym.Env):
+    """A robot crosses a scene of the crowd simulator to a goal, among people who keep walking.
+
+    ## Description
+
+    The scene (a built-in layout, a ``.toml`` file or a procedural spec, see :func:`scenes.resolve_scene`)
+    is simulated by :class:`testbed.sim.Simulator` at the decision step ``dt`` = ``sim.obs_dt`` (0.4 s,
+    the rate of the predictors). The robot is a disc of ``robot_radius`` driven by velocity: a
+    kinematic body in the simulator (it pushes people and is never pushed), visible to the people's
+    steering (``robot_visible=True``) or ignored by them and by the physics (``False``, as in CrowdNav).
+    The robot never sees the future: its observation holds the static map and the pasts of the people
+    it has perceived (:mod:`testbed.env.perception`: sensor range, occlusion, noise, dropped detections).
+
+    ## Action Space
+
+    ``kinematics="holonomic"`` (default): ``Box(-v_max, v_max, (2,), float32)``, the world-frame
+    velocity (vx, vy) [m/s] held for one step. ``kinematics="unicycle"``: ``Box([0, -omega_max],
+    [v_max, omega_max], (2,), float32)``, forward speed v [m/s] and turn rate omega [rad/s]; the
+    heading turns by omega * dt and the body moves along the chord of that arc (same end point).
+    Out-of-range actions are clipped to the box; a holonomic velocity is then scaled down to speed
+    <= v_max. An action that is not two finite numbers raises ``ValueError``.
+
+    ## Observation Space
+
+    ``Dict`` of ``float32`` ``Box`` es, world frame [m] (N = ``n_max``, T = T_OBS = 9, X = the scene
+    bounds widened by a margin m = 1 + 1.5 * v_max * dt + 6 * noise std [m]):
+
+    | key            | shape     | meaning                                      | units | bounds          |
+    |----------------|-----------|----------------------------------------------|-------|-----------------|
+    | robot_position | (2,)      | robot centre                                 | m     | X               |
+    | robot_velocity | (2,)      | velocity executed in the last step (0 first) | m/s   | [-v_max, v_max] |
+    | robot_heading  | (1,)      | heading (see below)                          | rad   | [-pi, pi]       |
+    | robot_radius   | (1,)      | robot radius                                 | m     | [0, 5]          |
+    | goal           | (2,)      | goal position                                | m     | X               |
+    | ped_past       | (N, T, 2) | perceived pasts, oldest first, T-1 = now     | m     | X (0 if masked) |
+    | ped_mask       | (N, T)    | 1 where ped_past holds a detection, else 0   | -     | [0, 1]          |
+    | ped_radius     | (N,)      | body radius of each slot's person (0: empty) | m     | [0, 1]          |
+    | occupancy      | (C, C)    | obstacle occupancy around the robot          | -     | [0, 1]          |
+    | obstacle_rays  | (R,)      | distance to the first obstacle or wall       | m     | [0, ray_range]  |
+
+    - robot_heading: unicycle, the integrated heading; holonomic, the direction of the last nonzero
+      motion. Both start facing the goal.
+    - occupancy: C = ``patch_cells`` (32), s = ``patch_resolution`` (0.25 m); entry ``[i, j]`` is 1
+      when the point robot_position + ((j - (C-1)/2) s, (i - (C-1)/2) s) lies in an obstacle or
+      outside the bounds (world-axis-aligned: row i grows with y, column j with x).
+    - obstacle_rays: R = ``n_rays`` (16) rays from the robot centre at angles 2 pi k / R (world
+      frame, from +x, counter-clockwise), each the distance to the first obstacle or wall surface,
+      ``ray_range`` (6 m) when nothing is hit.
+
+    Slots: a person is tracked while detected at least once in the last T steps; the N tracked people
+    nearest to the robot (distance to their latest detection; ties by id) fill slots 0..N-1 nearest
+    first, re-ordered every step, so a slot is not an identity (``info["ped_ids"]`` gives each slot's
+    id, -1 when empty). People entering and leaving simply appear and disappear; empty slots are all
+    zeros. Positions beyond X are clipped into it.
+
+    ## Rewards
+
+    Per step: ``progress_weight * (phi_before - phi_after)`` (phi = geodesic distance to the goal [m]
+    through the free space, potential-based), plus ``success`` (+1) on reaching the goal, plus
+    ``collision`` (-0.25) on a collision, plus, without collision, ``discomfort_weight * (d - 0.2) * dt``
+    while the clearance d to the nearest person [m] is below ``discomfort_distance`` (0.2 m)
+    (:class:`RewardConfig`). ``info`` carries each term.
+
+    ## Starting State
+
+    The crowd is simulated for ``warmup`` [s] before the robot appears (so the people have pasts; the
+    perceived pasts are those seen from the start position). Start: uniform over the robot's free space
+    (0.1 m beyond its radius from obstacles and walls), at least ``start_clearance`` [m] from everyone;
+    goal: uniform over the free space of the start's connected component at a straight distance in
+    [``min_goal_distance``, ``max_goal_distance``] [m]. ``reset(options={"start": xy, "goal": xy})``
+    fixes either. Everything random comes from ``reset(seed=...)``.
+
+    ## Episode End
+
+    - Termination, success: the robot's motion in the step passes within ``goal_radius`` [m] of the goal.
+    - Termination, collision: at some moment of the step the robot overlaps a person (people present at
+      both ends of the step move linearly between them) or an obstacle or the bounds' wall (the exact
+      swept segment); a collision in the same step as the goal counts as a collision.
+    - Truncation: ``time_limit`` [s] reached (``ceil(time_limit / dt)`` steps), outcome "timeout".
+
+    ``info``: outcome ("running" | "success" | "collision" | "timeout"), collision_kind ("human" |
+    "obstacle" | ""), time [s], step, clearance_human / clearance_obstacle [m] (smallest along the
+    step's motion), goal_distance [m], geodesic_distance [m], discomfort (bool), reward_progress,
+    reward_discomfort, reward_terminal, robot_position (2,) [m] (unclipped), ped_ids (N,) (each slot's
+    person id, -1 empty), detections (a :class:`~testbed.env.perception.PeopleFrame`: everything
+    perceived this step, ids / measured positions / radii), num_present; at reset also start, goal,
+    shortest_path_length [m]. Privileged (never observed; for metrics and the oracle):
+    privileged_crowd (a PeopleFrame of everyone present, true positions) and, with
+    ``privileged_future=True``, privileged_future (N, T_PRED, 2) [m] and
+    privileged_future_mask (N, T_PRED): the true next T_PRED positions of each slot's person (the
+    simulator runs T_PRED steps ahead; needs an invisible robot, whose presence cannot change them).
+
+    ## Arguments
+
+    ``gymnasium.make("testbed/CrowdNav-v0", **overrides)`` or ``CrowdNavEnv(config, **overrides)``,
+    overrides naming :class:`CrowdNavConfig` fields (``perception``/``reward``/``sim`` may be dicts):
+    scene (spec, default "plaza_pillars"), scene_seed (layout seed of procedural specs; the layout is
+    fixed per env), density (multiplies arrival rates and populations), kinematics, v_max [m/s],
+    omega_max [rad/s], robot_radius [m], robot_visible, goal_radius [m], min/max_goal_distance [m],
+    start_clearance [m], time_limit [s], warmup [s], n_max, patch_cells, patch_resolution [m], n_rays,
+    ray_range [m], privileged_future, perception (:class:`~testbed.env.perception.PerceptionConfig`:
+    sensor_range 10 m, occlusion on, noise_std 0 m, drop_probability 0), reward, sim.
+
+    ## Version History
+
+    - v0: first version.
+    """
+
+    metadata = {"render_modes": [], "render_fps": 2.5}
+
+    def __init__(self, config: CrowdNavConfig | None = None, render_mode: str | None = None, **overrides):
+        from scenes import resolve_scene
+
+        if render_mode is not None:
+            raise ValueError(f"CrowdNavEnv: render_mode {render_mode!r} is not supported (use the viewer)")
+        self.render_mode = None
+        self.config = cfg = CrowdNavConfig.from_overrides(config, **overrides)
+        self.scene = _scaled_scene(resolve_scene(cfg.scene, cfg.scene_seed), cfg.density)
+        self.dt = cfg.sim.obs_dt
+        self.max_steps = int(math.ceil(cfg.time_limit / self.dt - 1e-9))
+        self.static_map = StaticMap(self.scene, cfg.robot_radius)
+        self.perception = Perception(self.scene, cfg.perception)
+        self._lead = T_PRED if cfg.privileged_future else 0
+        self.metadata = {**self.metadata, "render_fps": 1.0 / self.dt}
+        self._build_spaces()
+        self.sim: Simulator | None = None
+        self._done = True
+
+    # -- spaces ---------------------------------------------------------------------------------
+    def _build_spaces(self) -> None:
+        cfg, b = self.config, self.scene.bounds
+        margin = 1.0 + 1.5 * cfg.v_max * self.dt + 6.0 * self.perception.noise_std
+        self._lo = np.array([b.xmin - margin, b.ymin - margin], np.float32)
+        self._hi = np.array([b.xmax + margin, b.ymax + margin], np.float32)
+        N, T = cfg.n_max, T_OBS
+
+        def xy(*shape):
+            lo, hi = np.broadcast_to(self._lo, (*shape, 2)), np.broadcast_to(self._hi, (*shape, 2))
+            return spaces.Box(lo.copy(), hi.copy(), dtype=np.float32)
+
+        def box(lo, hi, shape):
+            return spaces.Box(np.float32(lo), np.float32(hi), shape, np.float32)
+
+        self.observation_space = spaces.Dict({
+            "robot_position": xy(),
+            "robot_velocity": box(-cfg.v_max, cfg.v_max, (2,)),
+            "robot_heading": box(-np.pi, np.pi, (1,)),
+            "robot_radius": box(0.0, 5.0, (1,)),
+            "goal": xy(),
+            "ped_past": xy(N, T),
+            "ped_mask": box(0.0, 1.0, (N, T)),
+            "ped_radius": box(0.0, 1.0, (N,)),
+            "occupancy": box(0.0, 1.0, (cfg.patch_cells, cfg.patch_cells)),
+            "obstacle_rays": box(0.0, cfg.ray_range, (cfg.n_rays,)),
+        })
+        if cfg.kinematics == "holonomic":
+            self.action_space = box(-cfg.v_max, cfg.v_max, (2,))
+        else:
+            self.action_space = spaces.Box(np.array([0.0, -cfg.omega_max], np.float32),
+                                           np.array([cfg.v_max, cfg.omega_max], np.float32), dtype=np.float32)
+
+    # -- Gymnasium API --------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        cfg, rng = self.config, self.np_random
+        options = dict(options or {})
+        unknown = set(options) - {"start", "goal"}
+        if unknown:
+            raise ValueError(f"CrowdNavEnv.reset: unknown option(s) {sorted(unknown)}; known: start, goal")
+        sim_seed = int(rng.integers(2**31 - 1))
+        self._perception_rng = np.random.default_rng(int(rng.integers(2**63 - 1)))
+        self.sim = sim = Simulator(self.scene, sim_seed, cfg.sim)
+        warm = int(round(cfg.warmup / self.dt))
+        history = [_true_crowd(sim)]
+        for _ in range(warm):
+            sim.step()
+            history.append(_true_crowd(sim))
+        self._crowd: deque[PeopleFrame] = deque([history[-1]])
+        for _ in range(self._lead):
+            sim.step()
+            self._crowd.append(_true_crowd(sim))
+        now = self._crowd[0]
+        start, goal = self.static_map.sample_start_goal(
+            rng, now.positions, now.radii, min_distance=cfg.min_goal_distance, max_distance=cfg.max_goal_distance,
+            ped_clearance=cfg.start_clearance)
+        start = self._option_xy(options, "start", start)
+        goal = self._option_xy(options, "goal", goal)
+        sim.add_robot(cfg.robot_radius, start, cfg.robot_visible)
+        self.goal = goal
+        self.robot_position = start.copy()
+        self.robot_velocity = np.zeros(2)
+        self.heading = float(np.arctan2(goal[1] - start[1], goal[0] - start[0]))
+        self.goal_field = self.static_map.goal_field(goal)
+        self._phi = float(self.goal_field(start[None])[0])
+        self.tracks = TrackHistory(T_OBS)
+        for crowd in history[-T_OBS:]:
+            self.tracks.push(self._detect(start, crowd))
+        self.steps = 0
+        self._done = False
+        obs, slots = self._observation()
+        c_h = _swept_clearance(start, start, cfg.robot_radius, now, now)
+        c_o = self.static_map.segment_clearance(start, start) - cfg.robot_radius
+        info = self._info("running", "", c_h, c_o, slots, {"progress": 0.0, "discomfort": 0.0, "terminal": 0.0})
+        info.update(start=start.copy(), goal=goal.copy(),
+                    shortest_path_length=self.static_map.shortest_length(start, self.goal_field))
+        return obs, info
+
+    def step(self, action):
+        if self.sim is None:
+            raise RuntimeError("CrowdNavEnv.step: call reset() first")
+        if self._done:
+            raise RuntimeError("CrowdNavEnv.step: the episode has ended; call reset()")
+        cfg, sim = self.config, self.sim
+        velocity, heading = self._velocity(self._check_action(action))
+        r0, c0 = self.robot_position, self._crowd[0]
+        if self._lead == 0:
+            sim.set_robot_velocity(velocity)
+            sim.step()
+            self._crowd[0] = _true_crowd(sim)
+            r1 = sim.robot.position
+        else:  # the simulator runs T_PRED steps ahead; the (invisible) robot is placed, not driven
+            r1 = r0 + velocity * self.dt
+            sim.set_robot_pose(r1, (0.0, 0.0))
+            sim.step()
+            self._crowd.append(_true_crowd(sim))
+            self._crowd.popleft()
+        c1 = self._crowd[0]
+        self.robot_position, self.robot_velocity, self.heading = r1, velocity, heading
+        self.steps += 1
+        self.tracks.push(self._detect(r1, c1))
+
+        c_h = _swept_clearance(r0, r1, cfg.robot_radius, c0, c1)
+        c_o = self.static_map.segment_clearance(r0, r1) - cfg.robot_radius
+        collided = c_h < 0 or c_o < 0
+        kind = ("human" if c_h <= c_o else "obstacle") if collided else ""
+        reached = _segment_point_distance(r0, r1, self.goal) <= cfg.goal_radius
+        terminated = collided or reached
+        truncated = not terminated and self.steps >= self.max_steps
+        outcome = "collision" if collided else "success" if reached else "timeout" if truncated else "running"
+
+        rw = cfg.reward
+        phi = float(self.goal_field(r1[None])[0])
+        terms = {"progress": rw.progress_weight * (self._phi - phi), "discomfort": 0.0,
+                 "terminal": rw.collision if collided else rw.success if reached else 0.0}
+        self._phi = phi
+        if not collided and c_h < rw.discomfort_distance:
+            terms["discomfort"] = rw.discomfort_weight * (c_h - rw.discomfort_distance) * self.dt
+        reward = float(sum(terms.values()))
+        self._done = terminated or truncated
+        obs, slots = self._observation()
+        return obs, reward, terminated, truncated, self._info(outcome, kind, c_h, c_o, slots, terms)
+
+    # -- helpers --------------------------------------------------------------------------------
+    @staticmethod
+    def _option_xy(options: dict, name: str, default: np.ndarray) -> np.ndarray:
+        if name not in options:
+            return default
+        p = np.asarray(options[name], dtype=np.float64)
+        if p.shape != (2,) or not np.isfinite(p).all():
+            raise ValueError(f"CrowdNavEnv.reset: options[{name!r}] must be two finite numbers [m], "
+                             f"got {options[name]!r}")
+        return p
+
+    def _check_action(self, action) -> np.ndarray:
+        what = "(vx, vy) [m/s]" if self.config.kinematics == "holonomic" else "(v [m/s], omega [rad/s])"
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"CrowdNavEnv.step: action must be 2 numbers {what}, got {action!r}") from None
+        if a.shape != (2,):
+            raise ValueError(f"CrowdNavEnv.step: action must have shape (2,) {what}, got shape {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"CrowdNavEnv.step: action must be finite {what}, got {a.tolist()}")
+        return np.clip(a, self.action_space.low, self.action_space.high)
+
+    def _velocity(self, a: np.ndarray) -> tuple[np.ndarray, float]:
+        """World velocity [m/s] ``(2,)`` held over the step and the heading [rad] after it."""
+        cfg = self.config
+        if cfg.kinematics == "holonomic":
+            speed = float(np.hypot(*a))
+            v = a * (cfg.v_max / speed) if speed > cfg.v_max else a
+            heading = float(np.arctan2(v[1], v[0])) if np.hypot(*v) > 1e-9 else self.heading
+            return v, heading
+        v, omega = float(a[0]), float(a[1])
+        th0, th1 = self.heading, self.heading + omega * self.dt
+        if abs(omega) > 1e-9:
+            disp = (v / omega) * np.array([np.sin(th1) - np.sin(th0), np.cos(th0) - np.cos(th1)])
+        else:
+            disp = v * self.dt * np.array([np.cos(th0), np.sin(th0)])
+        return disp / self.dt, float(np.angle(np.exp(1j * th1)))
+
+    def _detect(self, robot: np.ndarray, crowd: PeopleFrame) -> PeopleFrame:
+        return self.perception.detect(robot, crowd.ids, crowd.positions, crowd.radii, self._perception_rng)
+
+    def _observation(self) -> tuple[dict, np.ndarray]:
+        cfg, r = self.config, self.robot_position
+        past, mask, radii, ids, _ = self.tracks.nearest(r, cfg.n_max, T_OBS)
+        f32 = np.float32
+        obs = {
+            "robot_position": np.clip(r, self._lo, self._hi).astype(f32),
+            "robot_velocity": np.clip(self.robot_velocity, -cfg.v_max, cfg.v_max).astype(f32),
+            "robot_heading": np.array([self.heading], f32),
+            "robot_radius": np.array([cfg.robot_radius], f32),
+            "goal": np.clip(self.goal, self._lo, self._hi).astype(f32),
+            "ped_past": np.where(mask[..., None], np.clip(past, self._lo, self._hi), 0.0).astype(f32),
+            "ped_mask": mask.astype(f32),
+            "ped_radius": np.clip(radii, 0.0, 1.0).astype(f32),
+            "occupancy": self.static_map.patch(r, cfg.patch_cells, cfg.patch_resolution),
+            "obstacle_rays": self.static_map.rays(r, cfg.n_rays, cfg.ray_range).astype(f32),
+        }
+        return obs, ids
+
+    def _info(self, outcome: str, kind: str, c_h: float, c_o: float, slots: np.ndarray, terms: dict) -> dict:
+        now = self._crowd[0]
+        det = self.tracks.frames()[-1]
+        info = {
+            "outcome": outcome,
+            "collision_kind": kind,
+            "time": self.steps * self.dt,
+            "step": self.steps,
+            "clearance_human": float(c_h),
+            "clearance_obstacle": float(c_o),
+            "goal_distance": float(np.linalg.norm(self.robot_position - self.goal)),
+            "geodesic_distance": self._phi,
+            "discomfort": bool(c_h < self.config.reward.discomfort_distance),
+            "reward_progress": terms["progress"],
+            "reward_discomfort": terms["discomfort"],
+            "reward_terminal": terms["terminal"],
+            "robot_position": self.robot_position.copy(),
+            "ped_ids": slots.copy(),
+            "detections": det,
+            "num_present": len(now.ids),
+            "privileged_crowd": now,
+        }
+        if self._lead:
+            fut, fmask = self._future(slots)
+            info["privileged_future"], info["privileged_future_mask"] = fut, fmask
+        return info
+
+    def _future(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True positions (N, T_PRED, 2) [m] and presence (N, T_PRED) of the slots' people at the next
+        T_PRED steps (from the look-ahead buffer)."""
+        N = len(slots)
+        fut = np.zeros((N, T_PRED, 2), np.float32)
+        fmask = np.zeros((N, T_PRED), bool)
+        valid = slots >= 0
+        for h in range(1, T_PRED + 1):
+            c = self._crowd[h]
+            if len(c.ids) == 0:
+                continue
+            j = np.minimum(np.searchsorted(c.ids, slots), len(c.ids) - 1)
+            hit = valid & (c.ids[j] == slots)
+            fut[hit, h - 1] = c.positions[j[hit]]
+            fmask[:, h - 1] = hit
+        return fut, fmask
+
+
+def _segment_point_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
+    """Distance [m] from point ``p`` to the segment a-b."""
+    ab = b - a
+    den = float(ab @ ab)
+    t = 0.0 if den < 1e-18 else float(np.clip((p - a) @ ab / den, 0.0, 1.0))
+    return float(np.linalg.norm(a + t * ab - p))
+
+
+class EpisodeLog:
+    """Collects one episode from the env's ``info`` dicts and computes its navigation metrics.
+
+    Example::
+
+        obs, info = env.reset(seed=0)
+        log = EpisodeLog(env.unwrapped, info)
+        while True:
+            obs, r, term, trunc, info = env.step(agent.act(obs))
+            log.add(info)
+            if term or trunc:
+                break
+        m = log.metrics()            # NavEpisodeMetrics
+    """
+
+    def __init__(self, env: CrowdNavEnv, reset_info: dict):
+        self.robot_radius = env.config.robot_radius
+        self.goal_radius = env.config.goal_radius
+        self.dt = env.dt
+        self.goal = np.asarray(reset_info["goal"], dtype=float)
+        self.shortest = float(reset_info["shortest_path_length"])
+        self.infos = [reset_info]
+
+    def add(self, info: dict) -> None:
+        self.infos.append(info)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(robot ``(T+1, 2)``, people ``(T+1, P, 2)``, present ``(T+1, P)``, radii ``(P,)``) [m] over
+        everyone present at some instant (true positions)."""
+        robot = np.stack([i["robot_position"] for i in self.infos])
+        frames = [i["privileged_crowd"] for i in self.infos]
+        ids = np.unique(np.concatenate([f.ids for f in frames]))
+        T, P = len(frames), len(ids)
+        peds = np.zeros((T, P, 2))
+        mask = np.zeros((T, P), bool)
+        radii = np.zeros(P)
+        for t, f in enumerate(frames):
+            col = np.searchsorted(ids, f.ids)
+            peds[t, col], mask[t, col], radii[col] = f.positions, True, f.radii
+        return robot, peds, mask, radii
+
+    def metrics(self) -> NavEpisodeMetrics:
+        last = self.infos[-1]
+        outcome = last["outcome"] if last["outcome"] != "running" else "timeout"
+        robot, peds, mask, radii = self.arrays()
+        return navigation_metrics(robot, peds, mask, radii, self.goal, robot_radius=self.robot_radius,
+                                  goal_radius=self.goal_radius, dt=self.dt, outcome=outcome,
+                                  collision_kind=last["collision_kind"], shortest_length=self.shortest,
+                                  obstacle_clearance=np.array([i["clearance_obstacle"] for i in self.infos]))
