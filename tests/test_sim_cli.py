@@ -35,6 +35,7 @@ def test_bench_sim_runs_and_writes_json(tmp_path, capsys):
     record = json.loads(path.read_text())
     by = {r["stepper"]: r for r in record["results"]}
     assert by["full"]["ms_per_step"] > 0 and by["raw"]["ms_per_step"] > 0
+    assert by["full"]["cpu_ms_per_step"] > 0 and by["raw"]["cpu_ms_per_step"] > 0
     assert record["machine"]["cpu_count"] >= 1
     assert "| N |" in capsys.readouterr().out
     assert np.isfinite(by["full"]["mean_population"])

@@ -20,11 +20,8 @@ def simulate_tracks(scene: Scene, *, duration_s: float, seed: int, warmup_s: flo
     sim = Simulator(scene, seed=seed)
     tracks = sim.run(warmup_s + duration_s)
     skip = int(round(warmup_s / tracks.dt))
-    keep = tracks.mask[skip:].any(axis=0)
-    return Tracks(tracks.positions[skip:, keep], tracks.mask[skip:, keep], tracks.ids[keep], tracks.dt,
-                  tracks.frame0 + 10 * skip,
-                  {k: (v[keep] if hasattr(v, "shape") and v.shape[:1] == keep.shape else v)
-                   for k, v in tracks.meta.items()})
+    after = tracks.from_step(skip)
+    return after.select(after.mask.any(axis=0))
 
 
 def simulate_windows(scene: Scene, *, duration_s: float, seed: int, warmup_s: float = 10.0,

@@ -10,7 +10,10 @@ sized for 0.5 ped/m^2 above that, about 45 x 45 m at N = 1000), three steppers a
 - ``pysocialforce``: the pysocialforce package at the same N (skipped if it is not installed).
 
 Each stepper warms up, then runs ``steps`` observation steps per repeat; the reported number is
-the median over repeats of the mean time per step.
+the median over repeats of the mean time per step. ``full`` and ``raw`` repeats alternate, so on a
+machine shared with other work both see the same load and their ratio stays meaningful; the CPU
+time of the benchmark thread (``time.thread_time``, which leaves out time spent waiting for a
+core) is reported beside the wall-clock time.
 
 Run: ``testbed bench sim [--repeats 5] [--json PATH]`` or ``python -m testbed.experiments.bench_sim``.
 """
@@ -54,43 +57,55 @@ def bench_scene(n: int) -> Scene:
 
 @dataclass
 class BenchResult:
-    """ms per 0.4 s step (median over repeats) for one stepper at one N; None when skipped."""
+    """ms per 0.4 s step (median over repeats) for one stepper at one N; None when skipped.
+    cpu_ms_per_step: the same in CPU time of the benchmark thread."""
 
     stepper: str
     n: int
     ms_per_step: float | None
     mean_population: float | None = None
     note: str = ""
+    cpu_ms_per_step: float | None = None
+
+
+def _time_interleaved(steppers: dict, steps: int, repeats: int, warmup: int) -> dict[str, tuple[float, float]]:
+    """Median (wall, CPU) ms per step of each stepper (name -> callable doing one observation step),
+    the repeats of all steppers alternating."""
+    for step in steppers.values():
+        for _ in range(warmup):
+            step()
+    wall: dict[str, list[float]] = {name: [] for name in steppers}
+    cpu: dict[str, list[float]] = {name: [] for name in steppers}
+    for _ in range(repeats):
+        for name, step in steppers.items():
+            c0, t0 = time.thread_time(), time.perf_counter()
+            for _ in range(steps):
+                step()
+            wall[name].append((time.perf_counter() - t0) / steps * 1000.0)
+            cpu[name].append((time.thread_time() - c0) / steps * 1000.0)
+    return {name: (float(np.median(wall[name])), float(np.median(cpu[name]))) for name in steppers}
 
 
 def _time_steps(step, steps: int, repeats: int, warmup: int) -> float:
-    for _ in range(warmup):
-        step()
-    per = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            step()
-        per.append((time.perf_counter() - t0) / steps * 1000.0)
-    return float(np.median(per))
+    return _time_interleaved({"only": step}, steps, repeats, warmup)["only"][0]
 
 
-def _bench_full(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> BenchResult:
+def _full_stepper(scene: Scene, seed: int):
+    """(step, population counts) of the full simulator."""
     from testbed.sim import SimConfig, Simulator
 
     sim = Simulator(scene, seed=seed, config=SimConfig(record=False))
-    counts = []
+    counts: list[int] = []
 
     def step():
         sim.step()
         counts.append(sim.num_pedestrians)
 
-    ms = _time_steps(step, steps, repeats, warmup)
-    return BenchResult("full", scene.sim.max_population, ms, float(np.mean(counts)))
+    return step, counts
 
 
-def _bench_raw(scene: Scene, steps: int, repeats: int, warmup: int, seed: int, substeps: int = 4) -> BenchResult:
-    """pymunk floor: same discs and obstacles, goal force towards random targets, batch I/O."""
+def _raw_stepper(scene: Scene, seed: int, substeps: int = 4):
+    """(step, N) of the pymunk floor: same discs and obstacles, goal force towards random targets, batch I/O."""
     from testbed.sim import SimConfig, Simulator
     from testbed.sim.world import PhysicsWorld
 
@@ -106,7 +121,6 @@ def _bench_raw(scene: Scene, steps: int, repeats: int, warmup: int, seed: int, s
     v0, tau, mass, dt = 1.34, 0.5, world.params.mass, 0.4 / substeps
 
     def step():
-        nonlocal goals
         for _ in range(substeps):
             pos, vel = world.read_state()
             to_goal = goals - pos
@@ -118,8 +132,17 @@ def _bench_raw(scene: Scene, steps: int, repeats: int, warmup: int, seed: int, s
             world.write_forces(mass * (v0 * e - vel) / tau)
             world.step(dt)
 
-    ms = _time_steps(step, steps, repeats, warmup)
-    return BenchResult("raw", scene.sim.max_population, ms, float(len(pos0)))
+    return step, len(pos0)
+
+
+def _bench_full_and_raw(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> list[BenchResult]:
+    """The full simulator and the raw pymunk floor at one N, timed side by side."""
+    n = scene.sim.max_population
+    full, counts = _full_stepper(scene, seed)
+    raw, n_raw = _raw_stepper(scene, seed)
+    times = _time_interleaved({"full": full, "raw": raw}, steps, repeats, warmup)
+    return [BenchResult("full", n, times["full"][0], float(np.mean(counts)), cpu_ms_per_step=times["full"][1]),
+            BenchResult("raw", n, times["raw"][0], float(n_raw), cpu_ms_per_step=times["raw"][1])]
 
 
 def _bench_pysocialforce(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> BenchResult:
@@ -149,7 +172,7 @@ def run_bench(sizes=SIZES, repeats: int = 5, steps: int = 20, warmup: int = 5, s
               progress: bool = True) -> list[BenchResult]:
     """Time all steppers at all sizes; returns one :class:`BenchResult` per (stepper, N)."""
     results = []
-    jobs = [(n, name) for n in sizes for name in ("full", "raw", "pysocialforce")]
+    jobs = [(n, name) for n in sizes for name in ("full+raw", "pysocialforce")]
     it = jobs
     if progress:
         from tqdm import tqdm
@@ -157,10 +180,11 @@ def run_bench(sizes=SIZES, repeats: int = 5, steps: int = 20, warmup: int = 5, s
         it = tqdm(jobs, desc="bench sim", unit="job", leave=False)
     for n, name in it:
         scene = bench_scene(n)
-        fn = {"full": _bench_full, "raw": _bench_raw, "pysocialforce": _bench_pysocialforce}[name]
-        # pysocialforce is slow at large N: fewer steps there
-        k = steps if name != "pysocialforce" or n <= 200 else max(3, steps // 5)
-        results.append(fn(scene, k, repeats, warmup if name != "pysocialforce" else 1, seed))
+        if name == "full+raw":
+            results.extend(_bench_full_and_raw(scene, steps, repeats, warmup, seed))
+        else:  # pysocialforce is slow at large N: fewer steps there
+            k = steps if n <= 200 else max(3, steps // 5)
+            results.append(_bench_pysocialforce(scene, k, repeats, 1, seed))
     return results
 
 
@@ -174,8 +198,9 @@ def format_markdown(results: list[BenchResult]) -> str:
     """Markdown table of ms per step and the ratios full/raw and pysocialforce/full."""
     by = {(r.stepper, r.n): r for r in results}
     sizes = sorted({r.n for r in results})
-    lines = ["| N | full [ms/step] | raw pymunk [ms/step] | pysocialforce [ms/step] | full / raw | pysocialforce / full |",
-             "|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| N | full [ms/step] | raw pymunk [ms/step] | pysocialforce [ms/step] | full / raw | "
+             "full / raw (CPU time) | pysocialforce / full |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
 
     def fmt(x):
         return "skipped" if x is None else f"{x:.2f}"
@@ -184,8 +209,10 @@ def format_markdown(results: list[BenchResult]) -> str:
         full, raw, psf = (by.get((s, n)) for s in ("full", "raw", "pysocialforce"))
         f, r_, p = (x.ms_per_step if x else None for x in (full, raw, psf))
         ratio_raw = f"{f / r_:.2f}" if f and r_ else "-"
+        fc, rc = (x.cpu_ms_per_step if x else None for x in (full, raw))
+        ratio_cpu = f"{fc / rc:.2f}" if fc and rc else "-"
         ratio_psf = f"{p / f:.1f}" if f and p else "-"
-        lines.append(f"| {n} | {fmt(f)} | {fmt(r_)} | {fmt(p)} | {ratio_raw} | {ratio_psf} |")
+        lines.append(f"| {n} | {fmt(f)} | {fmt(r_)} | {fmt(p)} | {ratio_raw} | {ratio_cpu} | {ratio_psf} |")
     notes = sorted({r.note for r in results if r.note})
     for note in notes:
         lines.append(f"\npysocialforce: {note}")

@@ -7,8 +7,8 @@ from testbed.sim.recorder import TrackRecorder
 from testbed.sim.robot import RobotBody
 from testbed.sim.routing import RouteMap, RoutingField, RoutingParams, route_map, sample_directions
 from testbed.sim.simulator import SimConfig, SimState, Simulator
-from testbed.sim.steering import (Agents, SocialForceParams, clip_norm, goal_force, interaction_force,
-                                  neighbour_pairs, social_force, wall_guard)
+from testbed.sim.steering import (Agents, NeighbourList, SocialForceParams, clip_norm, goal_force,
+                                  interaction_force, neighbour_pairs, social_force, wall_guard)
 from testbed.sim.world import PhysicsParams, PhysicsWorld
 
 __all__ = [
@@ -32,6 +32,7 @@ __all__ = [
     "goal_force",
     "clip_norm",
     "neighbour_pairs",
+    "NeighbourList",
     "wall_guard",
     "AgentTable",
     "Arrival",

@@ -3,9 +3,8 @@
 Used by the wall force and wall guard of the steering, by spawning (is this spot free?) and by the
 robot's collision query. Far from obstacles, distances come from a Euclidean distance transform of
 the obstacle raster (the value of the cell a point lies in: accurate to about a cell); points
-closer than ``exact_within`` are
-refined with the exact nearest point on the obstacle outlines (shapely), and the bounds' edges are
-always exact.
+closer than ``exact_within`` are refined with the exact nearest point on the obstacle outlines
+(shapely), and the bounds' edges are always exact.
 """
 
 from __future__ import annotations
@@ -24,6 +23,7 @@ class ObstacleField:
     """Signed clearance [m] from the nearest obstacle surface (negative inside) and its normal.
 
     resolution: grid cell [m]; coarsened automatically so the grid stays under ``max_cells``.
+    exact_within: points whose grid clearance is below this [m] get the exact distance.
     """
 
     def __init__(self, scene: Scene, resolution: float = 0.05, max_cells: int = 2_000_000,
@@ -38,6 +38,8 @@ class ObstacleField:
             shapely.prepare(self._outline)
         resolution = max(resolution, float(np.sqrt(b.area / max_cells)))
         self.bounds = b
+        self._lo = np.array([b.xmin, b.ymin])
+        self._hi = np.array([b.xmax, b.ymax])
         self.has_obstacles = len(scene.obstacles) > 0
         grid, occupied = occupancy_grid(scene, resolution, 0.0)
         self.grid = grid
@@ -51,6 +53,7 @@ class ObstacleField:
             norm = np.linalg.norm(normal, axis=-1, keepdims=True)
             normal = np.divide(normal, norm, out=np.zeros_like(normal), where=norm > 1e-12)
             self._field = np.concatenate([signed[..., None], normal], axis=-1)  # (ny, nx, 3)
+            self._field_flat = self._field.reshape(-1, 3)
         else:
             self.has_obstacles = False
             self._field = None
@@ -59,50 +62,55 @@ class ObstacleField:
         """Signed distance [m] ``(n,)`` from ``points`` ``(n, 2)`` to the nearest obstacle or bounds
         edge (negative inside), and the unit normal pointing away from it ``(n, 2)``."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
-        b = self.bounds
-        x, y = p[:, 0], p[:, 1]
-        # Nearest bounds edge: the smaller of the x and y gaps, each with its inward normal.
-        gx = np.minimum(x - b.xmin, b.xmax - x)
-        gy = np.minimum(y - b.ymin, b.ymax - y)
-        use_x = gx <= gy
-        dist = np.where(use_x, gx, gy)
-        normals = np.zeros_like(p)
-        normals[:, 0] = np.where(use_x, np.where(x - b.xmin <= b.xmax - x, 1.0, -1.0), 0.0)
-        normals[:, 1] = np.where(use_x, 0.0, np.where(y - b.ymin <= b.ymax - y, 1.0, -1.0))
-        if self.has_obstacles and len(p):
-            sampled = _nearest_cell(self.grid, self._field, p)
-            d_obs, n_obs = sampled[:, 0], sampled[:, 1:]
-            near = np.flatnonzero(d_obs < self.exact_within)
+        n = len(p)
+        # Nearest bounds edge: gaps to the left, right, bottom, top edges (ties in that order).
+        gaps = np.empty((n, 4))
+        np.subtract(p, self._lo, out=gaps[:, 0::2])
+        np.subtract(self._hi, p, out=gaps[:, 1::2])
+        edge = gaps.argmin(axis=1)
+        dist = gaps[np.arange(n), edge]
+        normals = _EDGE_NORMALS[edge]
+        if self.has_obstacles and n:
+            sampled = _nearest_cell(self.grid, self._field_flat, p)
+            d_obs = sampled[:, 0]
+            near = (d_obs < self.exact_within).nonzero()[0]
             if near.size:
-                d_obs[near], n_obs[near] = self._exact(p[near])
-            closer = d_obs < dist
-            if closer.any():
-                nn = np.sqrt(np.einsum("ij,ij->i", n_obs[closer], n_obs[closer]))[:, None]
-                dist = np.where(closer, d_obs, dist)
-                normals[closer] = n_obs[closer] / np.maximum(nn, 1e-12)
+                d_near, n_near = self._exact(p[near])
+                d_obs[near] = d_near
+                sampled[near, 1:] = n_near
+            closer = (d_obs < dist).nonzero()[0]
+            if closer.size:
+                n_obs = sampled[closer, 1:]
+                nn = np.sqrt(n_obs[:, 0] * n_obs[:, 0] + n_obs[:, 1] * n_obs[:, 1])
+                dist[closer] = d_obs[closer]
+                normals[closer] = n_obs / np.maximum(nn, 1e-12)[:, None]
         return dist, normals
 
     def _exact(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Exact signed distance ``(k,)`` and outward normal ``(k, 2)`` to the obstacle outlines."""
         lines = shapely.shortest_line(self._outline, shapely.points(p))
-        coords = shapely.get_coordinates(lines).reshape(-1, 2, 2)
-        nearest = coords[:, 0]
+        nearest = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 0]
         away = p - nearest
-        d = np.sqrt(np.einsum("ij,ij->i", away, away))
+        d = np.sqrt(away[:, 0] * away[:, 0] + away[:, 1] * away[:, 1])
         inside = shapely.contains_xy(self._union, p[:, 0], p[:, 1])
         sign = np.where(inside, -1.0, 1.0)
-        normal = sign[:, None] * away / np.maximum(d, 1e-12)[:, None]
+        normal = away * (sign / np.maximum(d, 1e-12))[:, None]
         return sign * d, normal
 
 
+_EDGE_NORMALS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+"""Inward normals of the bounds' left, right, bottom and top edges."""
+
+
 def _nearest_cell(grid: Grid, field: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Value of ``field`` ``(ny, nx, C)`` in the cell holding each of ``points`` ``(n, 2)`` [m]
-    (clamped to the grid), ``(n, C)``. Used only beyond ``exact_within``, where the wall force is
-    weak and half a cell of error does not matter."""
+    """Value of ``field`` ``(ny * nx, C)`` (a flattened ``(ny, nx, C)`` grid) in the cell holding
+    each of ``points`` ``(n, 2)`` [m] (clamped to the grid), a new ``(n, C)`` array. Used only
+    beyond ``exact_within``, where the wall force is weak and half a cell of error does not matter."""
     ny, nx = grid.shape
-    ix = np.minimum(np.maximum(((points[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64), 0), nx - 1)
-    iy = np.minimum(np.maximum(((points[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64), 0), ny - 1)
-    return field[iy, ix]
+    f = ((points - grid.origin) * (1.0 / grid.resolution)).astype(np.int64)
+    np.maximum(f, 0, out=f)
+    np.minimum(f, (nx - 1, ny - 1), out=f)
+    return field.take(f[:, 1] * nx + f[:, 0], axis=0)
 
 
 def exact_clearance(scene: Scene, points: np.ndarray) -> np.ndarray:

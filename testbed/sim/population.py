@@ -38,6 +38,7 @@ STOP_PASS, STOP_DWELL, STOP_SINK = 0, 1, 2
 """Kinds of route entries: pass through a waypoint, stand a while at an attractor, leave at a sink."""
 
 _SPAWN_MARGIN = 0.05  # extra gap [m] required around a new body
+_GROUP_SPREAD = 1.0  # group members are placed within this [m] of a uniform centre
 _SPAWN_TRIES = 12
 
 
@@ -82,6 +83,14 @@ class AgentTable:
         for name in self._FIELDS:
             setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
 
+    @classmethod
+    def concatenate(cls, tables: list["AgentTable"]) -> "AgentTable":
+        """One table of the rows of ``tables`` (same ``route_len``), in order."""
+        if len(tables) == 1:
+            return tables[0]
+        return cls(tables[0].route_len, **{name: np.concatenate([getattr(t, name) for t in tables])
+                                          for name in cls._FIELDS})
+
     def compact(self, keep: np.ndarray) -> None:
         for name in self._FIELDS:
             setattr(self, name, getattr(self, name)[keep])
@@ -114,6 +123,9 @@ class Spawner:
         self.rng = rng
         self.region_names = [r.name for r in scene.regions]
         self._region_index = {n: i for i, n in enumerate(self.region_names)}
+        self._region_box = {r.name: (np.array(r.to_shapely().bounds[:2]), np.array(r.to_shapely().bounds[2:]))
+                            for r in scene.regions}
+        """Axis-aligned bounding box (lower, upper corner) [m] of each region, by name."""
         self.flows = list(scene.flows)
         for f_i, flow in enumerate(self.flows):
             for what, name in [("source", flow.source), ("sink", flow.sink)] + [("waypoints", w) for w in flow.waypoints]:
@@ -255,11 +267,17 @@ class Spawner:
 
     def _free(self, cand: np.ndarray, cand_r: np.ndarray, others: np.ndarray, others_r: np.ndarray) -> np.ndarray:
         """Which candidate discs ``(k, 2)`` overlap neither obstacles nor ``others`` ``(m, 2)``."""
+        ok = np.ones(len(cand), bool)
+        if len(others):  # people first: in a crowded source this rules most candidates out cheaply
+            diff = others[None, :, :] - cand[:, None, :]
+            d2 = diff[..., 0] * diff[..., 0]
+            d2 += diff[..., 1] * diff[..., 1]
+            gap = cand_r[:, None] + others_r[None, :] + _SPAWN_MARGIN
+            ok = (d2 > gap * gap).all(axis=1)
+            if not ok.any():
+                return ok
         clear, _ = self.obstacles.clearance(cand)
-        ok = clear > cand_r + _SPAWN_MARGIN
-        if len(others):
-            d = np.linalg.norm(cand[:, None, :] - others[None, :, :], axis=-1)
-            ok &= (d > cand_r[:, None] + others_r[None, :] + _SPAWN_MARGIN).all(axis=1)
+        ok &= clear > cand_r + _SPAWN_MARGIN
         return ok
 
     def spawn_queued(self, n_present: int, cap: int, occupied: np.ndarray,
@@ -271,6 +289,10 @@ class Spawner:
         """
         placed_tables, placed_pos = [], []
         others, others_r = occupied.reshape(-1, 2), occupied_r.reshape(-1)
+        p = self.scene.pedestrians
+        # Only discs near a source can block a spot in it: check candidates against those alone.
+        reach = _GROUP_SPREAD + p.radius_max + max(float(others_r.max(initial=0.0)), p.radius_max) + _SPAWN_MARGIN
+        nearby: dict[str, list] = {}  # source -> [positions, radii] within reach of it, len(others) seen
         waiting: deque[Arrival] = deque()
         while self.queue:
             if n_present + self.queue[0].size > cap:
@@ -278,7 +300,16 @@ class Spawner:
             arr = self.queue.popleft()
             flow = self.flows[arr.flow]
             source = self.scene.region(flow.source)
-            p = self.scene.pedestrians
+            near = nearby.get(flow.source)
+            if near is None or near[2] < len(others):  # (re)select, taking in the people placed since
+                lo, hi = self._region_box[flow.source]
+                start = 0 if near is None else near[2]
+                sel = np.all((others[start:] >= lo - reach) & (others[start:] <= hi + reach), axis=1)
+                if near is None:
+                    near = nearby[flow.source] = [others[sel], others_r[sel], len(others)]
+                else:
+                    near[:] = [np.concatenate([near[0], others[start:][sel]]),
+                               np.concatenate([near[1], others_r[start:][sel]]), len(others)]
             ok_pos = None
             radius_guess = np.full(arr.size, p.radius_max)
             for _ in range(_SPAWN_TRIES):
@@ -287,9 +318,9 @@ class Spawner:
                     cand = centre[None]
                 else:
                     ang = self.rng.uniform(0, 2 * np.pi, arr.size)
-                    rad = self.rng.uniform(0.0, 1.0, arr.size)
+                    rad = self.rng.uniform(0.0, _GROUP_SPREAD, arr.size)
                     cand = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
-                ok = self._free(cand, radius_guess, others, others_r)
+                ok = self._free(cand, radius_guess, near[0], near[1])
                 if arr.size > 1:  # members must not overlap each other either
                     d = np.linalg.norm(cand[:, None] - cand[None], axis=-1) + np.eye(arr.size) * 1e9
                     ok &= (d > 2 * p.radius_max + _SPAWN_MARGIN).all(axis=1)
@@ -318,10 +349,7 @@ class Spawner:
     def _merge(self, tables, positions):
         if not tables:
             return None, np.zeros((0, 2))
-        out = tables[0]
-        for t in tables[1:]:
-            out.append(t)
-        return out, np.concatenate(positions)
+        return AgentTable.concatenate(tables), np.concatenate(positions)
 
     def initial(self, n: int) -> tuple[AgentTable | None, np.ndarray]:
         """``n`` people placed along their flows' routes at t=0 (fewer if no free spot is found)."""

@@ -239,15 +239,23 @@ def sample_directions(grid: Grid, stack: np.ndarray, which: np.ndarray, points: 
     points ``(n, 2)`` [m]. Bilinear interpolation, renormalised; ``(n, 2)`` (zero where undefined).
     """
     ny, nx = grid.shape
-    fx = np.minimum(np.maximum((points[:, 0] - grid.origin[0]) / grid.resolution - 0.5, 0.0), nx - 1.0)
-    fy = np.minimum(np.maximum((points[:, 1] - grid.origin[1]) / grid.resolution - 0.5, 0.0), ny - 1.0)
-    x0 = np.minimum(fx.astype(np.int64), max(nx - 2, 0))
-    y0 = np.minimum(fy.astype(np.int64), max(ny - 2, 0))
-    x1 = np.minimum(x0 + 1, nx - 1)
-    y1 = np.minimum(y0 + 1, ny - 1)
-    tx = (fx - x0)[:, None]
-    ty = (fy - y0)[:, None]
-    d = ((stack[which, y0, x0] * (1 - tx) + stack[which, y0, x1] * tx) * (1 - ty)
-         + (stack[which, y1, x0] * (1 - tx) + stack[which, y1, x1] * tx) * ty)
-    norm = np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
-    return np.divide(d, norm, out=np.zeros_like(d), where=norm > 1e-9)
+    flat = stack.reshape(-1, 2)  # (R * ny * nx, 2), a view
+    f = (points - grid.origin) * (1.0 / grid.resolution) - 0.5  # (n, 2) fractional cell (x, y)
+    np.maximum(f, 0.0, out=f)
+    np.minimum(f, (nx - 1.0, ny - 1.0), out=f)
+    c0 = np.minimum(f.astype(np.int64), (max(nx - 2, 0), max(ny - 2, 0)))
+    f -= c0  # (tx, ty)
+    i00 = c0[:, 1] * nx + c0[:, 0]
+    i00 += np.asarray(which, np.int64) * (ny * nx)
+    step_x = 1 if nx > 1 else 0
+    step_y = nx if ny > 1 else 0
+    tx, ty = f[:, 0:1], f[:, 1:2]
+    low = flat.take(i00, axis=0) * (1 - tx)
+    low += flat.take(i00 + step_x, axis=0) * tx
+    high = flat.take(i00 + step_y, axis=0) * (1 - tx)
+    high += flat.take(i00 + (step_y + step_x), axis=0) * tx
+    low *= 1 - ty
+    high *= ty
+    low += high
+    norm = np.sqrt(low[:, 0] * low[:, 0] + low[:, 1] * low[:, 1])[:, None]
+    return np.divide(low, norm, out=np.zeros_like(low), where=norm > 1e-9)

@@ -17,20 +17,21 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from testbed import OBS_DT
 from testbed.data.tracks import Tracks
-from testbed.scene import Scene
+from testbed.scene import Circle, Scene
 from testbed.sim.obstacle_field import ObstacleField
 from testbed.sim.population import STOP_DWELL, STOP_PASS, STOP_SINK, AgentTable, Spawner
 from testbed.sim.recorder import TrackRecorder
 from testbed.sim.robot import RobotBody
 from testbed.sim.routing import RoutingParams, route_map, sample_directions
-from testbed.sim.steering import (Agents, SocialForceParams, clip_norm, goal_force, interaction_force,
-                                  neighbour_pairs, wall_guard)
+from testbed.sim.steering import (Agents, NeighbourList, SocialForceParams, clip_norm, interaction_force,
+                                  wall_guard)
 from testbed.sim.world import PhysicsParams, PhysicsWorld
 
 __all__ = ["SimConfig", "SimState", "Simulator"]
@@ -129,6 +130,64 @@ class SimState:
     robot_velocity: np.ndarray | None = None
 
 
+@dataclass
+class _StepPlan:
+    """What :meth:`Simulator.step` keeps fixed over one observation step's substeps.
+
+    others: (positions, radii, velocities) of the visible robot or Nones; neighbours: the Verlet
+    list; agents: steering inputs (positions and velocities are set per substep); goal_velocity
+    ``(N, 2)`` [m/s] = preferred speed times routing direction; inverse_tau ``(N, 2)`` [1/s] (both columns);
+    near ``(k,)`` slots whose wall clearance is updated per substep; wall: (clearance ``(N,)`` [m],
+    normal ``(N, 2)``) at the start of the step (inf / 0 for those not near); interaction
+    ``(N, 2)`` [m/s^2]: the latest interaction accelerations.
+    """
+
+    others: tuple
+    neighbours: NeighbourList
+    agents: Agents
+    goal_velocity: np.ndarray
+    inverse_tau: np.ndarray
+    near: np.ndarray
+    wall: tuple[np.ndarray, np.ndarray]
+    interaction: np.ndarray | None = None
+
+
+class _RegionShapes:
+    """The scene's regions as arrays, to test each of many points against its own region at once
+    (the same test as :meth:`testbed.scene.Region.contains`)."""
+
+    def __init__(self, regions) -> None:
+        k = len(regions)
+        self.center = np.zeros((max(k, 1), 2))
+        self.cos = np.ones(max(k, 1))
+        self.sin = np.zeros(max(k, 1))
+        self.half = np.zeros((max(k, 1), 2))
+        self.radius = np.full(max(k, 1), -1.0)  # >= 0 for circles
+        for r_i, region in enumerate(regions):
+            shape = region.shape
+            self.center[r_i] = shape.center
+            if isinstance(shape, Circle):
+                self.radius[r_i] = shape.radius
+            else:
+                self.cos[r_i], self.sin[r_i] = math.cos(math.radians(shape.angle)), math.sin(math.radians(shape.angle))
+                self.half[r_i] = (shape.size[0] / 2, shape.size[1] / 2)
+        self.any_circle = bool((self.radius >= 0).any())
+
+    def contains(self, region: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Whether ``points[k]`` ``(n, 2)`` [m] lies in region ``region[k]`` ``(n,)``, ``(n,)`` bool."""
+        d = points - self.center[region]
+        c, s = self.cos[region], self.sin[region]
+        half = self.half[region]
+        inside = np.abs(d[:, 0] * c + d[:, 1] * s) <= half[:, 0]
+        inside &= np.abs(d[:, 1] * c - d[:, 0] * s) <= half[:, 1]
+        if self.any_circle:
+            radius = self.radius[region]
+            circle = radius >= 0
+            dc = d[circle]
+            inside[circle] = np.sqrt(dc[:, 0] * dc[:, 0] + dc[:, 1] * dc[:, 1]) <= radius[circle]
+        return inside
+
+
 class Simulator:
     """Crowd simulation of ``scene``; same ``seed`` and config give bit-identical trajectories."""
 
@@ -152,8 +211,10 @@ class Simulator:
         self._stack_of_region = np.full(max(len(scene.regions), 1), -1, np.int64)
         self._stack_of_region[targets] = np.arange(len(targets))
         self._region_centers = np.array([r.center for r in scene.regions], float).reshape(-1, 2)
+        self._region_shapes = _RegionShapes(scene.regions)
         self.agents = AgentTable(self.spawner.route_len)
         self.robot: RobotBody | None = None
+        self._neighbours: NeighbourList | None = None  # last step's list (its scratch is reused)
         self.time = 0.0
         self.steps = 0
         self.spawned = 0
@@ -175,16 +236,20 @@ class Simulator:
         cfg = self.config
         dt = cfg.obs_dt / cfg.substeps
         mass = cfg.physics.mass
+        plan = None
         for k in range(cfg.substeps):
             if len(self.agents):
                 pos, vel = self.world.read_state()
-                if k == 0:
+                if plan is None:
                     plan = self._plan_step(pos)
-                wall = self._wall_clearance(plan, pos)
+                    wall = plan.wall
+                else:
+                    wall = self._wall_clearance(plan, pos)
                 if k % cfg.interaction_every == 0:
                     self._update_interactions(plan, pos, vel, wall)
-                acc = self._steering(plan, pos, vel, dt, wall)
-                self.world.write_forces(acc * mass)
+                acc = self._steering(plan, vel, dt, wall)
+                acc *= mass
+                self.world.write_forces(acc)
             self.world.step(dt)
         self.time = (self.steps + 1) * cfg.obs_dt
         self.steps += 1
@@ -271,56 +336,73 @@ class Simulator:
             return self.robot.position[None], np.array([self.robot.radius]), self.robot.velocity[None]
         return None, None, None
 
-    def _plan_step(self, pos: np.ndarray) -> dict:
+    def _plan_step(self, pos: np.ndarray) -> "_StepPlan":
         """What stays fixed over one observation step's substeps: the neighbour list (a Verlet list
-        with ``neighbour_margin``), the routing directions, the preferred speeds, and who is near
-        enough to an obstacle to feel it."""
+        with ``neighbour_margin``), the routing directions, the preferred velocities, who is near
+        enough to an obstacle to feel it, and everyone's wall clearance now."""
         cfg = self.config
         a = self.agents
         others = self._others()
-        xa = pos if others[0] is None else np.concatenate([pos, others[0]])
+        xa, ra = pos, a.radius
+        if others[0] is not None:
+            xa, ra = np.concatenate([pos, others[0]]), np.concatenate([a.radius, others[1]])
         region = self._stack_of_region[a.target_region()]
         direction = sample_directions(self.routes.grid, self._dir_stack, region, pos)
         speed = a.speed.copy()
         if a.standing.any():  # standing: walk to the stand point and slow down on it ("arrive")
-            st = np.flatnonzero(a.standing)
+            st = a.standing.nonzero()[0]
             to = a.stand_point[st] - pos[st]
-            dist = np.sqrt(np.einsum("ij,ij->i", to, to))
+            dist = np.sqrt(to[:, 0] * to[:, 0] + to[:, 1] * to[:, 1])
             direction[st] = to / np.maximum(dist, 1e-9)[:, None]
             speed[st] = np.minimum(a.speed[st], dist / _ARRIVE_TIME) * (dist > 0.05)
-        d_wall, _ = self.obstacles.clearance(pos)
-        return {
-            "others": others,
-            "pairs": neighbour_pairs(xa, cfg.social.cutoff + cfg.neighbour_margin),
-            "agents": Agents(pos, None, a.radius, direction, speed, a.tau, a.group),
-            "near": np.flatnonzero(d_wall < cfg.social.wall_cutoff + cfg.physics_reach),
-        }
+        d_wall, n_wall = self.obstacles.clearance(pos)
+        far = d_wall >= cfg.social.wall_cutoff + cfg.physics_reach
+        d_wall[far] = np.inf  # beyond reach: no wall force this step (as in later substeps)
+        n_wall[far] = 0.0
+        workspace = self._neighbours.workspace if self._neighbours is not None else None
+        neighbours = NeighbourList(xa, ra, len(pos), cfg.social.cutoff + cfg.neighbour_margin, a.group,
+                                   workspace=workspace)
+        self._neighbours = neighbours
+        return _StepPlan(
+            others=others,
+            neighbours=neighbours,
+            agents=Agents(pos, None, a.radius, direction, speed, a.tau, a.group),
+            goal_velocity=direction * speed[:, None],
+            inverse_tau=np.repeat((1.0 / a.tau)[:, None], 2, axis=1),
+            near=(~far).nonzero()[0],
+            wall=(d_wall, n_wall),
+        )
 
-    def _wall_clearance(self, plan: dict, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _wall_clearance(self, plan: "_StepPlan", pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clearance [m] ``(N,)`` and outward normal ``(N, 2)`` of the nearest obstacle for the
         people near one (others: inf and zero)."""
-        near = plan["near"]
+        near = plan.near
         d_wall = np.full(len(pos), np.inf)
         n_wall = np.zeros_like(pos)
         if near.size:
             d_wall[near], n_wall[near] = self.obstacles.clearance(pos[near])
         return d_wall, n_wall
 
-    def _update_interactions(self, plan: dict, pos: np.ndarray, vel: np.ndarray, wall) -> None:
+    def _update_interactions(self, plan: "_StepPlan", pos: np.ndarray, vel: np.ndarray, wall) -> None:
         """Recompute the interaction accelerations at ``pos``, ``vel``."""
-        agents = plan["agents"]
+        agents = plan.agents
         agents.positions, agents.velocities = pos, vel
-        plan["interaction"] = interaction_force(agents, self.config.social, *wall, self._rng_noise,
-                                                *plan["others"], pairs=plan["pairs"])
+        plan.interaction = interaction_force(agents, self.config.social, *wall, self._rng_noise,
+                                             *plan.others, pairs=plan.neighbours)
 
-    def _steering(self, plan: dict, pos: np.ndarray, vel: np.ndarray, dt: float, wall) -> np.ndarray:
-        """Goal term at the current velocity plus the latest interactions, clipped, then the wall
-        guard (the guard needs the exact clearance of every substep: a linear estimate fails at
-        the corners of door posts)."""
-        agents = plan["agents"]
-        agents.positions, agents.velocities = pos, vel
-        acc = clip_norm(goal_force(agents) + plan["interaction"], self.config.social.max_accel)
-        return wall_guard(vel, acc, agents.radii, *wall, dt)
+    def _steering(self, plan: "_StepPlan", vel: np.ndarray, dt: float, wall) -> np.ndarray:
+        """Goal term ``(v0 e - v) / tau`` at the current velocity plus the latest interactions,
+        clipped, then the wall guard for the people near an obstacle (the guard needs the exact
+        clearance of every substep: a linear estimate fails at the corners of door posts)."""
+        acc = plan.goal_velocity - vel
+        acc *= plan.inverse_tau
+        acc += plan.interaction
+        acc = clip_norm(acc, self.config.social.max_accel)
+        near = plan.near
+        if near.size:
+            d_wall, n_wall = wall
+            acc[near] = wall_guard(vel[near], acc[near], plan.agents.radii[near], d_wall[near], n_wall[near], dt)
+        return acc
 
     def _advance_itineraries(self) -> None:
         a = self.agents
@@ -329,10 +411,7 @@ class Simulator:
         pos, _ = self.world.read_state()
         region = a.target_region()
         kind = a.target_kind()
-        inside = np.zeros(len(a), bool)
-        for r in np.unique(region):
-            sel = region == r
-            inside[sel] = self.scene.regions[r].contains(pos[sel])
+        inside = self._region_shapes.contains(region, pos)
         rows = np.arange(len(a))
         # Standing people count down; done -> next leg.
         a.dwell_left[a.standing] -= self.config.obs_dt
@@ -348,7 +427,7 @@ class Simulator:
         # Passing a waypoint.
         a.leg[inside & (kind == STOP_PASS)] += 1
         # Leaving at the sink.
-        gone = np.flatnonzero(inside & (kind == STOP_SINK))
+        gone = (inside & (kind == STOP_SINK)).nonzero()[0]
         if gone.size:
             keep = self.world.remove(gone)
             a.compact(keep)

@@ -37,7 +37,7 @@ from scipy.spatial import cKDTree
 
 
 __all__ = ["SocialForceParams", "Agents", "social_force", "interaction_force", "goal_force", "clip_norm",
-           "neighbour_pairs", "wall_guard"]
+           "neighbour_pairs", "NeighbourList", "wall_guard"]
 
 
 @dataclass(frozen=True)
@@ -110,7 +110,215 @@ def neighbour_pairs(positions: np.ndarray, radius: float) -> np.ndarray:
     """All pairs ``(K, 2)`` int, i < j, of ``positions`` ``(N, 2)`` [m] closer than ``radius`` [m]."""
     if len(positions) < 2:
         return np.zeros((0, 2), np.int64)
-    return cKDTree(positions).query_pairs(radius, output_type="ndarray")
+    return cKDTree(positions, balanced_tree=False, compact_nodes=False).query_pairs(radius, output_type="ndarray")
+
+
+class _Workspace:
+    """Scratch rows for the pair kernel, grown on demand and reused across calls (fresh large
+    arrays cost page faults on every substep). Views are contiguous blocks whose last axis runs
+    over the pairs, so every numpy call in the kernel runs long inner loops."""
+
+    def __init__(self) -> None:
+        self.capacity = 0
+        self._floats = np.zeros(0)
+
+    def views(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Gathered pair sides ``(C, 2, k)`` and float rows ``(R, k)``."""
+        if k > self.capacity:
+            self.capacity = max(k, int(self.capacity * 1.5), 64)
+            self._floats = np.empty((2 * _COLUMNS + _ROWS) * self.capacity)
+        f = self._floats
+        gathered = f[:2 * _COLUMNS * k].reshape(_COLUMNS, 2, k)
+        rows = f[2 * _COLUMNS * k:(2 * _COLUMNS + _ROWS) * k].reshape(_ROWS, k)
+        return gathered, rows
+
+
+_COLUMNS = 6  # per-disc state gathered per pair side: x, y, anticipated vx, vy, heading x, y
+_ROWS = 16
+
+
+class NeighbourList:
+    """Candidate neighbour pairs of one observation step (a Verlet list) and what stays fixed while
+    it is reused over the substeps: pair indices, radius sums, group membership.
+
+    positions ``(n + m, 2)`` [m], radii ``(n + m,)`` [m]: the ``n`` pedestrians first, then ``m``
+    other discs (a visible robot). radius [m]: pairs closer than this (centre distance) are kept;
+    use the steering ``cutoff`` plus a margin larger than how much closer two people get within
+    the reuse. groups ``(n,)`` int (-1 alone) or None. pairs ``(K, 2)`` (i < j): use these instead
+    of searching. workspace: scratch from an earlier list to reuse (:attr:`workspace`).
+
+    ped_i, ped_j ``(P,)``: pedestrian pairs, i < j < n. other_i ``(Q,)`` pedestrian, other_j ``(Q,)``
+    index into the other discs (0..m-1).
+    """
+
+    def __init__(self, positions: np.ndarray, radii: np.ndarray, n: int, radius: float,
+                 groups: np.ndarray | None = None, pairs: np.ndarray | None = None,
+                 workspace: "_Workspace | None" = None):
+        positions = np.asarray(positions, float).reshape(-1, 2)
+        radii = np.asarray(radii, float).reshape(-1)
+        self.n = int(n)
+        self.m = len(positions) - self.n
+        if pairs is None:
+            pairs = neighbour_pairs(positions, radius)
+        pairs = np.asarray(pairs).reshape(-1, 2)
+        i, j = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
+        if self.m:
+            ped = j < self.n
+            self.ped_i, self.ped_j = i[ped], j[ped]
+            self.other_i, self.other_j = i[~ped], j[~ped] - self.n
+        else:
+            self.ped_i, self.ped_j = i, j
+            self.other_i = self.other_j = np.zeros(0, np.intp)
+        self.pair_index = np.concatenate([self.ped_i, self.ped_j])
+        """``(2P,)``: ped_i then ped_j, for summing per-pair values over both sides at once."""
+        self.radius_sum = radii[self.ped_i] + radii[self.ped_j]
+        self._scaled_radius_sum: dict[float, np.ndarray] = {}
+        self.workspace = workspace if workspace is not None else _Workspace()
+        self.group_members = np.zeros(0, np.intp)
+        if groups is not None:
+            groups = np.asarray(groups).reshape(-1)
+            self.group_members = np.flatnonzero(groups >= 0)
+            if self.group_members.size:
+                _, self.group_index, self.group_size = np.unique(groups[self.group_members], return_inverse=True,
+                                                                 return_counts=True)
+                self.group_member_size = self.group_size[self.group_index]
+
+    def __len__(self) -> int:
+        return len(self.ped_i) + len(self.other_i)
+
+    def scaled_radius_sum(self, length: float) -> np.ndarray:
+        """``radius_sum / length`` ``(P,)``, cached per ``length``."""
+        out = self._scaled_radius_sum.get(length)
+        if out is None:
+            out = self._scaled_radius_sum[length] = self.radius_sum / length
+        return out
+
+
+def _row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of two ``(N, 2)`` arrays, ``(N,)`` (cheaper than einsum for 2 columns)."""
+    out = a[:, 0] * b[:, 0]
+    out += a[:, 1] * b[:, 1]
+    return out
+
+
+def _row_norm(a: np.ndarray) -> np.ndarray:
+    """Row norms of an ``(N, 2)`` array, ``(N,)``."""
+    return np.sqrt(_row_dot(a, a))
+
+
+def _headings(v: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Unit walking heading ``(N, 2)``: the velocity's direction, or the routing direction when
+    slower than 0.1 m/s."""
+    speed = _row_norm(v)
+    moving = speed > 0.1
+    if moving.all():
+        speed = speed[:, None]
+        return v / speed
+    heading = direction.copy()
+    heading[moving] = v[moving] / speed[moving, None]
+    return heading
+
+
+def _pedestrian_pairs(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: np.ndarray,
+                      p: SocialForceParams) -> np.ndarray:
+    """Repulsion and evasion between the pedestrian pairs of ``nl``, summed per pedestrian, ``(n, 2)``.
+
+    The innermost loop of the simulator: written in place on reused scratch rows, one numpy call
+    per arithmetic step over all pairs and both sides at once (rows, not ``(K, 2)`` columns,
+    which numpy loops over slowly).
+    """
+    n, k = nl.n, len(nl.ped_i)
+    g, w = nl.workspace.views(k)  # g[c, 0] is column c of side i, g[c, 1] of side j
+    state = np.empty((_COLUMNS, n))  # rows: x, y, anticipated vx, vy, heading x, y
+    state[0:2] = x.T
+    np.multiply(v.T, p.anticipation, out=state[2:4])
+    state[4:6] = heading.T
+    state.take(nl.pair_index, axis=1, out=g.reshape(_COLUMNS, 2 * k), mode="clip")
+    d = np.subtract(g[0:4, 0], g[0:4, 1], out=w[0:4])  # x_i - x_j; and -y, y = (v_j - v_i) * anticipation
+    sq = np.multiply(d, d, out=w[4:8])
+    np.add(sq[0::2], sq[1::2], out=w[8:10])
+    dist, y2 = w[8], w[9]
+    np.sqrt(dist, out=dist)
+    e = np.add(d[0:2], d[2:4], out=w[4:6])  # d - y
+    np.multiply(e, e, out=e)
+    b = np.add(e[0], e[1], out=w[10])
+    np.sqrt(b, out=b)
+    b += dist  # |d| + |d - y|
+    if p.anticipation > 0:
+        # Elliptical specification II: the semi-minor axis of the ellipse through x_i with foci x_j
+        # and x_j + y replaces the distance; here b is twice that axis.
+        b *= b
+        b -= y2
+        np.maximum(b, 0.0, out=b)
+        np.sqrt(b, out=b)
+    # exponent (r_i + r_j - b / 2) / B, capped at 0 (the repulsion saturates at contact)
+    b *= -0.5 / p.ped_range
+    b += nl.scaled_radius_sum(p.ped_range)
+    np.minimum(b, 0.0, out=b)
+    mag = np.exp(b, out=b)  # repulsion / A
+    mag *= dist <= p.cutoff
+    np.maximum(dist, 1e-9, out=dist)
+    unit = np.divide(d[0:2], dist, out=w[0:2])  # from j to i
+    along = np.multiply(g[4:6], unit[:, None, :], out=w[2:6].reshape(2, 2, k))  # heading . unit, per side
+    cos = np.add(along[0], along[1], out=w[6:8])
+    np.negative(cos[0], out=cos[0])  # rows: cos_i (j ahead of i: > 0), cos_j (i ahead of j: > 0)
+    lam = p.anisotropy
+    half = 0.5 * (1 - lam) * p.ped_strength
+    base = (lam + 0.5 * (1 - lam)) * p.ped_strength
+    weight = np.multiply(cos, _SIDE_SIGN * half, out=w[2:4])  # force on i, minus the force on j
+    weight += _SIDE_SIGN * base
+    weight *= mag
+    force = np.multiply(unit[:, None, :], weight, out=w[11:15].reshape(2, 2, k))  # (x/y, side, pair)
+    if p.evasion > 0:
+        # Oncoming pedestrians (headings opposed, each ahead of the other) both step to their right.
+        heads = np.multiply(g[4:6, 0], g[4:6, 1], out=w[4:6])
+        side = np.add(heads[0], heads[1], out=w[15])
+        np.minimum(side, 0.0, out=side)  # -max(-h_i . h_j, 0)
+        ahead = np.minimum(cos[0], cos[1], out=w[9])
+        side *= ahead > 0.0
+        side *= mag
+        side *= -p.evasion * p.ped_strength
+        push = np.multiply(g[5], side, out=w[2:4])  # right of the heading: (h_y, -h_x)
+        force[0] += push
+        push = np.multiply(g[4], side, out=w[2:4])
+        force[1] -= push
+    acc = np.empty((n, 2))
+    acc[:, 0] = np.bincount(nl.pair_index, force[0].reshape(-1), minlength=n)
+    acc[:, 1] = np.bincount(nl.pair_index, force[1].reshape(-1), minlength=n)
+    return acc
+
+
+_SIDE_SIGN = np.array([[1.0], [-1.0]])  # side i gets the force, side j its opposite (summed with +)
+
+
+def _other_pairs(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: np.ndarray, r: np.ndarray,
+                 others_positions: np.ndarray, others_radii: np.ndarray, others_velocities: np.ndarray,
+                 p: SocialForceParams) -> np.ndarray:
+    """Repulsion from the other discs (the robot, which has no heading) on the pedestrians, and the
+    step to the right around one ahead, summed per pedestrian ``(n, 2)``."""
+    i, j = nl.other_i, nl.other_j
+    d = x[i] - others_positions[j]
+    dist = _row_norm(d)
+    if p.anticipation > 0:
+        y = (others_velocities[j] - v[i]) * p.anticipation
+        e = d - y
+        span = dist + _row_norm(e)
+        eff = 0.5 * np.sqrt(np.maximum(span * span - _row_dot(y, y), 0.0))
+    else:
+        eff = dist
+    mag = p.ped_strength * np.exp(np.minimum(r[i] + others_radii[j] - eff, 0.0) * (1.0 / p.ped_range))
+    mag *= dist <= p.cutoff
+    unit = d / np.maximum(dist, 1e-9)[:, None]
+    hi = heading[i]
+    cos_i = -_row_dot(hi, unit)
+    lam = p.anisotropy
+    f = (mag * (lam + 0.5 * (1 - lam) * (1 + cos_i)))[:, None] * unit
+    if p.evasion > 0:
+        side = p.evasion * mag * np.maximum(cos_i, 0.0) ** 2
+        f[:, 0] += side * hi[:, 1]
+        f[:, 1] -= side * hi[:, 0]
+    n = nl.n
+    return np.stack([np.bincount(i, f[:, 0], minlength=n), np.bincount(i, f[:, 1], minlength=n)], axis=1)
 
 
 def interaction_force(
@@ -122,7 +330,7 @@ def interaction_force(
     others_positions: np.ndarray | None = None,
     others_radii: np.ndarray | None = None,
     others_velocities: np.ndarray | None = None,
-    pairs: np.ndarray | None = None,
+    pairs: "np.ndarray | NeighbourList | None" = None,
 ) -> np.ndarray:
     """Everything but the goal term: pedestrian, robot, wall, group and fluctuation accelerations,
     ``(N, 2)`` [m/s^2], not clipped (see :func:`social_force` for the sum).
@@ -130,96 +338,62 @@ def interaction_force(
     wall_distance ``(N,)`` [m], wall_normal ``(N, 2)``: :meth:`ObstacleField.clearance` of the positions.
     others_positions ``(M, 2)`` [m], others_radii ``(M,)`` [m], others_velocities ``(M, 2)`` [m/s]
     (zero if omitted): extra discs the pedestrians avoid (a visible robot) but that get no force.
-    pairs ``(K, 2)``: candidate neighbour pairs (i < j) over pedestrians then others, e.g. from
-    :func:`neighbour_pairs` with a radius a bit above ``cutoff``, reused over several substeps;
-    computed here when omitted. Pairs farther apart than ``cutoff`` are ignored.
+    pairs: candidate neighbour pairs over pedestrians then others, reused over several substeps:
+    a :class:`NeighbourList` (fastest: it also holds the radius sums and groups), or ``(K, 2)``
+    pairs (i < j) e.g. from :func:`neighbour_pairs` with a radius a bit above ``cutoff``; searched
+    here when omitted. Pairs farther apart than ``cutoff`` are ignored.
     """
     p = params
     x, v, r = agents.positions, agents.velocities, agents.radii
     n = len(x)
     if n == 0:
         return np.zeros((0, 2))
-    acc = np.zeros((n, 2))
-
-    speed_now = np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
-    heading = np.where(speed_now > 0.1, v / np.maximum(speed_now, 1e-12), agents.direction)
-
     m = 0 if others_positions is None else len(others_positions)
-    # Packed per-disc state, gathered once per pair side: x, y, vx, vy, hx, hy, r.
-    state = np.empty((n + m, 7))
-    state[:n, 0:2], state[:n, 2:4], state[:n, 4:6], state[:n, 6] = x, v, heading, r
     if m:
-        state[n:, 0:2] = np.asarray(others_positions, float).reshape(-1, 2)
-        state[n:, 2:4] = 0.0 if others_velocities is None else np.asarray(others_velocities, float).reshape(-1, 2)
-        state[n:, 4:6] = 0.0  # the robot has no heading: it never "sees" anyone
-        state[n:, 6] = np.asarray(others_radii, float).reshape(-1)
-    if pairs is None:
-        pairs = neighbour_pairs(state[:, 0:2], p.cutoff)
-    if len(pairs):
-        i, j = pairs[:, 0], pairs[:, 1]  # i < j, so i is always a pedestrian
-        si, sj = state[i], state[j]
-        dx, dy = si[:, 0] - sj[:, 0], si[:, 1] - sj[:, 1]
-        dist = np.sqrt(dx * dx + dy * dy)
-        inv = 1.0 / np.maximum(dist, 1e-9)
-        nx, ny = dx * inv, dy * inv  # unit vector from j to i
-        if p.anticipation > 0:
-            # Elliptical specification II: the semi-minor axis b of the ellipse through x_i with foci
-            # x_j and x_j + y, y = (v_j - v_i) * anticipation, replaces the distance.
-            yx = (sj[:, 2] - si[:, 2]) * p.anticipation
-            yy = (sj[:, 3] - si[:, 3]) * p.anticipation
-            ex, ey = dx - yx, dy - yy
-            span = dist + np.sqrt(ex * ex + ey * ey)
-            eff = 0.5 * np.sqrt(np.maximum(span * span - (yx * yx + yy * yy), 0.0))
-        else:
-            eff = dist
-        mag = p.ped_strength * np.exp(np.minimum(si[:, 6] + sj[:, 6] - eff, 0.0) * (1.0 / p.ped_range))
-        mag *= dist <= p.cutoff
-        hxi, hyi, hxj, hyj = si[:, 4], si[:, 5], sj[:, 4], sj[:, 5]
-        cos_i = -(hxi * nx + hyi * ny)  # j ahead of i: cos_i > 0
-        cos_j = hxj * nx + hyj * ny  # i ahead of j: cos_j > 0 (0 for the robot)
-        lam = p.anisotropy
-        half = 0.5 * (1 - lam)
-        wi = mag * (lam + half + half * cos_i)
-        wj = mag * (lam + half + half * cos_j)
-        fix, fiy, fjx, fjy = wi * nx, wi * ny, wj * nx, wj * ny
-        if p.evasion > 0:
-            # Oncoming pedestrians (headings opposed, each ahead of the other) both step to their
-            # right; a pedestrian with the robot ahead steps right around it.
-            oncoming = np.maximum(-(hxi * hxj + hyi * hyj), 0.0) * ((cos_i > 0) & (cos_j > 0))
-            if m:
-                oncoming = np.where(j >= n, np.maximum(cos_i, 0.0) ** 2, oncoming)
-            side = p.evasion * mag * oncoming
-            fix += side * hyi
-            fiy -= side * hxi
-            fjx -= side * hyj
-            fjy += side * hxj
-        total = n + m
-        acc[:, 0] += (np.bincount(i, fix, minlength=total) - np.bincount(j, fjx, minlength=total))[:n]
-        acc[:, 1] += (np.bincount(i, fiy, minlength=total) - np.bincount(j, fjy, minlength=total))[:n]
+        others_positions = np.asarray(others_positions, float).reshape(-1, 2)
+        others_radii = np.asarray(others_radii, float).reshape(-1)
+        others_velocities = (np.zeros((m, 2)) if others_velocities is None
+                             else np.asarray(others_velocities, float).reshape(-1, 2))
+    nl = pairs
+    if not isinstance(nl, NeighbourList):
+        xa = x if not m else np.concatenate([x, others_positions])
+        ra = r if not m else np.concatenate([r, others_radii])
+        nl = NeighbourList(xa, ra, n, p.cutoff, agents.group, pairs=pairs)
+    if nl.n != n or nl.m != m:
+        raise ValueError(f"interaction_force: the neighbour list is for {nl.n} pedestrians and {nl.m} "
+                         f"others, got {n} and {m}")
+
+    heading = _headings(v, agents.direction)
+    if len(nl.ped_i):
+        acc = _pedestrian_pairs(nl, x, v, heading, p)
+    else:
+        acc = np.zeros((n, 2))
+    if len(nl.other_i):
+        acc += _other_pairs(nl, x, v, heading, r, others_positions, others_radii, others_velocities, p)
 
     # People do not let others' repulsion or their own evasion push them into a wall: within
     # ``wall_range`` of one, the part of the interaction pointing into it is dropped.
-    touching = np.flatnonzero(wall_distance - r < p.wall_range)
+    touching = (wall_distance - r < p.wall_range).nonzero()[0]
     if touching.size:
-        into = np.einsum("ij,ij->i", acc[touching], wall_normal[touching])
-        acc[touching] -= np.minimum(into, 0.0)[:, None] * wall_normal[touching]
-    near = wall_distance < p.wall_cutoff
-    if near.any():
-        mag_w = p.wall_strength * np.exp(np.minimum(r[near] - wall_distance[near], 0.0) / p.wall_range)
+        nw = wall_normal[touching]
+        into = _row_dot(acc[touching], nw)
+        acc[touching] -= np.minimum(into, 0.0)[:, None] * nw
+    near = (wall_distance < p.wall_cutoff).nonzero()[0]
+    if near.size:
+        mag_w = p.wall_strength * np.exp(np.minimum(r[near] - wall_distance[near], 0.0) * (1.0 / p.wall_range))
         acc[near] += mag_w[:, None] * wall_normal[near]
 
-    in_group = agents.group >= 0
-    if p.group_strength > 0 and in_group.any():
-        g = agents.group[in_group]
-        labels, inv, counts = np.unique(g, return_inverse=True, return_counts=True)
-        xg = x[in_group]
-        cx = np.bincount(inv, xg[:, 0]) / counts
-        cy = np.bincount(inv, xg[:, 1]) / counts
-        to_c = np.stack([cx[inv], cy[inv]], axis=1) - xg
-        dist_c = np.linalg.norm(to_c, axis=1)
-        pull = (counts[inv] > 1) & (dist_c > p.group_spread)
-        scale = np.where(pull, p.group_strength * (dist_c - p.group_spread) / np.maximum(dist_c, 1e-9), 0.0)
-        acc[in_group] += scale[:, None] * to_c
+    if p.group_strength > 0 and nl.group_members.size:
+        members, index, size = nl.group_members, nl.group_index, nl.group_size
+        xg = x[members]
+        centre = np.stack([np.bincount(index, xg[:, 0]), np.bincount(index, xg[:, 1])], axis=1)
+        centre /= size[:, None]
+        to_c = centre[index] - xg
+        dist_c = _row_norm(to_c)
+        pull = (nl.group_member_size > 1) & (dist_c > p.group_spread)
+        if pull.any():
+            scale = p.group_strength * (dist_c[pull] - p.group_spread) / np.maximum(dist_c[pull], 1e-9)
+            acc[members[pull]] += scale[:, None] * to_c[pull]
 
     if p.noise > 0:
         acc += rng.normal(0.0, p.noise, size=acc.shape)
@@ -233,9 +407,9 @@ def goal_force(agents: Agents) -> np.ndarray:
 
 def clip_norm(acc: np.ndarray, max_norm: float) -> np.ndarray:
     """``acc`` ``(N, 2)`` with each row's norm clipped to ``max_norm`` (in place, returned)."""
-    norm = np.sqrt(np.einsum("ij,ij->i", acc, acc))
-    over = norm > max_norm
-    if over.any():
+    norm = _row_norm(acc)
+    over = (norm > max_norm).nonzero()[0]
+    if over.size:
         acc[over] *= (max_norm / norm[over])[:, None]
     return acc
 
@@ -271,10 +445,10 @@ def wall_guard(velocities: np.ndarray, acc: np.ndarray, radii: np.ndarray, wall_
     the substep so that the next move towards the wall closes at most the gap that will remain
     minus ``margin`` [m]. Arrays ``(N, 2)`` / ``(N,)``; returns the corrected ``acc``.
     """
-    toward_now = -np.einsum("ij,ij->i", velocities, wall_normal)
+    toward_now = -_row_dot(velocities, wall_normal)
     gap_next = wall_distance - radii - np.maximum(toward_now, 0.0) * dt
     v_pred = velocities + acc * dt
-    toward = -np.einsum("ij,ij->i", v_pred, wall_normal)
+    toward = -_row_dot(v_pred, wall_normal)
     allowed = np.maximum(gap_next - margin, 0.0) / dt
     excess = toward - allowed
     hit = excess > 0

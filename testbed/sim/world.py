@@ -5,8 +5,10 @@ forces are written and their positions and velocities read for all bodies at onc
 :mod:`pymunk.batch`, which returns records in Chipmunk's internal body order. That order changes
 whenever a body is added or removed (removal swaps the last body into the hole), and the space's
 static body shows up in it too, so :class:`PhysicsWorld` keeps a row map from pedestrian slot to
-batch row and rebuilds it after every add/remove. Forces are cleared by every ``space.step``, so
-they are written before each substep.
+batch row and rebuilds it after every add/remove (from the body ids of the next state read, so a
+membership change costs no extra batch call). Forces are cleared by every ``space.step``, so
+they are written before each substep. The last state read is kept until the next step or
+membership change, so reading it several times between two steps costs one batch call.
 
 Obstacles are static shapes on the space's static body: convex polygons as one ``pymunk.Poly``,
 concave ones as triangles of a constrained Delaunay triangulation, circles as ``pymunk.Circle``;
@@ -139,7 +141,7 @@ class PhysicsWorld:
             s.elasticity = 0.0
             s.filter = obstacle_filter
         self.space.add(*shapes)
-        self._bodies: list[pymunk.Body] = []
+        self._bodies = np.zeros(0, dtype=object)  # pymunk bodies by slot
         self._ids = np.zeros(0, dtype=np.uintp)
         self._rows = np.zeros(0, dtype=np.int64)
         self._n_records = 0
@@ -148,6 +150,8 @@ class PhysicsWorld:
         self._stride = layout.float_stride
         self._pos_off = layout[pb.BodyFields.POSITION][0]
         self._vel_off = layout[pb.BodyFields.VELOCITY][0]
+        self._state_cols = np.r_[self._pos_off:self._pos_off + 2, self._vel_off:self._vel_off + 2]
+        self._contiguous_state = self._stride == 4 and list(self._state_cols) == [0, 1, 2, 3]
         force_layout = pb.get_body_layout(pb.BodyFields.FORCE)
         self._force_stride = force_layout.float_stride
         self._force_off = force_layout[pb.BodyFields.FORCE][0]
@@ -155,6 +159,9 @@ class PhysicsWorld:
         self._write_buf = pb.Buffer()
         self._force_records = np.zeros((0, self._force_stride), dtype=np.float64)
         self._dirty = True
+        self._state: np.ndarray | None = None  # (n, 4) x, y, vx, vy of the last read, until it goes stale
+        self._ped_filter = pymunk.ShapeFilter(categories=PED_CATEGORY,
+                                              mask=pymunk.ShapeFilter.ALL_MASKS() ^ GHOST_CATEGORY)
 
     # -- membership -----------------------------------------------------------------------------
 
@@ -164,24 +171,28 @@ class PhysicsWorld:
 
     def add(self, positions: np.ndarray, velocities: np.ndarray, radii: np.ndarray) -> None:
         """Append pedestrians as new slots. positions, velocities ``(k, 2)`` [m], [m/s]; radii ``(k,)`` [m]."""
-        ped_filter = pymunk.ShapeFilter(categories=PED_CATEGORY,
-                                        mask=pymunk.ShapeFilter.ALL_MASKS() ^ GHOST_CATEGORY)
         mass = self.params.mass
-        new = []
-        for p, v, r in zip(np.asarray(positions, float), np.asarray(velocities, float), np.asarray(radii, float)):
+        friction = self.params.friction
+        new, bodies = [], []
+        for p, v, r in zip(np.asarray(positions, float).tolist(), np.asarray(velocities, float).tolist(),
+                           np.asarray(radii, float).reshape(-1).tolist()):
             body = pymunk.Body(mass, float("inf"))
-            body.position = (float(p[0]), float(p[1]))
-            body.velocity = (float(v[0]), float(v[1]))
-            shape = pymunk.Circle(body, float(r))
-            shape.friction = self.params.friction
+            body.position = (p[0], p[1])
+            body.velocity = (v[0], v[1])
+            shape = pymunk.Circle(body, r)
+            shape.friction = friction
             shape.elasticity = 0.0
-            shape.filter = ped_filter
+            shape.filter = self._ped_filter
             new.extend((body, shape))
-            self._bodies.append(body)
+            bodies.append(body)
         if new:
             self.space.add(*new)
-            self._ids = np.concatenate([self._ids, np.array([b.id for b in new[::2]], dtype=np.uintp)])
+            added = np.empty(len(bodies), dtype=object)
+            added[:] = bodies
+            self._bodies = np.concatenate([self._bodies, added])
+            self._ids = np.concatenate([self._ids, np.array([b.id for b in bodies], dtype=np.uintp)])
             self._dirty = True
+            self._state = None
 
     def remove(self, slots: np.ndarray) -> np.ndarray:
         """Remove pedestrians by slot; the survivors are compacted in order.
@@ -193,49 +204,69 @@ class PhysicsWorld:
         keep = np.ones(len(self._bodies), dtype=bool)
         keep[slots] = False
         if slots.size:
-            gone = [self._bodies[i] for i in np.unique(slots)]
+            gone = self._bodies[np.unique(slots)]
             self.space.remove(*[x for b in gone for x in (b, *b.shapes)])
-            self._bodies = [b for b, k in zip(self._bodies, keep) if k]
+            self._bodies = self._bodies[keep]
             self._ids = self._ids[keep]
             self._dirty = True
+            self._state = None
         return keep
 
     def add_body(self, body: pymunk.Body, *shapes: pymunk.Shape) -> None:
         """Add a non-pedestrian body (the robot); invalidates the row map."""
         self.space.add(body, *shapes)
         self._dirty = True
+        self._state = None
 
     # -- batch access ---------------------------------------------------------------------------
 
-    def _rebuild_rows(self) -> None:
-        self._read_buf.clear()
-        pb.get_space_bodies(self.space, pb.BodyFields.BODY_ID, self._read_buf)
-        record_ids = np.frombuffer(self._read_buf.int_buf(), dtype=np.uintp)
-        order = np.argsort(record_ids)
-        where = np.searchsorted(record_ids[order], self._ids)
-        self._rows = order[where].astype(np.int64)
-        self._n_records = len(record_ids)
-        self._force_records = np.zeros((self._n_records, self._force_stride), dtype=np.float64)
-        self._write_buf = pb.Buffer()
-        self._write_buf.set_float_buf(self._force_records)
-        self._dirty = False
-
-    def read_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Positions ``(n, 2)`` [m] and velocities ``(n, 2)`` [m/s] of all pedestrians, by slot."""
-        if self._dirty:
-            self._rebuild_rows()
+    def _read_records(self) -> np.ndarray:
+        """All bodies' records ``(R, stride)`` in Chipmunk's order (a view of the read buffer);
+        rebuilds the slot -> row map from their body ids when membership changed."""
         self._read_buf.clear()
         pb.get_space_bodies(self.space, self._fields_state, self._read_buf)
         records = np.frombuffer(self._read_buf.float_buf(), dtype=np.float64).reshape(-1, self._stride)
-        rows = records[self._rows]
-        return (rows[:, self._pos_off:self._pos_off + 2].copy(),
-                rows[:, self._vel_off:self._vel_off + 2].copy())
+        if self._dirty:
+            record_ids = np.frombuffer(self._read_buf.int_buf(), dtype=np.uintp)
+            order = np.argsort(record_ids)
+            where = np.searchsorted(record_ids[order], self._ids)
+            self._rows = order[where].astype(np.int64)
+            if len(record_ids) != self._n_records:
+                self._n_records = len(record_ids)
+                self._force_records = np.zeros((self._n_records, self._force_stride), dtype=np.float64)
+                self._write_buf = pb.Buffer()
+                self._write_buf.set_float_buf(self._force_records)
+            else:
+                self._force_records.fill(0.0)  # rows may now belong to the static body or the robot
+            self._dirty = False
+        return records
+
+    def read_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(n, 2)`` [m] and velocities ``(n, 2)`` [m/s] of all pedestrians, by slot.
+
+        One batch call after each step or membership change; later reads return copies of it.
+        Call :meth:`invalidate` after moving pedestrian bodies by hand."""
+        if self._state is None:
+            records = self._read_records()
+            if self._contiguous_state:  # records are exactly (x, y, vx, vy): gather whole rows
+                self._state = records.take(self._rows, axis=0)
+            else:
+                self._state = records[self._rows[:, None], self._state_cols]
+        state = self._state
+        return state[:, 0:2].copy(), state[:, 2:4].copy()
+
+    def invalidate(self) -> None:
+        """Forget the kept state read (for callers that moved bodies outside :meth:`step`)."""
+        self._state = None
 
     def write_forces(self, forces: np.ndarray) -> None:
         """Set the force [N] on every pedestrian for the next substep, ``(n, 2)`` by slot."""
         if self._dirty:
-            self._rebuild_rows()
-        self._force_records[self._rows, self._force_off:self._force_off + 2] = forces
+            self._read_records()
+        if self._force_stride == 2:
+            self._force_records[self._rows] = forces
+        else:
+            self._force_records[self._rows, self._force_off:self._force_off + 2] = forces
         pb.set_space_bodies(self.space, pb.BodyFields.FORCE, self._write_buf)
 
     def body_ids(self) -> np.ndarray:
@@ -249,3 +280,4 @@ class PhysicsWorld:
     def step(self, dt: float) -> None:
         """Advance the space by ``dt`` [s] (one substep)."""
         self.space.step(dt)
+        self._state = None
