@@ -34,7 +34,8 @@ def register(sub) -> None:
         "sim",
         help="simulate a crowd and record its trajectories",
         description="Simulate the crowd of a scene at 0.4 s steps; print a summary table and write the "
-                    "recorded trajectories (npz and/or ETH-UCY text) and a summary JSON.",
+                    "recorded trajectories (npz and/or ETH-UCY text), a summary JSON and the episode "
+                    "recording episode.npz (replay it with `testbed view`).",
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -46,6 +47,8 @@ def register(sub) -> None:
     parser.add_argument("--format", choices=("npz", "eth", "trajnet", "both", "all"), default="npz",
                         help="trajectory file format: npz, eth (ETH-UCY text), trajnet (TrajNet++ ndjson), "
                              "both (npz + eth) or all (default npz)")
+    parser.add_argument("--no-episode", action="store_true",
+                        help="do not write episode.npz (the recording that `testbed view` replays)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -126,10 +129,20 @@ def run(args) -> int:
         from tqdm import tqdm
 
         iterator = tqdm(iterator, desc=f"sim {scene.name}", unit="step", leave=False)
+    writer = None
+    if args.out is not None and not args.no_episode:
+        from testbed.viz.recording import EpisodeWriter
+
+        writer = EpisodeWriter(scene, dt=config.obs_dt, info={"command": "sim", "scene_spec": args.scene,
+                                                             "seed": args.seed, "scene_source": scene.source})
     for _ in iterator:
         state = sim.step()
         standing += int(state.standing.sum())
         present += len(state.ids)
+        if writer is not None:
+            speed = np.linalg.norm(state.velocities, axis=1)
+            writer.add_step(state, metrics={"mean_speed_mps": float(speed.mean()) if len(speed) else float("nan"),
+                                            "standing": float(state.standing.sum())})
     wall = time.perf_counter() - t0
     tracks = sim.tracks()
     summary = summarise(sim, tracks, wall, standing / present if present else 0.0, time.perf_counter() - t1)
@@ -150,6 +163,9 @@ def run(args) -> int:
             name, write = writers[kind]
             write(tracks, out / name)
             written.append(name)
+        if writer is not None:
+            writer.save(out / "episode.npz")
+            written.append("episode.npz")
         record = {**summary, "scene_spec": args.scene, "scene_source": scene.source, "files": written,
                   "config": config.to_dict(), "python": platform.python_version()}
         (out / "summary.json").write_text(json.dumps(record, indent=2) + "\n")

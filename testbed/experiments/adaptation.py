@@ -189,6 +189,8 @@ def markdown_summary(payload: dict) -> str:
 
 
 def _plot(payload: dict, out_dir: Path) -> None:
+    from testbed.viz.plots import draw_error_against, plot_icl_gain
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -203,17 +205,10 @@ def _plot(payload: dict, out_dir: Path) -> None:
     axes[0].set_title(f"held-out layouts (n={len(payload['layouts'])})")
     for ax, key, col, label in ((axes[1], "pool_curve", "fraction", "share of pool available"),
                                 (axes[2], "examples_curve", "num_examples", "in-context examples M")):
-        pts = payload[key]
-        if not pts:
-            continue
-        xs = sorted({p[col] for p in pts})
-        ax.plot(xs, [np.mean([p["min_fde"] for p in pts if p[col] == x]) for x in xs], "o-", label="minFDE")
-        ax.plot(xs, [np.mean([p["min_ade"] for p in pts if p[col] == x]) for x in xs], "s--", label="minADE")
-        ax.set_xlabel(label)
-        ax.set_ylabel("[m]")
-        ax.legend()
-        if col == "fraction":
-            ax.set_xscale("log")
+        if payload[key]:
+            draw_error_against(ax, payload[key], col, log_x=col == "fraction", xlabel=label)
     fig.tight_layout()
     fig.savefig(out_dir / "adaptation.png", dpi=110)
     plt.close(fig)
+    if any(r["method"] == "zero_shot" for r in payload["per_layout"]):
+        plot_icl_gain(payload["per_layout"], out_dir / "icl_gain.png", baseline="zero_shot")

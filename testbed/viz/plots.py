@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_fundamental_diagram", "plot_door_flow", "plot_lane_order", "plot_motion_stats"]
+__all__ = ["plot_fundamental_diagram", "plot_door_flow", "plot_lane_order", "plot_motion_stats",
+           "draw_error_against", "plot_error_against", "plot_icl_gain", "plot_navigation_metrics"]
 
 
 def _pyplot():
@@ -165,4 +166,126 @@ def plot_motion_stats(stats: dict[str, dict], path, keys=None, reference_names=(
     for k in range(len(keys), rows * cols):
         axes[k // cols, k % cols].axis("off")
     fig.suptitle("Motion statistics: simulated scenes (blue) vs real data (grey, hatched)", fontsize=10)
+    return _save(fig, path)
+
+
+def _mean_sem(values) -> tuple[float, float]:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return np.nan, np.nan
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else 0.0
+
+
+def draw_error_against(ax, rows: list[dict], x: str, metrics=("min_ade", "min_fde"), group: str | None = None,
+                       log_x: bool = False, xlabel: str | None = None) -> None:
+    """Draw prediction error against ``x`` on ``ax``: the mean over rows at each x value, with a
+    +-1 standard-error band when several rows share it.
+
+    rows: dicts holding ``x``, each of ``metrics`` [m] and, when given, ``group`` (one curve per group
+    value and metric), e.g. ``{"fraction": 0.1, "min_fde": 0.8, "layout": "corridor_3"}``.
+    """
+    groups = [None] if group is None else list(dict.fromkeys(r[group] for r in rows))
+    styles = ["o-", "s--", "^:", "d-."]
+    for gi, g in enumerate(groups):
+        sel = [r for r in rows if group is None or r[group] == g]
+        xs = sorted({r[x] for r in sel})
+        for mi, metric in enumerate(metrics):
+            stats = [_mean_sem(r[metric] for r in sel if r[x] == v) for v in xs]
+            mean = np.array([m for m, _ in stats])
+            sem = np.array([e for _, e in stats])
+            label = metric if g is None else f"{g}: {metric}"
+            line, = ax.plot(xs, mean, styles[mi % len(styles)], color=f"C{gi}" if group else f"C{mi}", label=label)
+            if np.nanmax(sem, initial=0) > 0:
+                ax.fill_between(xs, mean - sem, mean + sem, color=line.get_color(), alpha=0.15)
+    ax.set_xlabel(xlabel or x)
+    ax.set_ylabel("error [m]")
+    if log_x:
+        ax.set_xscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def plot_error_against(rows: list[dict], x: str, path, metrics=("min_ade", "min_fde"), group: str | None = None,
+                       log_x: bool = False, xlabel: str | None = None, title: str | None = None) -> Path:
+    """Prediction error against pool size, number of in-context examples or any other ``x``
+    (see :func:`draw_error_against`), as one PNG."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    draw_error_against(ax, rows, x, metrics, group, log_x, xlabel)
+    ax.set_title(title or f"error against {xlabel or x}")
+    return _save(fig, path)
+
+
+def plot_icl_gain(rows: list[dict], path, baseline: str = "zero_shot", metric: str = "min_fde",
+                  methods=None, title: str | None = None) -> Path:
+    """Relative gain of each method over ``baseline`` per layout, ``1 - metric / metric_baseline``
+    (positive = better than the baseline), as grouped bars with the mean over layouts last.
+
+    rows: dicts with ``layout``, ``method`` and ``metric`` (one per layout and method).
+    """
+    plt = _pyplot()
+    layouts = list(dict.fromkeys(r["layout"] for r in rows))
+    value = {(r["layout"], r["method"]): r[metric] for r in rows}
+    missing = [lay for lay in layouts if (lay, baseline) not in value]
+    if missing:
+        raise ValueError(f"plot_icl_gain: no {baseline!r} rows for layouts {missing[:3]}")
+    methods = [m for m in (methods or dict.fromkeys(r["method"] for r in rows)) if m != baseline]
+    gain = np.array([[1 - value[(lay, m)] / value[(lay, baseline)] if (lay, m) in value else np.nan
+                      for lay in layouts] for m in methods])  # (methods, layouts)
+    labels = layouts + ["mean"]
+    gain = np.concatenate([gain, np.nanmean(gain, axis=1, keepdims=True)], axis=1) if len(methods) else gain
+    fig, ax = plt.subplots(figsize=(max(6.4, 0.5 * len(labels) * max(len(methods), 1) ** 0.5 + 2), 4.4))
+    width = 0.8 / max(len(methods), 1)
+    x = np.arange(len(labels))
+    for k, m in enumerate(methods):
+        ax.bar(x + (k - (len(methods) - 1) / 2) * width, 100 * gain[k], width, label=m, color=f"C{k}")
+    ax.axhline(0, color="black", lw=0.8)
+    ax.axvline(len(layouts) - 0.5, color="tab:gray", lw=0.8, ls=":")
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel(f"{metric} gain over {baseline} [%]")
+    ax.set_title(title or f"in-context gain per layout ({metric})")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def plot_navigation_metrics(rows: list[dict], path, metrics=("collision_rate", "success_rate", "time_to_goal_s"),
+                            agent: str = "agent", density: str = "density", title: str | None = None) -> Path:
+    """Navigation metrics per agent against crowd density, one panel per metric.
+
+    rows: one dict per (agent, density) cell with ``agent``, ``density`` and each metric; a metric's
+    interval, when present as ``{metric}_lo`` / ``{metric}_hi`` (e.g. Wilson bounds of a rate), is
+    drawn as error bars. Densities may be numbers or names (then drawn in the given order).
+    """
+    plt = _pyplot()
+    agents = list(dict.fromkeys(r[agent] for r in rows))
+    levels = list(dict.fromkeys(r[density] for r in rows))
+    numeric = all(isinstance(v, (int, float)) for v in levels)
+    if numeric:
+        levels = sorted(levels)
+    xpos = {v: (v if numeric else i) for i, v in enumerate(levels)}
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.8), squeeze=False)
+    for ax, metric in zip(axes[0], metrics):
+        for k, a in enumerate(agents):
+            sel = sorted((r for r in rows if r[agent] == a and metric in r), key=lambda r: levels.index(r[density]))
+            if not sel:
+                continue
+            xs = np.array([xpos[r[density]] for r in sel], dtype=float)
+            ys = np.array([r[metric] for r in sel], dtype=float)
+            if all(f"{metric}_lo" in r and f"{metric}_hi" in r for r in sel):
+                err = np.array([[y - r[f"{metric}_lo"] for y, r in zip(ys, sel)],
+                                [r[f"{metric}_hi"] - y for y, r in zip(ys, sel)]])
+                ax.errorbar(xs, ys, yerr=np.maximum(err, 0), fmt="o-", capsize=3, color=f"C{k}", label=a)
+            else:
+                ax.plot(xs, ys, "o-", color=f"C{k}", label=a)
+        ax.set_title(metric, fontsize=9)
+        ax.set_xlabel("density [ped/m$^2$]" if numeric else "density")
+        if not numeric:
+            ax.set_xticks(range(len(levels)))
+            ax.set_xticklabels([str(v) for v in levels])
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     return _save(fig, path)
