@@ -1,0 +1,141 @@
+"""Robot agents for :class:`testbed.env.CrowdNavEnv`, behind one interface (:class:`Agent`).
+
+Choosing an agent is a registry lookup; each name also says which predictor (if any) must feed its
+observations through :class:`testbed.env.PredictionWrapper`::
+
+    import gymnasium, testbed.env
+    from agents import make_agent, make_agent_predictor
+    env = gymnasium.make("testbed/CrowdNav-v0")
+    predictor = make_agent_predictor("mpc_cv")           # None for agents without predictions
+    env = testbed.env.PredictionWrapper(env, predictor)
+    agent = make_agent("mpc_cv", env=env)
+
+Names (:data:`AGENTS`):
+
+- ``goal_seeker``: straight at the goal, blind (:class:`GoalSeeker`).
+- ``social_force``: reactive social forces from present positions (:class:`SocialForceRobot`).
+- ``mpc_static``: the sampling MPC (:class:`PredictiveMPC`), people assumed to stand still.
+- ``mpc_cv``: MPC on constant-velocity predictions (K=1).
+- ``mpc_cvm_s``: MPC on CVM-S (K=20 constant velocities with sampled headings).
+- ``mpc_knn_stes``: MPC on the K most similar pool futures (STES nearest neighbours).
+- ``mpc_trajicl_zs``: MPC on TrajICL zero-shot (no in-context examples).
+- ``mpc_trajicl``: MPC on TrajICL with online in-context examples (PG-ES selection).
+- ``mpc_oracle``: MPC on the true future (needs ``privileged_future``: testbed/CrowdNav-invisible-v0).
+
+Agents that use the static map (``social_force``, ``mpc_*``) get it from ``env`` as map knowledge
+(:class:`MapKnowledge`: a floor plan a service robot would have; never the people); pass
+``use_map=False`` for the observation-only variant (the occupancy patch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+from agents.base import Agent, RobotModel, velocity_to_action
+from agents.goal_seeker import GoalSeeker
+from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
+from agents.mpc import MPCConfig, PredictiveMPC
+from agents.social_force import SocialForceConfig, SocialForceRobot
+
+__all__ = [
+    "Agent",
+    "RobotModel",
+    "velocity_to_action",
+    "GoalSeeker",
+    "SocialForceRobot",
+    "SocialForceConfig",
+    "PredictiveMPC",
+    "MPCConfig",
+    "MapKnowledge",
+    "PatchField",
+    "NavigationField",
+    "AgentSpec",
+    "AGENTS",
+    "make_agent",
+    "make_agent_predictor",
+]
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """A registered agent: how to build it and what it needs.
+
+    factory(robot, map_knowledge, **kw) -> Agent. predictor: registry name for
+    :func:`testbed.predict.make_predictor` (None: no predictions); predictor_kwargs: its arguments.
+    privileged_future: the predictor needs ``info["privileged_future"]`` (the invisible-robot env).
+    uses_map: the agent takes map knowledge. description: one line for listings.
+    """
+
+    factory: Callable[..., Agent]
+    predictor: str | None = None
+    predictor_kwargs: dict = field(default_factory=dict)
+    privileged_future: bool = False
+    uses_map: bool = True
+    description: str = ""
+
+
+def _mpc(use_predictions: bool):
+    def build(robot, map_knowledge, **kw) -> Agent:
+        return PredictiveMPC(robot, map_knowledge=map_knowledge, use_predictions=use_predictions, **kw)
+    return build
+
+
+AGENTS: dict[str, AgentSpec] = {
+    "goal_seeker": AgentSpec(lambda robot, map_knowledge, **kw: GoalSeeker(robot, **kw), uses_map=False,
+                             description="straight at the goal, blind to people and obstacles"),
+    "social_force": AgentSpec(lambda robot, map_knowledge, **kw: SocialForceRobot(robot, map_knowledge=map_knowledge, **kw),
+                              description="reactive social forces from present positions"),
+    "mpc_static": AgentSpec(_mpc(False), description="sampling MPC, people assumed static"),
+    "mpc_cv": AgentSpec(_mpc(True), "cv", description="sampling MPC on constant-velocity predictions"),
+    "mpc_cvm_s": AgentSpec(_mpc(True), "cvm_s", description="sampling MPC on CVM-S (20 sampled headings)"),
+    "mpc_knn_stes": AgentSpec(_mpc(True), "knn_stes", description="sampling MPC on STES nearest-neighbour futures"),
+    "mpc_trajicl_zs": AgentSpec(_mpc(True), "trajicl", {"selection": "none"},
+                                description="sampling MPC on TrajICL zero-shot"),
+    "mpc_trajicl": AgentSpec(_mpc(True), "trajicl", {"selection": "pg_es"},
+                             description="sampling MPC on TrajICL with online in-context examples (PG-ES)"),
+    "mpc_oracle": AgentSpec(_mpc(True), "oracle", privileged_future=True,
+                            description="sampling MPC on the true future (invisible robot only)"),
+}
+"""Agent name -> :class:`AgentSpec`."""
+
+
+def _spec(name: str) -> AgentSpec:
+    from testbed.errors import UserError
+
+    try:
+        return AGENTS[name]
+    except KeyError:
+        raise UserError(f"unknown agent {name!r}; known: {', '.join(AGENTS)}") from None
+
+
+def make_agent(name: str, env=None, *, robot: RobotModel | None = None, map_knowledge: MapKnowledge | None = None,
+               use_map: bool = True, **kwargs) -> Agent:
+    """Build the agent registered under ``name``.
+
+    env: a CrowdNavEnv (or wrapper): gives the robot model and, unless ``use_map=False``, the map
+    knowledge. robot / map_knowledge: give them explicitly instead. kwargs go to the agent's class
+    (e.g. ``config=MPCConfig(horizon=8)``, ``seed=3``).
+    """
+    spec = _spec(name)
+    if robot is None:
+        robot = RobotModel.from_env(env) if env is not None else RobotModel()
+    if map_knowledge is None and use_map and spec.uses_map and env is not None:
+        map_knowledge = MapKnowledge.from_env(env)
+    agent = spec.factory(robot, map_knowledge if use_map else None, **kwargs)
+    agent.name = name
+    agent.predictor = spec.predictor
+    return agent
+
+
+def make_agent_predictor(name: str, **overrides):
+    """The predictor agent ``name`` reads predictions from (a new one), or None.
+
+    overrides: extra arguments for the predictor (e.g. ``checkpoint=PATH`` or ``model=...`` for TrajICL).
+    """
+    spec = _spec(name)
+    if spec.predictor is None:
+        return None
+    from testbed.predict import make_predictor
+
+    return make_predictor(spec.predictor, **{**spec.predictor_kwargs, **overrides})

@@ -32,6 +32,8 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=150.0, help="simulated seconds per layout")
     p.add_argument("--stride", type=int, default=2, help="window start stride [steps]")
     p.add_argument("--steps", type=int, nargs=2, metavar=("STAGE1", "STAGE2"), help="optimiser steps per stage")
+    p.add_argument("--freeze-encoder", action="store_true",
+                   help="stage 2 trains only RCPE, the in-context predictor and the heads (examples encoded once)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on a shared 2-core machine 2 threads ran 10x slower)")
     p.add_argument("--seed", type=int, default=0, help="training seed")
@@ -77,9 +79,13 @@ def run(args) -> int:
         changes["model"] = preset(args.preset)
     if args.threads is not None:
         changes["threads"] = args.threads
+    stage2 = config.stage2
     if args.steps:
         changes["stage1"] = dataclasses.replace(config.stage1, steps=args.steps[0])
-        changes["stage2"] = dataclasses.replace(config.stage2, steps=args.steps[1])
+        stage2 = dataclasses.replace(stage2, steps=args.steps[1])
+    if args.freeze_encoder:
+        stage2 = dataclasses.replace(stage2, freeze_encoder=True)
+    changes["stage2"] = stage2
     config = dataclasses.replace(config, **changes)
 
     out = Path(args.out)

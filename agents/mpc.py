@@ -1,0 +1,349 @@
+"""PredictiveMPC: a sampling-based model-predictive planner around every predicted mode of every person.
+
+Every decision step (:meth:`PredictiveMPC.act`):
+
+1. **Samples** S control sequences over the horizon H (steps of ``dt``) for the robot's kinematics:
+   a lattice of constant controls (holonomic: speeds x headings; unicycle: speeds x turn rates,
+   i.e. straight lines and arcs, the dynamic-window family), two-segment sequences (a lattice
+   control for ``switch_steps`` steps, then following the goal field), pure goal-field followers,
+   and the previous best plan shifted by one step with Gaussian perturbations (warm start).
+2. **Rolls them out** to positions ``X (S, H+1, 2)`` [m] (unicycle: the env's chord-of-arc motion).
+3. **Scores** them, vectorised over samples x pedestrians x modes per horizon step:
+
+   - goal: ``w_goal`` x the mean over the horizon of the distance still to go, d(x_h) (geodesic
+     through the static map with :class:`~agents.map_knowledge.MapKnowledge`, else the local
+     :class:`~agents.map_knowledge.PatchField`), 0 from the step the goal is reached, plus
+     ``w_terminal`` x d(x_H);
+   - people: for each step h, person n and mode k, the clearance c between the robot moving
+     x_{h-1} -> x_h and the person moving p_{n,k,h-1} -> p_{n,k,h} (both linearly; the smallest
+     centre distance at ``substeps`` instants of the step, minus both radii). ``w_collision`` x
+     (the fraction of modes with c < ``ped_margin``, summed over people: an expected number of
+     collisions, the K modes weighted equally) +
+     ``w_proximity`` x (mean over modes of max(0, ``comfort`` - c)^2, summed over people), each
+     step weighted ``discount``^(h-1) and only while the goal has not been reached;
+   - obstacles: clearance to static obstacles at each step's midpoint and end: ``w_obstacle``
+     per step closer than ``radius + obstacle_margin``, ``w_obstacle_soft`` x max(0, radius +
+     ``obstacle_comfort`` - clearance)^2;
+   - smoothness: ``w_smooth`` x (|v_0 - v_prev|^2 + sum_h |v_h - v_{h-1}|^2) / v_max^2 (world
+     velocities).
+
+4. Executes the first control of the cheapest sample; ``plan`` is its positions.
+
+People come from the observation: their present positions (latest detection, extrapolated when
+stale) and, with ``use_predictions=True``, their predicted modes ``ped_future_pred (N, K, T_PRED, 2)``
+from :class:`~testbed.env.PredictionWrapper` (any predictor: CV, TrajICL, the oracle...). With
+``use_predictions=False`` each person is assumed to stand still (the "static" planner). People whose
+every mode stays farther than the robot can reach (plus ``comfort``) are skipped; K identical modes
+(the oracle) are evaluated once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.base import Agent, RobotModel
+from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
+from testbed import T_PRED
+
+__all__ = ["MPCConfig", "PredictiveMPC"]
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Settings of :class:`PredictiveMPC` (costs as in the module docstring).
+
+    horizon: planning steps H (<= T_PRED = 12; each ``dt`` = 0.4 s). speed_levels: nonzero speeds of
+    the lattice (v_max * i / speed_levels). headings: lattice directions (holonomic). turn_rates:
+    lattice turn rates in [-omega_max, omega_max] (unicycle, odd keeps 0). switch_steps: steps of the
+    lattice control before a two-segment sample follows the goal field. perturbed: warm-start
+    perturbations per step; perturb_std: their std as a fraction of v_max (and omega_max).
+    ped_margin / comfort [m]: clearance counted as a collision / below which proximity costs.
+    obstacle_margin / obstacle_comfort [m]: the same for static obstacles (beyond the robot radius).
+    discount: weight decay per step of the people costs (later predictions are less certain).
+    max_modes: modes used per person (the first ones). patch_resolution: cell [m] of the
+    observation's occupancy patch (for the observation-only field). substeps: instants per step at
+    which clearance to people is checked (2: every 0.2 s).
+    """
+
+    horizon: int = 12
+    speed_levels: int = 4
+    headings: int = 16
+    turn_rates: int = 9
+    switch_steps: int = 3
+    perturbed: int = 32
+    perturb_std: float = 0.25
+    ped_margin: float = 0.05
+    comfort: float = 0.5
+    obstacle_margin: float = 0.05
+    obstacle_comfort: float = 0.3
+    w_goal: float = 1.0
+    w_terminal: float = 0.5
+    w_collision: float = 15.0
+    w_proximity: float = 2.0
+    w_obstacle: float = 100.0
+    w_obstacle_soft: float = 10.0
+    w_smooth: float = 0.1
+    discount: float = 0.85
+    max_modes: int = 20
+    substeps: int = 2
+    patch_resolution: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.horizon <= T_PRED:
+            raise ValueError(f"MPCConfig.horizon: expected 1..{T_PRED} steps, got {self.horizon!r}")
+        for name in ("speed_levels", "headings", "turn_rates", "max_modes"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"MPCConfig.{name}: expected an integer >= 1, got {getattr(self, name)!r}")
+        if not 0 <= self.switch_steps <= self.horizon or self.perturbed < 0:
+            raise ValueError(f"MPCConfig: need 0 <= switch_steps <= horizon and perturbed >= 0, got "
+                             f"{self.switch_steps}, {self.perturbed}")
+        if not 0 < self.discount <= 1:
+            raise ValueError(f"MPCConfig.discount: expected a value in (0, 1], got {self.discount!r}")
+
+
+class PredictiveMPC(Agent):
+    """Sampling-based MPC over predicted modes (see the module docstring).
+
+    robot: the :class:`~agents.base.RobotModel`. config: :class:`MPCConfig`.
+    map_knowledge: static map for the geodesic goal distance and obstacle clearance (map knowledge,
+        not crowd knowledge); None: the observation's occupancy patch only.
+    use_predictions: read ``ped_future_pred`` (True) or treat people as static (False).
+    seed: default seed of the warm-start perturbations (``reset(seed)`` overrides it).
+    """
+
+    def __init__(self, robot: RobotModel | None = None, config: MPCConfig | None = None,
+                 map_knowledge: MapKnowledge | None = None, use_predictions: bool = True, seed: int = 0):
+        super().__init__(robot)
+        self.config = config or MPCConfig()
+        self.map = map_knowledge
+        self.use_predictions = bool(use_predictions)
+        self.seed = seed
+        self.last_cost: dict[str, float] = {}
+        """Cost terms of the chosen sample at the latest decision."""
+        self.reset(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._rng = np.random.default_rng(self.seed if seed is None else seed)
+        self._warm: np.ndarray | None = None  # (H, 2) controls of the previous best plan
+
+    # -- the decision ---------------------------------------------------------------------------
+    def act(self, observation: dict) -> np.ndarray:
+        cfg, robot = self.config, self.robot
+        pos, vel, heading, goal = self._robot_state(observation)
+        field = self._field(observation, pos, goal)
+        controls, track = self._samples()
+        X, V, U = self._rollout(controls, track, pos, heading, goal, field)
+        people, radii = self._people(observation, pos)
+        terms = self._costs(X, V, vel, goal, field, people, radii)
+        total = sum(terms.values())
+        best = int(np.argmin(total))
+        self.last_cost = {name: float(t[best]) for name, t in terms.items()}
+        self.plan = X[best].copy()
+        self._warm = np.concatenate([U[best, 1:], U[best, -1:]], axis=0)
+        action = U[best, 0]
+        if robot.kinematics == "holonomic":
+            speed = float(np.hypot(*action))
+            action = action * min(1.0, robot.v_max / max(speed, 1e-12))
+        else:
+            action = np.array([np.clip(action[0], 0.0, robot.v_max),
+                               np.clip(action[1], -robot.omega_max, robot.omega_max)])
+        return action.astype(np.float32)
+
+    # -- pieces -----------------------------------------------------------------------------------
+    def _field(self, observation: dict, pos: np.ndarray, goal: np.ndarray) -> NavigationField:
+        if self.map is not None:
+            return self.map.field(goal)
+        return PatchField(observation["occupancy"], pos, goal, self.config.patch_resolution, self.robot.radius)
+
+    def _samples(self) -> tuple[np.ndarray, np.ndarray]:
+        """Controls ``(S, H, 2)`` and follow-the-field flags ``(S, H)`` (where True, the control is
+        decided during the rollout; controls[..., 0] then holds the speed to follow it at)."""
+        cfg, robot = self.config, self.robot
+        H = cfg.horizon
+        speeds = robot.v_max * np.arange(1, cfg.speed_levels + 1) / cfg.speed_levels
+        if robot.kinematics == "holonomic":
+            ang = 2 * np.pi * np.arange(cfg.headings) / cfg.headings
+            dirs = np.stack([np.cos(ang), np.sin(ang)], -1)
+            lattice = (speeds[:, None, None] * dirs[None]).reshape(-1, 2)
+        else:
+            omegas = np.linspace(-robot.omega_max, robot.omega_max, cfg.turn_rates)
+            vv, ww = np.meshgrid(speeds, omegas, indexing="ij")
+            lattice = np.stack([vv.ravel(), ww.ravel()], -1)
+        lattice = np.concatenate([np.zeros((1, 2)), lattice])  # (L, 2), standing still first
+        L = len(lattice)
+        parts = [np.repeat(lattice[:, None], H, axis=1)]
+        flags = [np.zeros((L, H), bool)]
+        # two-segment: a lattice control, then follow the goal field at full speed
+        sw = cfg.switch_steps
+        if 0 < sw < H:
+            two = np.repeat(lattice[1:, None], H, axis=1)
+            two[:, sw:] = [robot.v_max, 0.0]
+            f = np.zeros((L - 1, H), bool)
+            f[:, sw:] = True
+            parts.append(two), flags.append(f)
+        # pure followers at each speed
+        follow = np.zeros((len(speeds), H, 2))
+        follow[..., 0] = speeds[:, None]
+        parts.append(follow), flags.append(np.ones((len(speeds), H), bool))
+        if self._warm is not None:
+            scale = np.array([robot.v_max, robot.v_max if robot.kinematics == "holonomic" else robot.omega_max])
+            noise = self._rng.normal(0.0, cfg.perturb_std, (cfg.perturbed, H, 2)) * scale
+            warm = np.concatenate([self._warm[None], self._warm[None] + noise])
+            parts.append(warm), flags.append(np.zeros((len(warm), H), bool))
+        return np.concatenate(parts), np.concatenate(flags)
+
+    def _rollout(self, controls: np.ndarray, track: np.ndarray, pos: np.ndarray, heading: float,
+                 goal: np.ndarray, field: NavigationField) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions ``(S, H+1, 2)``, world velocities ``(S, H, 2)`` and the controls actually used
+        ``(S, H, 2)``."""
+        robot, dt = self.robot, self.robot.dt
+        S, H, _ = controls.shape
+        X = np.empty((S, H + 1, 2))
+        X[:, 0] = pos
+        V = np.empty((S, H, 2))
+        U = controls.copy()
+        th = np.full(S, heading)
+        holo = robot.kinematics == "holonomic"
+        for h in range(H):
+            f = track[:, h]
+            if f.any():
+                d = _descent_direction(field, X[f, h], goal)
+                speed = np.minimum(U[f, h, 0], np.linalg.norm(goal - X[f, h], axis=1) / dt)
+                if holo:
+                    U[f, h] = d * speed[:, None]
+                else:
+                    err = np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - th[f])))
+                    om = np.clip(err / dt, -robot.omega_max, robot.omega_max)
+                    U[f, h, 0] = speed * np.maximum(np.cos(err - om * dt), 0.0)
+                    U[f, h, 1] = om
+            if holo:
+                u = U[:, h]
+                sp = np.linalg.norm(u, axis=1, keepdims=True)
+                u = np.where(sp > robot.v_max, u * (robot.v_max / np.maximum(sp, 1e-12)), u)
+                U[:, h] = u
+                V[:, h] = u
+            else:
+                U[:, h, 0] = np.clip(U[:, h, 0], 0.0, robot.v_max)
+                U[:, h, 1] = np.clip(U[:, h, 1], -robot.omega_max, robot.omega_max)
+                v, om = U[:, h, 0], U[:, h, 1]
+                th1 = th + om * dt
+                small = np.abs(om) < 1e-9
+                safe = np.where(small, 1.0, om)
+                chord = np.where(small[:, None], (v * dt)[:, None] * np.stack([np.cos(th), np.sin(th)], -1),
+                                 (v / safe)[:, None] * np.stack([np.sin(th1) - np.sin(th), np.cos(th) - np.cos(th1)], -1))
+                V[:, h] = chord / dt
+                th = th1
+            X[:, h + 1] = X[:, h] + V[:, h] * dt
+        return X, V, U
+
+    def _people(self, observation: dict, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Relevant people's positions ``(n, K', H+1, 2)`` [m] (index 0 = now) and radii ``(n,)``."""
+        cfg, robot = self.config, self.robot
+        H = cfg.horizon
+        slots, now, _, radii = self._people_now(observation)
+        if len(slots) == 0:
+            return np.zeros((0, 1, H + 1, 2)), np.zeros(0)
+        if self.use_predictions:
+            if "ped_future_pred" not in observation:
+                raise KeyError("PredictiveMPC(use_predictions=True): the observation has no 'ped_future_pred'; "
+                               "wrap the env in testbed.env.PredictionWrapper(env, predictor)")
+            pred = np.asarray(observation["ped_future_pred"], np.float64)[slots, :cfg.max_modes, :H]
+            if pred.shape[2] < H:
+                raise ValueError(f"PredictiveMPC: predictions cover {pred.shape[2]} steps, horizon is {H}")
+            if len(pred) and np.ptp(pred, axis=1).max() < 1e-9:
+                pred = pred[:, :1]  # identical modes (the oracle): evaluate once
+        else:
+            pred = np.repeat(now[:, None, None], H, axis=2)
+        K = pred.shape[1]
+        P = np.concatenate([np.broadcast_to(now[:, None, None], (len(now), K, 1, 2)), pred], axis=2)
+        reach = robot.v_max * robot.dt * np.arange(H + 1)  # (H+1,)
+        gap = np.linalg.norm(P - pos, axis=-1) - radii[:, None, None] - robot.radius  # (n, K, H+1)
+        keep = (gap < reach + cfg.comfort + robot.v_max * robot.dt).any(axis=(1, 2))
+        return P[keep], radii[keep]
+
+    def _people_costs(self, X: np.ndarray, alive: np.ndarray, people: np.ndarray,
+                      radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(discounted expected collisions ``(S,)``, discounted proximity ``(S,)``) of the samples.
+
+        Per step h, the clearance of every sample to every (person, mode) at ``substeps`` instants
+        along the step (both moving linearly), minimised over them; squared distances come from one
+        matrix product per instant, (S, 2) x (2, M). Only (person, mode) pairs that can come within
+        ``comfort`` of the robot's reach by the end of the step take part.
+        """
+        cfg, robot = self.config, self.robot
+        S, H1, _ = X.shape
+        n, K = people.shape[:2]
+        x0 = X[0, 0]
+        P = people.reshape(n * K, H1, 2)  # (M, H+1, 2)
+        rr = np.repeat(radii + robot.radius, K)  # (M,)
+        dist0 = np.linalg.norm(P - x0, axis=-1) - rr[:, None]  # (M, H+1) from the robot's start
+        stride = np.linalg.norm(np.diff(P, axis=1), axis=-1)  # (M, H)
+        collision = np.zeros(S)
+        proximity = np.zeros(S)
+        subs = (np.arange(1, cfg.substeps + 1) / cfg.substeps)
+        for h in range(1, H1):
+            reach = robot.v_max * robot.dt * h + cfg.comfort
+            cols = np.flatnonzero(np.minimum(dist0[:, h - 1], dist0[:, h]) - 0.5 * stride[:, h - 1] < reach)
+            if len(cols) == 0:
+                continue
+            p0, p1, r = P[cols, h - 1], P[cols, h], rr[cols]
+            dmin = None
+            for a in subs:
+                x = (1 - a) * X[:, h - 1] + a * X[:, h]  # (S, 2)
+                p = (1 - a) * p0 + a * p1  # (m, 2)
+                d2 = (x * x).sum(1)[:, None] + (p * p).sum(1)[None, :] - 2.0 * (x @ p.T)  # (S, m)
+                dmin = d2 if dmin is None else np.minimum(dmin, d2)
+            c = np.sqrt(np.maximum(dmin, 0.0)) - r  # (S, m) clearance [m]
+            weight = alive[:, h - 1] * cfg.discount ** (h - 1) / K
+            collision += weight * (c < cfg.ped_margin).sum(axis=1)
+            proximity += weight * (np.maximum(cfg.comfort - c, 0.0) ** 2).sum(axis=1)
+        return collision, proximity
+
+    def _costs(self, X: np.ndarray, V: np.ndarray, vel: np.ndarray, goal: np.ndarray, field: NavigationField,
+               people: np.ndarray, radii: np.ndarray) -> dict[str, np.ndarray]:
+        """Cost terms ``(S,)`` each (see the module docstring)."""
+        cfg, robot = self.config, self.robot
+        S, H1, _ = X.shape
+        H = H1 - 1
+        flat = X[:, 1:].reshape(-1, 2)
+        togo = np.maximum(field.goal_distance(flat).reshape(S, H) - robot.goal_radius, 0.0)
+        reached = np.linalg.norm(X[:, 1:] - goal, axis=-1) <= robot.goal_radius  # (S, H)
+        reached = np.logical_or.accumulate(reached, axis=1)
+        togo = np.where(reached, 0.0, togo)
+        alive = np.concatenate([np.ones((S, 1), bool), ~reached[:, :-1]], axis=1)  # (S, H) still going at h
+        goal_cost = cfg.w_goal * togo.mean(axis=1) + cfg.w_terminal * togo[:, -1]
+
+        # static obstacles: midpoint and end of every step
+        mid = 0.5 * (X[:, 1:] + X[:, :-1])
+        clear = np.minimum(field.clearance(mid.reshape(-1, 2)), field.clearance(flat)).reshape(S, H) - robot.radius
+        obstacle = (cfg.w_obstacle * (clear < cfg.obstacle_margin)
+                    + cfg.w_obstacle_soft * np.maximum(cfg.obstacle_comfort - clear, 0.0) ** 2)
+        obstacle_cost = (obstacle * alive).sum(axis=1)
+
+        # people: clearance at `substeps` instants per step, per person and mode (pruned to those in reach)
+        collision = np.zeros(S)
+        proximity = np.zeros(S)
+        if len(people):
+            collision, proximity = self._people_costs(X, alive, people, radii)
+        # smoothness
+        dv = np.concatenate([V[:, :1] - vel, np.diff(V, axis=1)], axis=1)
+        smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
+        return {"goal": goal_cost, "obstacle": obstacle_cost, "collision": cfg.w_collision * collision,
+                "proximity": cfg.w_proximity * proximity, "smooth": smooth}
+
+
+def _descent_direction(field: NavigationField, points: np.ndarray, goal: np.ndarray, h: float = 0.1) -> np.ndarray:
+    """Unit directions ``(n, 2)`` down the goal-distance field at ``points`` ``(n, 2)`` (central
+    differences of step ``h`` [m]); straight at the goal where the field is flat or the goal is near."""
+    n = len(points)
+    probes = np.concatenate([points + [h, 0], points - [h, 0], points + [0, h], points - [0, h]])
+    d = field.goal_distance(probes).reshape(4, n)
+    grad = np.stack([d[0] - d[1], d[2] - d[3]], -1) / (2 * h)
+    norm = np.linalg.norm(grad, axis=1, keepdims=True)
+    straight = goal - points
+    sd = np.linalg.norm(straight, axis=1, keepdims=True)
+    out = np.where(norm > 1e-6, -grad / np.maximum(norm, 1e-12), straight / np.maximum(sd, 1e-12))
+    return np.where(sd < 1.0, straight / np.maximum(sd, 1e-12), out)

@@ -1,0 +1,124 @@
+"""``testbed eval-nav``: the navigation-safety sweep over layouts x densities x seeds x agents.
+
+Examples::
+
+    testbed eval-nav --out runs/nav                                   # defaults: 6 layouts x 3 densities x 100 seeds
+    testbed eval-nav --seeds 10 --layouts plaza_pillars,obstacle_field \\
+        --agents goal_seeker,social_force,mpc_cv,mpc_oracle --out runs/nav_small
+    testbed eval-nav --bench                                          # closed-loop step timing, 50 people
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from testbed.errors import UserError
+
+EXAMPLES = """examples:
+  testbed eval-nav --out runs/nav
+  testbed eval-nav --seeds 10 --layouts plaza_pillars,obstacle_field --agents goal_seeker,social_force,mpc_cv,mpc_oracle
+  testbed eval-nav --agents mpc_cv,mpc_trajicl,mpc_oracle --densities 1.0 --seeds 50 --workers 2
+  testbed eval-nav --bench --bench-steps 40
+
+"""
+
+
+def _csv(text: str) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
+def register(sub) -> None:
+    from testbed.experiments.eval_nav import DEFAULT_AGENTS, DEFAULT_DENSITIES, DEFAULT_LAYOUTS, VISIBILITY
+
+    p = sub.add_parser("eval-nav", help="navigation-safety sweep of robot agents among the crowd (and --bench)",
+                       description=__doc__.split("\n\n")[0] + " Each episode is seeded and reproducible; "
+                       "results go to --out as summary.md/.csv, episodes.csv, results.json and PNG plots.",
+                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--layouts", type=_csv, default=DEFAULT_LAYOUTS,
+                   help="comma-separated scene specs (default: %s)" % ",".join(DEFAULT_LAYOUTS))
+    p.add_argument("--densities", type=_csv, default=tuple(str(d) for d in DEFAULT_DENSITIES),
+                   help="comma-separated density multipliers (default 0.5,1.0,2.0; 1.0 is 'medium')")
+    p.add_argument("--seeds", type=int, default=100, help="episodes per layout x density x agent (default 100)")
+    p.add_argument("--agents", type=_csv, default=DEFAULT_AGENTS, help="comma-separated agent names (default: %s)"
+                   % ",".join(DEFAULT_AGENTS))
+    p.add_argument("--visibility", choices=VISIBILITY, default="auto",
+                   help="robot visible to the crowd: auto = invisible for all when mpc_oracle runs (fair "
+                        "comparison), else visible; both = each non-oracle agent both ways")
+    p.add_argument("--pool-warmup", type=float, default=60.0, metavar="SECONDS",
+                   help="seconds of the scene's history prefilled into the example pool (default 60; 0: empty)")
+    p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
+    p.add_argument("--time-limit", type=float, default=50.0, help="episode time limit [s] (default 50)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: os.cpu_count())")
+    p.add_argument("--out", default="runs/eval_nav", help="output folder (default runs/eval_nav)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--bench", action="store_true",
+                   help="instead of the sweep: time closed-loop steps (sim + TrajICL PG-ES + planning) with 50 people")
+    p.add_argument("--bench-steps", type=int, default=40, help="steps timed by --bench (default 40)")
+    p.add_argument("--bench-people", type=int, default=50, help="people observed in --bench (default 50)")
+    p.add_argument("--json", default=None, help="--bench: also write the result to this JSON file")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from testbed.experiments import eval_nav
+
+    if args.bench:
+        return run_bench(args)
+    try:
+        densities = tuple(float(d) for d in args.densities)
+    except ValueError:
+        raise UserError(f"--densities: expected comma-separated numbers, got {','.join(args.densities)!r}") from None
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers must be >= 1, got {args.workers}")
+    cfg = eval_nav.EvalNavConfig(layouts=args.layouts, densities=densities, seeds=args.seeds, agents=args.agents,
+                                 visibility=args.visibility, pool_warmup_s=args.pool_warmup,
+                                 checkpoint=args.checkpoint, time_limit=args.time_limit, workers=args.workers)
+    _check_checkpoint(cfg)
+    _check_layouts(cfg)
+    records = eval_nav.run_sweep(cfg, progress=not args.no_progress)
+    summary = eval_nav.write_outputs(records, cfg, args.out)
+    print(eval_nav.markdown_table(summary["by_density"]))
+    print(f"\ntargets at density {eval_nav.MEDIUM_DENSITY:g}:")
+    for line in summary["targets"]:
+        print(f"  {line}")
+    print(f"\nwrote {args.out}/summary.md, summary.csv, episodes.csv, results.json, collision_rate.png, "
+          f"time_to_goal.png, prediction_error.png")
+    return 0
+
+
+def _check_checkpoint(cfg) -> None:
+    from agents import AGENTS
+    from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
+    from pathlib import Path
+
+    if any(AGENTS[a].predictor == "trajicl" for a in cfg.agents):
+        path = Path(cfg.checkpoint) if cfg.checkpoint else DEFAULT_CHECKPOINT
+        if not path.exists():
+            raise UserError(f"the TrajICL agents need a checkpoint; {path} does not exist (pass --checkpoint PATH "
+                            "or leave mpc_trajicl/mpc_trajicl_zs out of --agents)")
+
+
+def _check_layouts(cfg) -> None:
+    from scenes import resolve_scene
+
+    for layout in cfg.layouts:
+        resolve_scene(layout, 0)  # raises a UserError naming the bad spec
+
+
+def run_bench(args) -> int:
+    from testbed.experiments.eval_nav import closed_loop_benchmark
+
+    if args.bench_steps < 1 or args.bench_people < 1:
+        raise UserError("--bench-steps and --bench-people must be >= 1")
+    res = closed_loop_benchmark(n_peds=args.bench_people, steps=args.bench_steps, checkpoint=args.checkpoint)
+    print(f"closed-loop step, {res['people_observed_mean']:.1f} people observed (n_max {res['n_max']}), "
+          f"{res['scene']} density {res['density']:g}, TrajICL {res['selection']} ({res['model']}), "
+          f"pool {res['pool_windows']} windows, torch threads {res['torch_threads']}:")
+    print(f"  {res['steps_per_s']:.2f} steps/s ({res['ms_per_step']:.1f} ms per step; target >= 5 steps/s)")
+    for k, ms in res["ms"].items():
+        print(f"  {k:15s} {ms:7.1f} ms  {100 * res['share'][k]:5.1f}%")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=1)
+    return 0

@@ -1,0 +1,555 @@
+"""Navigation-safety sweep (``testbed eval-nav``) and the closed-loop step benchmark.
+
+Sweep: every (layout, density, seed, agent) is one episode of :class:`testbed.env.CrowdNavEnv`,
+seeded (``reset(seed=seed)``, agent ``reset(seed)``) and independent of every other, so any single
+episode can be rerun exactly (:func:`run_episode`). Episodes run in a process pool.
+
+- Fair comparison: the oracle needs the true future, which only exists when the crowd does not
+  react to the robot (``privileged_future`` requires ``robot_visible=False``). With
+  ``visibility="auto"`` (default) every agent runs with the invisible robot when ``mpc_oracle`` is
+  among the agents, else with the visible one; ``"visible"`` / ``"invisible"`` force one; ``"both"``
+  runs every non-oracle agent both ways (the oracle invisible only).
+- Example pool: the wrapper empties the predictor's pool at every reset (episodes independent), and
+  :class:`PrefilledPredictor` then puts back ``pool_warmup_s`` seconds of windows of the same
+  layout and density simulated with a seed no episode uses (the scene's history from earlier
+  visits, fully observed); the pool then grows online within the episode.
+- Outputs (``out``): ``episodes.csv`` (one row per episode), ``summary.csv`` / ``summary.md`` /
+  ``results.json`` (aggregates per agent x density over layouts and per agent x layout x density,
+  with Wilson 95 % intervals for the rates), ``collision_rate.png``, ``time_to_goal.png``,
+  ``prediction_error.png`` (online minADE/minFDE against pool size), and the targets check at
+  medium density (:func:`targets_check`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from testbed.errors import UserError
+
+__all__ = [
+    "DEFAULT_LAYOUTS",
+    "DEFAULT_DENSITIES",
+    "DEFAULT_AGENTS",
+    "VISIBILITY",
+    "EvalNavConfig",
+    "PrefilledPredictor",
+    "make_episode_env",
+    "run_episode",
+    "run_sweep",
+    "summarise",
+    "targets_check",
+    "write_outputs",
+    "closed_loop_benchmark",
+]
+
+DEFAULT_LAYOUTS = ("plaza_pillars", "obstacle_field", "station_concourse", "corridor_bidirectional",
+                   "t_junction", "procedural:obstacle_field?obstacle_count=30&width=24&height=18")
+"""Built-in layouts (obstacle-rich: obstacle_field, station_concourse, plaza_pillars, the procedural yard)."""
+DEFAULT_DENSITIES = (0.5, 1.0, 2.0)
+"""Low, medium (the targets' density), high: multipliers of every arrival rate and the population cap."""
+DEFAULT_AGENTS = ("goal_seeker", "social_force", "mpc_static", "mpc_cv", "mpc_trajicl_zs", "mpc_trajicl",
+                  "mpc_oracle")
+VISIBILITY = ("auto", "visible", "invisible", "both")
+MEDIUM_DENSITY = 1.0
+
+
+@dataclass(frozen=True)
+class EvalNavConfig:
+    """Settings of the sweep (see the module docstring).
+
+    layouts: scene specs; densities: multipliers; seeds: episodes per cell (seeds 0..seeds-1);
+    agents: names in :data:`agents.AGENTS`; visibility: one of :data:`VISIBILITY`;
+    pool_warmup_s: seconds of prefilled pool history [s] (0: the pool starts empty);
+    checkpoint: TrajICL checkpoint (None: the shipped one); time_limit [s]; n_max: people observed;
+    workers: processes (None: os.cpu_count()); env: other CrowdNavEnv overrides.
+    """
+
+    layouts: tuple[str, ...] = DEFAULT_LAYOUTS
+    densities: tuple[float, ...] = DEFAULT_DENSITIES
+    seeds: int = 100
+    agents: tuple[str, ...] = DEFAULT_AGENTS
+    visibility: str = "auto"
+    pool_warmup_s: float = 60.0
+    checkpoint: str | None = None
+    time_limit: float = 50.0
+    n_max: int = 16
+    workers: int | None = None
+    env: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from agents import AGENTS
+
+        unknown = [a for a in self.agents if a not in AGENTS]
+        if unknown:
+            raise UserError(f"eval-nav: unknown agent(s) {unknown}; known: {', '.join(AGENTS)}")
+        if self.visibility not in VISIBILITY:
+            raise UserError(f"eval-nav: visibility must be one of {VISIBILITY}, got {self.visibility!r}")
+        if self.seeds < 1 or not self.layouts or not self.densities or not self.agents:
+            raise UserError("eval-nav: need seeds >= 1 and at least one layout, density and agent")
+        if any(not d > 0 for d in self.densities):
+            raise UserError(f"eval-nav: densities must be > 0, got {list(self.densities)}")
+        if self.pool_warmup_s < 0:
+            raise UserError(f"eval-nav: pool warm-up must be >= 0 s, got {self.pool_warmup_s}")
+
+    def jobs(self) -> list[dict]:
+        """One dict per episode: layout, density, seed, agent, visible."""
+        from agents import AGENTS
+
+        out = []
+        for agent in self.agents:
+            privileged = AGENTS[agent].privileged_future
+            if privileged or self.visibility == "invisible":
+                modes = [False]
+            elif self.visibility == "visible":
+                modes = [True]
+            elif self.visibility == "both":
+                modes = [True, False]
+            else:  # auto
+                modes = [not any(AGENTS[a].privileged_future for a in self.agents)]
+            if privileged and self.visibility == "visible":
+                raise UserError(f"eval-nav: {agent} needs the invisible robot (privileged future); "
+                                "use --visibility auto, invisible or both")
+            for visible in modes:
+                for layout in self.layouts:
+                    for density in self.densities:
+                        for seed in range(self.seeds):
+                            out.append({"layout": layout, "density": float(density), "seed": seed,
+                                        "agent": agent, "visible": visible})
+        return out
+
+
+class PrefilledPredictor:
+    """A predictor whose ``reset`` refills its pool with fixed windows (the scene's earlier history).
+
+    Delegates everything (``predict``, ``observe``, ``k``, an oracle's ``set_future``) to ``predictor``;
+    ``windows`` go in at construction and after every ``reset``.
+    """
+
+    def __init__(self, predictor, windows):
+        self.predictor, self.windows = predictor, windows
+        self.k = predictor.k
+        self.prefill = len(windows) if windows is not None else 0
+        self.reset()
+
+    def __getattr__(self, name):  # everything else (e.g. the oracle's set_future) is the predictor's
+        if name == "predictor":
+            raise AttributeError(name)
+        return getattr(self.predictor, name)
+
+    def predict(self, past, mask):
+        return self.predictor.predict(past, mask)
+
+    def observe(self, windows) -> None:
+        self.predictor.observe(windows)
+
+    def reset(self) -> None:
+        self.predictor.reset()
+        if self.prefill:
+            self.predictor.observe(self.windows)
+
+
+@lru_cache(maxsize=16)
+def _pool_windows(layout: str, density: float, duration_s: float):
+    """Windows of ``duration_s`` of the scaled layout, simulated with a seed no episode uses."""
+    from testbed.data.simulated import simulate_windows
+    from testbed.env.crowd_nav import CrowdNavEnv
+
+    scene = CrowdNavEnv(scene=layout, density=density).scene
+    return simulate_windows(scene, duration_s=duration_s, seed=1_000_003, warmup_s=10.0, stride=2)
+
+
+def make_episode_env(layout: str, density: float, agent: str, *, visible: bool, time_limit: float = 50.0,
+                     n_max: int = 16, pool_warmup_s: float = 0.0, checkpoint: str | None = None,
+                     predictor=None, env_overrides: dict | None = None):
+    """The env (wrapped with the agent's predictor when it has one) and the agent for one episode.
+
+    predictor: use this predictor instead of the agent's registered one (e.g. a test model).
+    Returns ``(env, agent)``; ``env.predictor`` (when wrapped) is a :class:`PrefilledPredictor`.
+    """
+    from agents import AGENTS, make_agent, make_agent_predictor
+    from testbed.env import CrowdNavEnv, PredictionWrapper
+
+    spec = AGENTS[agent]
+    if spec.privileged_future and visible:
+        raise UserError(f"{agent}: the oracle needs the invisible robot (visible=False)")
+    env = CrowdNavEnv(scene=layout, density=density, robot_visible=visible, privileged_future=not visible,
+                      time_limit=time_limit, n_max=n_max, **(env_overrides or {}))
+    if spec.predictor is not None:
+        if predictor is None:
+            extra = {"checkpoint": checkpoint} if spec.predictor == "trajicl" and checkpoint else {}
+            predictor = make_agent_predictor(agent, **extra)
+        windows = _pool_windows(layout, float(density), float(pool_warmup_s)) if pool_warmup_s > 0 else None
+        env = PredictionWrapper(env, PrefilledPredictor(predictor, windows), reset_pool_per_episode=True)
+    return env, make_agent(agent, env=env)
+
+
+def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: bool, time_limit: float = 50.0,
+                n_max: int = 16, pool_warmup_s: float = 0.0, checkpoint: str | None = None, predictor=None,
+                env_overrides: dict | None = None, on_step=None) -> dict:
+    """Run one seeded episode; returns its record (metrics, outcome, timing, online errors).
+
+    on_step(env, agent, obs, info): called after reset and after every step (for recordings).
+    Record keys: layout, density, seed, agent, visible, every :class:`~testbed.metrics.NavEpisodeMetrics`
+    field, act_ms_mean / act_ms_max [ms], wall_s, pool_prefill, errors ([pool size, minADE, minFDE]
+    of every scored prediction).
+    """
+    from testbed.env import EpisodeLog
+
+    t0 = time.perf_counter()
+    env, ag = make_episode_env(layout, density, agent, visible=visible, time_limit=time_limit, n_max=n_max,
+                               pool_warmup_s=pool_warmup_s, checkpoint=checkpoint, predictor=predictor,
+                               env_overrides=env_overrides)
+    obs, info = env.reset(seed=seed)
+    ag.reset(seed)
+    log = EpisodeLog(env.unwrapped, info)
+    if on_step is not None:
+        on_step(env, ag, obs, info)
+    act_times = []
+    while True:
+        t = time.perf_counter()
+        action = ag.act(obs)
+        act_times.append(time.perf_counter() - t)
+        obs, _, terminated, truncated, info = env.step(action)
+        log.add(info)
+        if on_step is not None:
+            on_step(env, ag, obs, info)
+        if terminated or truncated:
+            break
+    m = log.metrics()
+    prefill = getattr(getattr(env, "predictor", None), "prefill", 0)
+    errors = [[p + prefill, a, f] for p, a, f in getattr(env, "error_history", [])]
+    return {"layout": layout, "density": float(density), "seed": int(seed), "agent": agent, "visible": bool(visible),
+            **m.to_dict(), "act_ms_mean": 1e3 * float(np.mean(act_times)), "act_ms_max": 1e3 * float(np.max(act_times)),
+            "wall_s": time.perf_counter() - t0, "pool_prefill": int(prefill), "errors": errors}
+
+
+def _worker_init() -> None:
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+
+
+def _run_job(args: tuple[dict, dict]) -> dict:
+    job, common = args
+    return run_episode(job["layout"], job["density"], job["seed"], job["agent"], visible=job["visible"], **common)
+
+
+def run_sweep(cfg: EvalNavConfig, progress: bool = True) -> list[dict]:
+    """Every episode of ``cfg`` (process pool of ``cfg.workers``; 1: in this process), in job order."""
+    jobs = cfg.jobs()
+    common = {"time_limit": cfg.time_limit, "n_max": cfg.n_max, "pool_warmup_s": cfg.pool_warmup_s,
+              "checkpoint": cfg.checkpoint, "env_overrides": dict(cfg.env)}
+    workers = cfg.workers or os.cpu_count() or 1
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="eval-nav episodes", disable=not progress, unit="ep")
+    results: list[dict] = []
+    if workers <= 1:
+        for job in jobs:
+            results.append(_run_job((job, common)))
+            bar.update()
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                 initializer=_worker_init) as pool:
+            for rec in pool.map(_run_job, [(j, common) for j in jobs], chunksize=1):
+                results.append(rec)
+                bar.update()
+    bar.close()
+    return results
+
+
+# -- summaries ------------------------------------------------------------------------------------
+def _label(agent: str, visible: bool, both: bool) -> str:
+    return f"{agent}{'' if not both else ('@visible' if visible else '@invisible')}"
+
+
+def summarise(records: list[dict]) -> dict:
+    """Aggregates: ``by_density`` (agent label x density, over layouts) and ``by_cell`` (agent label x
+    layout x density), each a list of dicts of :func:`~testbed.metrics.aggregate_navigation` fields
+    plus agent, density (and layout), act_ms_mean / act_ms_max."""
+    from testbed.metrics import NavEpisodeMetrics, aggregate_navigation
+
+    names = [f.name for f in dataclasses.fields(NavEpisodeMetrics)]
+    both = len({r["visible"] for r in records}) > 1
+    groups: dict[tuple, list[dict]] = {}
+    cells: dict[tuple, list[dict]] = {}
+    for r in records:
+        label = _label(r["agent"], r["visible"], both)
+        groups.setdefault((label, r["density"]), []).append(r)
+        cells.setdefault((label, r["layout"], r["density"]), []).append(r)
+
+    def agg(rs: list[dict]) -> dict:
+        eps = [NavEpisodeMetrics(**{n: r[n] for n in names}) for r in rs]
+        out = aggregate_navigation(eps)
+        out["act_ms_mean"] = float(np.mean([r["act_ms_mean"] for r in rs]))
+        out["act_ms_max"] = float(np.max([r["act_ms_max"] for r in rs]))
+        return out
+
+    by_density = [{"agent": k[0], "density": k[1], **agg(v)} for k, v in groups.items()]
+    by_cell = [{"agent": k[0], "layout": k[1], "density": k[2], **agg(v)} for k, v in cells.items()]
+    return {"by_density": by_density, "by_cell": by_cell}
+
+
+def targets_check(summary: dict, density: float = MEDIUM_DENSITY, agent: str = "mpc_trajicl") -> list[str]:
+    """The issue's targets at ``density`` as lines ``PASS|FAIL|N/A: ...``: collision(agent) <= 0.5 x
+    collision(mpc_cv) and <= collision(mpc_oracle) + 1 pp; success(agent) >= 95 %; time to goal
+    within 15 % of the oracle-planner's; and whether mpc_cv collides in >= 5 % (the targets' premise)."""
+    rows = {r["agent"]: r for r in summary["by_density"] if abs(r["density"] - density) < 1e-9}
+    me, cv, orc = rows.get(agent), rows.get("mpc_cv"), rows.get("mpc_oracle")
+    lines = []
+
+    def line(ok, text):
+        lines.append(f"{'N/A ' if ok is None else 'PASS' if ok else 'FAIL'}: {text}")
+
+    def pct(x):
+        return f"{100 * x:.1f}%"
+
+    if me is None:
+        return [f"N/A : {agent} not in the sweep at density {density:g}"]
+    if cv is not None:
+        line(cv["collision"] >= 0.05, f"premise: mpc_cv collision rate {pct(cv['collision'])} >= 5%")
+        line(me["collision"] <= 0.5 * cv["collision"],
+             f"{agent} collision {pct(me['collision'])} <= half of mpc_cv's {pct(cv['collision'])}")
+    else:
+        line(None, "mpc_cv not in the sweep")
+    if orc is not None:
+        line(me["collision"] <= orc["collision"] + 0.01,
+             f"{agent} collision {pct(me['collision'])} within 1 pp of mpc_oracle's {pct(orc['collision'])}")
+        ok = None if not (math.isfinite(me["time_to_goal"]) and math.isfinite(orc["time_to_goal"])) else \
+            me["time_to_goal"] <= 1.15 * orc["time_to_goal"]
+        line(ok, f"{agent} time to goal {me['time_to_goal']:.2f} s within 15% of mpc_oracle's "
+                 f"{orc['time_to_goal']:.2f} s")
+    else:
+        line(None, "mpc_oracle not in the sweep")
+    line(me["success"] >= 0.95, f"{agent} success {pct(me['success'])} >= 95% "
+                                f"[{pct(me['success_lo'])}, {pct(me['success_hi'])}]")
+    return lines
+
+
+TABLE_COLUMNS = [("success", "success"), ("collision", "collision"), ("collision_human", "coll. human"),
+                 ("collision_obstacle", "coll. obstacle"), ("timeout", "timeout"), ("stalled", "stalled")]
+MEAN_COLUMNS = [("time_to_goal", "time to goal [s]"), ("path_efficiency", "path eff."), ("spl", "SPL"),
+                ("min_clearance", "min clear. [m]"), ("discomfort", "discomfort"),
+                ("intrusion_intimate", "intimate"), ("intrusion_personal", "personal"),
+                ("prediction_intrusion", "pred. intrusion"), ("jerk", "jerk [m/s^3]"),
+                ("act_ms_mean", "act [ms]")]
+
+
+def markdown_table(rows: list[dict], keys: tuple[str, ...] = ("agent", "density")) -> str:
+    """Markdown table of summary rows: rates as ``p% [lo, hi]`` (Wilson 95 %), then the means."""
+    head = list(keys) + ["n"] + [t for _, t in TABLE_COLUMNS] + [t for _, t in MEAN_COLUMNS]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [str(r[k]) if not isinstance(r[k], float) else f"{r[k]:g}" for k in keys]
+        cells.append(str(int(r["episodes"])))
+        cells += [f"{100 * r[k]:.1f}% [{100 * r[k + '_lo']:.1f}, {100 * r[k + '_hi']:.1f}]" for k, _ in TABLE_COLUMNS]
+        cells += [f"{r[k]:.3g}" if math.isfinite(r[k]) else "-" for k, _ in MEAN_COLUMNS]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> dict:
+    """Write the tables, JSON and plots to ``out``; returns the summary (with ``targets``)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(records)
+    summary["targets"] = targets_check(summary)
+    plain = [{k: v for k, v in r.items() if k != "errors"} for r in records]
+    with open(out / "episodes.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(plain[0]))
+        w.writeheader()
+        w.writerows(plain)
+    rows = summary["by_density"] + summary["by_cell"]
+    fields = ["agent", "layout", "density"] + [k for k in summary["by_density"][0] if k not in ("agent", "density")]
+    with open(out / "summary.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            w.writerow({"layout": r.get("layout", "all"), **r})
+    md = ["# Navigation safety sweep", "",
+          f"layouts: {', '.join(cfg.layouts)}; densities: {', '.join(f'{d:g}' for d in cfg.densities)}; "
+          f"{cfg.seeds} seeds per cell; visibility: {cfg.visibility} (robot "
+          f"{'/'.join(sorted({'visible' if r['visible'] else 'invisible' for r in records}))}); "
+          f"pool warm-up {cfg.pool_warmup_s:g} s. Rates: % [Wilson 95 % interval].", "",
+          "## Per agent and density (all layouts)", "", markdown_table(summary["by_density"]), "",
+          f"## Targets at density {MEDIUM_DENSITY:g}", ""] + [f"- {t}" for t in summary["targets"]] + [
+          "", "## Per layout", "", markdown_table(summary["by_cell"], ("agent", "layout", "density")), ""]
+    (out / "summary.md").write_text("\n".join(md))
+    curve = error_curve(records)
+    summary["error_curve"] = curve
+    with open(out / "results.json", "w") as fh:
+        json.dump({"config": {**dataclasses.asdict(cfg), "layouts": list(cfg.layouts)}, "summary": summary,
+                   "episodes": plain}, fh, indent=1, default=float)
+    plot_results(summary, curve, out)
+    return summary
+
+
+def error_curve(records: list[dict], bins: int = 8) -> dict:
+    """Online prediction error against pool size per agent: ``{agent: {"pool": [...], "min_ade": [...],
+    "min_fde": [...], "count": [...]}}`` (means in log-spaced pool-size bins)."""
+    out = {}
+    for agent in sorted({r["agent"] for r in records}):
+        e = np.array([x for r in records if r["agent"] == agent for x in r["errors"]], dtype=float).reshape(-1, 3)
+        if len(e) == 0:
+            continue
+        edges = np.unique(np.geomspace(max(e[:, 0].min(), 1.0), max(e[:, 0].max(), 2.0), bins + 1))
+        which = np.clip(np.searchsorted(edges, e[:, 0], side="right") - 1, 0, len(edges) - 2)
+        rows = [(e[which == b, 0].mean(), e[which == b, 1].mean(), e[which == b, 2].mean(), int((which == b).sum()))
+                for b in range(len(edges) - 1) if (which == b).any()]
+        out[agent] = {"pool": [r[0] for r in rows], "min_ade": [r[1] for r in rows], "min_fde": [r[2] for r in rows],
+                      "count": [r[3] for r in rows]}
+    return out
+
+
+def plot_results(summary: dict, curve: dict, out: Path) -> None:
+    """collision_rate.png, time_to_goal.png (per agent and density) and prediction_error.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = summary["by_density"]
+    agents = list(dict.fromkeys(r["agent"] for r in rows))
+    dens = sorted({r["density"] for r in rows})
+    width = 0.8 / max(len(agents), 1)
+    for key, fname, ylabel in (("collision", "collision_rate.png", "collision rate"),
+                               ("time_to_goal", "time_to_goal.png", "time to goal [s] (successes)")):
+        fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(dens) * len(agents) / 2), 4))
+        for i, a in enumerate(agents):
+            vals, lo, hi = [], [], []
+            for d in dens:
+                r = next((r for r in rows if r["agent"] == a and r["density"] == d), None)
+                v = r[key] if r else np.nan
+                vals.append(v)
+                if key == "collision" and r:
+                    lo.append(v - r["collision_lo"]), hi.append(r["collision_hi"] - v)
+            x = np.arange(len(dens)) + (i - (len(agents) - 1) / 2) * width
+            ax.bar(x, vals, width, label=a, yerr=[lo, hi] if key == "collision" else None, capsize=2)
+        ax.set_xticks(np.arange(len(dens)), [f"density {d:g}" for d in dens])
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7, ncol=2)
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=120)
+        plt.close(fig)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    for agent, c in curve.items():
+        axes[0].plot(c["pool"], c["min_ade"], marker="o", label=agent)
+        axes[1].plot(c["pool"], c["min_fde"], marker="o", label=agent)
+    for ax, name in zip(axes, ("minADE [m]", "minFDE [m]")):
+        if curve:
+            ax.set_xscale("log")
+        ax.set_xlabel("pool windows at prediction time")
+        ax.set_ylabel(name)
+    if curve:
+        axes[0].legend(fontsize=7)
+    fig.suptitle("online prediction error in the closed loop")
+    fig.tight_layout()
+    fig.savefig(out / "prediction_error.png", dpi=120)
+    plt.close(fig)
+
+
+# -- closed-loop step benchmark --------------------------------------------------------------------
+class _TimedPredictor:
+    """Times ``predict`` and ``observe`` of a predictor [s]."""
+
+    def __init__(self, predictor):
+        self.predictor, self.k = predictor, predictor.k
+        self.predict_s = self.observe_s = 0.0
+
+    def predict(self, past, mask):
+        t = time.perf_counter()
+        out = self.predictor.predict(past, mask)
+        self.predict_s += time.perf_counter() - t
+        return out
+
+    def observe(self, windows) -> None:
+        t = time.perf_counter()
+        self.predictor.observe(windows)
+        self.observe_s += time.perf_counter() - t
+
+    def reset(self) -> None:
+        self.predictor.reset()
+
+
+def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str | None = None,
+                          scene: str = "plaza_crossing", density: float = 2.0, selection: str = "pg_es",
+                          pool_warmup_s: float = 60.0, seed: int = 0, threads: int | None = 1,
+                          warmup_steps: int = 2) -> dict:
+    """Time closed-loop steps with ``n_peds`` observed people: simulation (env step incl. perception),
+    TrajICL prediction (``selection``, default PG-ES), pool update, and planning (``mpc_trajicl``).
+
+    The env observes up to ``n_peds`` people (``n_max``) with an unlimited sensor range in a dense
+    scene; the pool is prefilled with ``pool_warmup_s`` of the scene; ``warmup_steps`` untimed steps
+    first (they fill the pool's feature cache); torch uses ``threads`` threads (None: unchanged). Without a checkpoint (none given
+    and none shipped) a randomly initialised ``cpu``-preset TrajICL is timed (same cost). Returns
+    steps_per_s, ms per part and their shares, mean people observed, and what was timed.
+    """
+    import torch
+
+    from agents import make_agent
+    from testbed.env import CrowdNavEnv, PerceptionConfig, PredictionWrapper
+    from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT, TrajICLPredictor
+
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    path = checkpoint or (DEFAULT_CHECKPOINT if DEFAULT_CHECKPOINT.exists() else None)
+    if path is not None:
+        predictor, model_note = TrajICLPredictor(path, selection=selection), f"checkpoint {path}"
+    else:
+        from testbed.predict.trajicl.config import preset
+        from testbed.predict.trajicl.model import TrajICL
+
+        torch.manual_seed(0)
+        predictor = TrajICLPredictor(model=TrajICL(preset("cpu")), selection=selection)
+        model_note = "random-init cpu preset (no checkpoint shipped yet)"
+    timed = _TimedPredictor(predictor)
+    windows = _pool_windows(scene, float(density), float(pool_warmup_s)) if pool_warmup_s > 0 else None
+    env = CrowdNavEnv(scene=scene, density=density, n_max=n_peds, time_limit=1e4,
+                      perception=PerceptionConfig(sensor_range=1e3, occlusion=False))
+    env = PredictionWrapper(env, PrefilledPredictor(timed, windows))
+    agent = make_agent("mpc_trajicl", env=env)
+    obs, info = env.reset(seed=seed)
+    agent.reset(seed)
+    for _ in range(warmup_steps):
+        obs, *_ = env.step(agent.act(obs))
+    timed.predict_s = timed.observe_s = 0.0
+    t_step = t_act = 0.0
+    observed = []
+    done_steps = 0
+    for _ in range(steps):
+        t = time.perf_counter()
+        action = agent.act(obs)
+        t_act += time.perf_counter() - t
+        t = time.perf_counter()
+        obs, _, term, trunc, info = env.step(action)
+        t_step += time.perf_counter() - t
+        observed.append(int((np.asarray(obs["ped_mask"]).max(axis=1) > 0).sum()))
+        done_steps += 1
+        if term or trunc:
+            obs, info = env.reset(seed=seed + done_steps)
+            agent.reset(seed)
+    sim = t_step - timed.predict_s - timed.observe_s
+    parts = {"simulation_env": sim, "prediction": timed.predict_s, "pool_update": timed.observe_s, "planning": t_act}
+    total = sum(parts.values())
+    return {"steps": done_steps, "steps_per_s": done_steps / total, "ms_per_step": 1e3 * total / done_steps,
+            "ms": {k: 1e3 * v / done_steps for k, v in parts.items()},
+            "share": {k: v / total for k, v in parts.items()},
+            "people_observed_mean": float(np.mean(observed)), "n_max": n_peds, "scene": scene, "density": density,
+            "selection": selection, "model": model_note, "torch_threads": torch.get_num_threads(),
+            "pool_windows": len(predictor.pool)}

@@ -1,0 +1,190 @@
+"""Robot agents: interface, kinematics, obstacle and people avoidance, the MPC's cost against a
+brute-force reference, determinism and decision time."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from agents import (AGENTS, GoalSeeker, MapKnowledge, MPCConfig, PatchField, PredictiveMPC, RobotModel,
+                    SocialForceRobot, make_agent, make_agent_predictor)
+from testbed import T_OBS, T_PRED
+from testbed.env import CrowdNavEnv, PredictionWrapper
+from testbed.errors import UserError
+from testbed.predict import ConstantVelocity
+from env_scenes import EMPTY_ROOM, write_scene
+
+AROUND_PILLAR = {"start": [2.0, 4.0], "goal": [8.5, 3.0]}  # the straight line grazes the pillar at (5, 4)
+
+
+def run(env, agent, seed=0, options=None, max_steps=200):
+    obs, info = env.reset(seed=seed, options=options)
+    agent.reset(seed)
+    actions = []
+    for _ in range(max_steps):
+        a = agent.act(obs)
+        assert env.action_space.contains(a), a
+        actions.append(a)
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    return info, np.array(actions)
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    return write_scene(tmp_path_factory.mktemp("room"), EMPTY_ROOM)
+
+
+def test_goal_seeker_hits_the_pillar_and_the_planners_go_around(room):
+    env = CrowdNavEnv(scene=room, time_limit=30.0)
+    info, _ = run(env, make_agent("goal_seeker", env=env), options=AROUND_PILLAR)
+    assert info["outcome"] == "collision" and info["collision_kind"] == "obstacle"
+    for name in ("mpc_static", "social_force"):
+        info, _ = run(env, make_agent(name, env=env), options=AROUND_PILLAR)
+        assert info["outcome"] == "success", (name, info["outcome"])
+    # observation only (occupancy patch, no map knowledge) also gets around a small pillar
+    info, _ = run(env, make_agent("mpc_static", env=env, use_map=False), options=AROUND_PILLAR)
+    assert info["outcome"] == "success"
+
+
+def test_unicycle_mpc_reaches_the_goal_within_its_limits(room):
+    env = CrowdNavEnv(scene=room, kinematics="unicycle", time_limit=40.0)
+    agent = make_agent("mpc_static", env=env)
+    assert agent.robot.kinematics == "unicycle"
+    info, actions = run(env, agent, options=AROUND_PILLAR)
+    assert info["outcome"] == "success"
+    assert (actions[:, 0] >= 0).all() and (np.abs(actions[:, 1]) <= env.config.omega_max + 1e-6).all()
+
+
+def _head_on_observation(n_extra: int = 0, k: int = 1, rng=None):
+    """Robot at (0, 0) going to (8, 0); a person walking at it from (4, 0) at 1.2 m/s (plus extras far away)."""
+    N = 1 + n_extra
+    t = np.arange(T_OBS) - (T_OBS - 1)
+    past = np.zeros((N, T_OBS, 2), np.float32)
+    past[0, :, 0] = 4.0 - 1.2 * 0.4 * t
+    if n_extra:
+        rng = rng or np.random.default_rng(0)
+        past[1:] = rng.uniform(-10, 10, (n_extra, 1, 2)) + 0.4 * t[None, :, None] * rng.normal(0, 1, (n_extra, 1, 2))
+    mask = np.ones((N, T_OBS), np.float32)
+    obs = {"robot_position": np.zeros(2, np.float32), "robot_velocity": np.array([1.0, 0], np.float32),
+           "robot_heading": np.zeros(1, np.float32), "robot_radius": np.array([0.3], np.float32),
+           "goal": np.array([8.0, 0.0], np.float32), "ped_past": past, "ped_mask": mask,
+           "ped_radius": np.full(N, 0.25, np.float32), "occupancy": np.zeros((32, 32), np.float32),
+           "obstacle_rays": np.full(16, 6.0, np.float32)}
+    cv = ConstantVelocity().predict(past, mask > 0.5)  # (N, 1, T_PRED, 2)
+    obs["ped_future_pred"] = np.repeat(cv, k, axis=1).astype(np.float32)
+    return obs
+
+
+def test_mpc_plans_around_a_person_walking_at_it():
+    obs = _head_on_observation()
+    mpc = PredictiveMPC(RobotModel(), use_predictions=True)
+    mpc.act(obs)
+    plan = mpc.plan  # (H+1, 2)
+    future = obs["ped_future_pred"][0, 0, :mpc.config.horizon]  # (H, 2)
+    clearance = np.linalg.norm(plan[1:] - future, axis=1) - 0.55
+    assert clearance.min() > 0.0, clearance
+    # the goal-seeker's straight plan runs into the same predicted person
+    gs = GoalSeeker(RobotModel())
+    gs.act(obs)
+    assert (np.linalg.norm(gs.plan[1:] - future, axis=1) - 0.55).min() < 0
+
+
+def test_people_cost_matches_a_brute_force_loop():
+    rng = np.random.default_rng(3)
+    cfg = MPCConfig(horizon=5, substeps=3)
+    mpc = PredictiveMPC(RobotModel(), cfg)
+    S, n, K, H = 7, 4, 3, cfg.horizon
+    X = np.cumsum(rng.normal(0, 0.4, (S, H + 1, 2)), axis=1)
+    X[:, 0] = 0.0
+    X = np.cumsum(np.concatenate([np.zeros((S, 1, 2)), rng.normal(0, 0.4, (S, H, 2))], axis=1), axis=1)
+    people = rng.uniform(-1.5, 1.5, (n, 1, 1, 2)) + np.cumsum(rng.normal(0, 0.3, (n, K, H + 1, 2)), axis=2)
+    radii = rng.uniform(0.2, 0.3, n)
+    alive = rng.random((S, H)) > 0.2
+    col, prox = mpc._people_costs(X, alive, people, radii)
+    ref_c, ref_p = np.zeros(S), np.zeros(S)
+    for s in range(S):
+        for h in range(1, H + 1):
+            w = alive[s, h - 1] * cfg.discount ** (h - 1) / K
+            for i in range(n):
+                for k in range(K):
+                    ds = []
+                    for j in range(1, cfg.substeps + 1):
+                        a = j / cfg.substeps
+                        x = (1 - a) * X[s, h - 1] + a * X[s, h]
+                        p = (1 - a) * people[i, k, h - 1] + a * people[i, k, h]
+                        ds.append(np.linalg.norm(x - p))
+                    c = min(ds) - radii[i] - mpc.robot.radius
+                    ref_c[s] += w * (c < cfg.ped_margin)
+                    ref_p[s] += w * max(cfg.comfort - c, 0.0) ** 2
+    # the vectorised version skips (person, mode) pairs out of reach: they cost nothing in the loop either
+    np.testing.assert_allclose(col, ref_c, atol=1e-9)
+    np.testing.assert_allclose(prox, ref_p, rtol=1e-6, atol=1e-9)
+
+
+def test_decision_time_with_50_people_and_20_modes():
+    obs = _head_on_observation(n_extra=49, k=20, rng=np.random.default_rng(1))
+    obs["ped_future_pred"] += np.random.default_rng(2).normal(0, 0.3, obs["ped_future_pred"].shape).astype(np.float32)
+    mpc = PredictiveMPC(RobotModel(), use_predictions=True)
+    mpc.act(obs)
+    times = []
+    for _ in range(5):
+        t = time.perf_counter()
+        mpc.act(obs)
+        times.append(time.perf_counter() - t)
+    assert np.median(times) < 0.1, times  # measured about 15 ms on the 2-core machine
+
+
+def test_same_seed_same_actions_and_reset_forgets(room):
+    env = CrowdNavEnv(scene=room, time_limit=20.0)
+    agent = make_agent("mpc_static", env=env)
+    _, a1 = run(env, agent, seed=5, options=AROUND_PILLAR)
+    _, a2 = run(env, agent, seed=5, options=AROUND_PILLAR)
+    np.testing.assert_array_equal(a1, a2)
+
+
+def test_social_force_steps_aside_from_a_person_ahead():
+    obs = _head_on_observation()
+    obs["ped_past"][0, :, 0] -= 2.5  # now 1.5 m ahead,
+    obs["ped_past"][0, :, 1] = 0.2  # slightly to the left of the robot's line
+    sf = SocialForceRobot(RobotModel())
+    a = sf.act(obs)
+    alone = dict(obs, ped_mask=np.zeros_like(obs["ped_mask"]))
+    b = SocialForceRobot(RobotModel()).act(alone)
+    assert b[1] == pytest.approx(0.0, abs=1e-6)
+    assert a[1] < -0.01 and 0 < a[0] < b[0]  # pushed to the right and slowed, still heading on
+
+
+def test_patch_field_goes_around_a_wall():
+    occ = np.zeros((32, 32), np.float32)
+    occ[4:28, 20] = 1  # a wall at x ~ +1.1 m, y in [-3, 3] m around the robot
+    f = PatchField(occ, np.zeros(2), np.array([3.0, 0.0]), 0.25, 0.3)
+    d = f.goal_distance(np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 20.0]]))
+    assert d[0] > 3.0 + 1.0  # the detour around the wall
+    assert d[1] < 0.2 and d[2] == pytest.approx(np.hypot(3, 20))  # at the goal; beyond the patch: straight
+    assert f.clearance(np.array([[1.125, 0.0]]))[0] < 0.2
+
+
+def test_registry_errors_and_missing_predictions():
+    with pytest.raises(UserError, match="unknown agent"):
+        make_agent("nope")
+    assert make_agent_predictor("goal_seeker") is None
+    assert make_agent_predictor("mpc_cv").k == 1
+    assert AGENTS["mpc_oracle"].privileged_future
+    obs = _head_on_observation()
+    del obs["ped_future_pred"]
+    with pytest.raises(KeyError, match="PredictionWrapper"):
+        PredictiveMPC(RobotModel()).act(obs)
+    with pytest.raises(ValueError, match="horizon"):
+        MPCConfig(horizon=T_PRED + 1)
+
+
+def test_mpc_oracle_on_the_invisible_env(room):
+    env = PredictionWrapper(CrowdNavEnv(scene=room, robot_visible=False, privileged_future=True, time_limit=20.0),
+                            make_agent_predictor("mpc_oracle"))
+    info, _ = run(env, make_agent("mpc_oracle", env=env), options=AROUND_PILLAR)
+    assert info["outcome"] == "success"
+    assert isinstance(make_agent("mpc_oracle", env=env).map, MapKnowledge)

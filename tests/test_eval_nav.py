@@ -1,0 +1,131 @@
+"""The navigation sweep: reproducible episodes, fair visibility, tables/plots, targets check, CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from env_scenes import CORRIDOR, write_scene
+from testbed.cli import main
+from testbed.errors import UserError
+from testbed.experiments.eval_nav import (EvalNavConfig, PrefilledPredictor, run_episode, run_sweep,
+                                          targets_check, write_outputs)
+
+
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory):
+    return write_scene(tmp_path_factory.mktemp("corr"), CORRIDOR)
+
+
+def test_episode_is_reproducible_and_records_online_errors(corridor):
+    kw = dict(visible=True, time_limit=6.0, pool_warmup_s=10.0)
+    a = run_episode(corridor, 1.0, 3, "mpc_knn_stes", **kw)
+    b = run_episode(corridor, 1.0, 3, "mpc_knn_stes", **kw)
+    skip = {"act_ms_mean", "act_ms_max", "wall_s"}
+    same = {k: v for k, v in a.items() if k not in skip}
+    assert json.dumps(same) == json.dumps({k: v for k, v in b.items() if k not in skip})  # nan == nan here
+    assert a["pool_prefill"] > 0 and a["steps"] >= 1
+    if a["errors"]:  # pool sizes count the prefilled windows
+        assert min(e[0] for e in a["errors"]) >= a["pool_prefill"]
+    oracle = run_episode(corridor, 1.0, 3, "mpc_oracle", visible=False, time_limit=8.0, pool_warmup_s=10.0)
+    if oracle["errors"]:  # the oracle predicts what then happens
+        assert max(e[1] for e in oracle["errors"]) < 1e-5
+    with pytest.raises(UserError, match="invisible"):
+        run_episode(corridor, 1.0, 3, "mpc_oracle", visible=True)
+
+
+def test_oracle_forces_the_invisible_robot_for_everyone():
+    cfg = EvalNavConfig(layouts=("x",), densities=(1.0,), seeds=2, agents=("goal_seeker", "mpc_oracle"))
+    assert {j["visible"] for j in cfg.jobs()} == {False}
+    cfg = EvalNavConfig(layouts=("x",), densities=(1.0,), seeds=1, agents=("goal_seeker", "mpc_oracle"),
+                        visibility="both")
+    assert sorted((j["agent"], j["visible"]) for j in cfg.jobs()) == [
+        ("goal_seeker", False), ("goal_seeker", True), ("mpc_oracle", False)]
+    assert {j["visible"] for j in EvalNavConfig(layouts=("x",), densities=(1.0,), seeds=1,
+                                                agents=("goal_seeker",)).jobs()} == {True}
+    with pytest.raises(UserError, match="invisible"):
+        EvalNavConfig(layouts=("x",), agents=("mpc_oracle",), visibility="visible").jobs()
+    with pytest.raises(UserError, match="unknown agent"):
+        EvalNavConfig(agents=("nope",))
+
+
+def test_sweep_writes_tables_plots_and_rates_with_intervals(corridor, tmp_path):
+    cfg = EvalNavConfig(layouts=(corridor,), densities=(0.5, 1.0), seeds=2, agents=("goal_seeker", "mpc_cv"),
+                        time_limit=3.0, pool_warmup_s=0.0, workers=1)
+    records = run_sweep(cfg, progress=False)
+    assert len(records) == 2 * 2 * 2
+    summary = write_outputs(records, cfg, tmp_path)
+    for name in ("summary.md", "summary.csv", "episodes.csv", "results.json", "collision_rate.png",
+                 "time_to_goal.png", "prediction_error.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
+    assert len(rows) == len(records)
+    for r in summary["by_density"]:
+        rates = r["success"] + r["collision"] + r["timeout"]
+        assert rates == pytest.approx(1.0)
+        assert r["collision_lo"] <= r["collision"] <= r["collision_hi"]
+        assert r["episodes"] == 2
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert len(data["episodes"]) == len(records)
+    assert "| agent | density |" in (tmp_path / "summary.md").read_text()
+
+
+def _row(agent, collision, success, ttg):
+    return {"agent": agent, "density": 1.0, "collision": collision, "success": success, "success_lo": success,
+            "success_hi": success, "time_to_goal": ttg}
+
+
+def test_targets_check_compares_against_cv_and_oracle():
+    s = {"by_density": [_row("mpc_cv", 0.10, 0.9, 12.0), _row("mpc_oracle", 0.02, 0.97, 11.0),
+                        _row("mpc_trajicl", 0.025, 0.96, 12.0)]}
+    lines = targets_check(s)
+    assert all(line.startswith("PASS") for line in lines), lines
+    s["by_density"][2] = _row("mpc_trajicl", 0.06, 0.90, 14.0)
+    lines = targets_check(s)
+    assert sum(line.startswith("FAIL") for line in lines) == 4, lines
+    assert targets_check({"by_density": []})[0].startswith("N/A")
+
+
+def test_prefilled_predictor_refills_on_reset():
+    from testbed.data.windows import WindowSet
+    from testbed.predict import KnnSTES
+
+    rng = np.random.default_rng(0)
+    W, N, T = 5, 4, 21
+    traj = rng.normal(size=(W, N, T, 2)).astype(np.float32)
+    ws = WindowSet(traj, np.ones((W, N, T), bool), np.arange(W), np.zeros(W), np.zeros(W), ["s"])
+    p = PrefilledPredictor(KnnSTES(pool=None), ws)
+    assert len(p.predictor.pool) == W
+    p.observe(ws)
+    assert len(p.predictor.pool) == 2 * W
+    p.reset()
+    assert len(p.predictor.pool) == W
+
+
+def test_cli_small_sweep_and_bad_flags(corridor, tmp_path, capsys):
+    assert main(["eval-nav", "--layouts", corridor, "--densities", "1.0", "--seeds", "1", "--agents",
+                 "goal_seeker,social_force", "--workers", "1", "--time-limit", "4", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "social_force" in out and "targets at density 1" in out
+    assert main(["eval-nav", "--agents", "nope", "--out", str(tmp_path)]) == 2
+    assert main(["eval-nav", "--densities", "a,b", "--out", str(tmp_path)]) == 2
+    assert "expected comma-separated numbers" in capsys.readouterr().err
+
+
+def test_trajicl_planner_runs_closed_loop_with_a_tiny_model(corridor):
+    import torch
+
+    from testbed.predict.trajicl.config import preset
+    from testbed.predict.trajicl.model import TrajICL
+    from testbed.predict.trajicl.predictor import TrajICLPredictor
+
+    torch.manual_seed(0)
+    predictor = TrajICLPredictor(model=TrajICL(preset("tiny")), selection="pg_es")
+    rec = run_episode(corridor, 1.0, 0, "mpc_trajicl", visible=True, time_limit=6.0, pool_warmup_s=10.0,
+                      predictor=predictor)
+    assert rec["outcome"] in ("success", "collision", "timeout") and rec["steps"] >= 1
+    assert len(predictor.pool) >= rec["pool_prefill"] > 0
