@@ -7,6 +7,7 @@ import numpy as np
 
 from testbed.cli import main
 from testbed.data import Tracks
+from testbed.data.tracks import PER_STEP, PER_TRACK
 from testbed.experiments.realism import completion, obstacle_penetration, pedestrian_overlap, tracks_from_step
 from testbed.scene import Bounds, Rectangle, Scene
 
@@ -50,11 +51,16 @@ def test_pedestrian_overlap():
     assert pedestrian_overlap(far) == (0.0, 0.0)
 
 
-def test_tracks_from_step_drops_gone_tracks():
+def test_tracks_from_step_drops_gone_tracks_and_cuts_per_step_meta():
     mask = np.array([[1, 1, 0], [1, 0, 0], [0, 0, 1]], bool)
-    cut = tracks_from_step(Tracks(np.zeros((3, 3, 2)), mask, np.array([7, 8, 9]), meta={"radius": np.ones(3)}), 1)
-    assert cut.ids.tolist() == [7, 9] and cut.num_steps == 2 and cut.frame0 == 1
-    assert cut.meta["radius"].shape == (2,)
+    robot = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])  # (T, 2): one row per step
+    meta = {"radius": np.array([0.2, 0.25, 0.3]), "robot_positions": robot,
+            PER_TRACK: ["radius"], PER_STEP: ["robot_positions"]}
+    cut = tracks_from_step(Tracks(np.zeros((3, 3, 2)), mask, np.array([7, 8, 9]), meta=meta), 1)
+    assert cut.ids.tolist() == [7, 9] and cut.num_steps == 2
+    assert cut.frame0 == 10  # ETH-UCY frames: 10 per step
+    np.testing.assert_array_equal(cut.meta["radius"], [0.2, 0.3])
+    np.testing.assert_array_equal(cut.meta["robot_positions"], robot[1:])
 
 
 def test_realism_cli_smoke(tmp_path, capsys):

@@ -82,7 +82,7 @@ def test_station_has_five_gates_and_t_junction_three_ends():
     gates = free_intervals(load_builtin("station_concourse"), [(20.0, 0.0), (20.0, 20.0)])
     assert gates == [1.2] * 5
     t = load_builtin("t_junction")
-    assert {r.name for r in t.regions} == {"west", "east", "south"}
+    assert {n for f in t.flows for n in (f.source, f.sink)} == {"west", "east", "south"}
     assert free_intervals(t, [(0.0, 6.0), (30.0, 6.0)]) == [4.0]  # the stem is 4 m wide
 
 
@@ -158,7 +158,8 @@ def test_cli_list_and_show(capsys):
 def test_cli_validate(tmp_path, capsys):
     good = str(scene_path("bottleneck_door"))
     bad = tmp_path / "bad.toml"
-    bad.write_text(scene_path("bottleneck_door").read_text().replace("rate = 0.9", "rate = -0.9"))
+    rate = next(line for line in scene_path("bottleneck_door").read_text().splitlines() if line.startswith("rate = "))
+    bad.write_text(scene_path("bottleneck_door").read_text().replace(rate, "rate = -0.9"))
     assert main(["scenes", "validate", good]) == 0
     assert capsys.readouterr().out.startswith("OK")
     assert main(["scenes", "validate", good, str(bad)]) == 1

@@ -83,11 +83,11 @@ def real_statistics(data_dir: str | Path | None = None) -> dict[str, MotionStats
 
 
 def tracks_from_step(tracks: Tracks, step: int) -> Tracks:
-    """The part of ``tracks`` from ``step`` on, keeping only tracks present in it."""
+    """The part of ``tracks`` from ``step`` on (:meth:`Tracks.from_step`: per-step metadata is cut
+    too), keeping only tracks present in it."""
     if not 0 <= step < tracks.num_steps:
         raise ValueError(f"tracks_from_step: step {step} outside [0, {tracks.num_steps})")
-    cut = Tracks(tracks.positions[step:], tracks.mask[step:], tracks.ids, tracks.dt, tracks.frame0 + step,
-                 tracks.meta)
+    cut = tracks.from_step(step)
     return cut.select(cut.mask.any(axis=0))
 
 

@@ -1,11 +1,13 @@
 """The crowd simulator facade: one object that steps a scene's crowd at the observation rate.
 
 Per observation step (``SimConfig.obs_dt`` = 0.4 s): build the neighbour list and look up the
-routing directions once, then ``substeps`` times: read all pedestrians' positions and velocities
-(one batch call), update the interaction forces (every ``interaction_every`` substeps), add the
-goal term, apply the wall guard (:func:`~testbed.sim.steering.wall_guard`), write the forces (one batch
-call) and step the physics. Then: advance itineraries (waypoint
-reached, attractor dwell, despawn at the sink), queue Poisson arrivals, spawn where free, record.
+routing directions once, then ``substeps`` times: update the interaction forces (every
+``interaction_every`` substeps), add the goal term, apply the wall guard
+(:func:`~testbed.sim.steering.wall_guard`), write the forces (one batch call), step the physics,
+read all pedestrians' positions and velocities (one batch call) and project anyone the contact
+solver left inside an obstacle back onto its surface (so no body is ever recorded inside one).
+Then: advance itineraries (waypoint reached, attractor dwell, despawn at the sink), queue Poisson
+arrivals, spawn where free, record.
 
 Example::
 
@@ -37,6 +39,8 @@ from testbed.sim.world import PhysicsParams, PhysicsWorld
 __all__ = ["SimConfig", "SimState", "Simulator"]
 
 _ARRIVE_TIME = 1.0  # [s]: standing people approach their spot at distance / this, capped by v0
+_PUSH_MARGIN = 0.001  # [m]: discs pushed out of an obstacle end this far outside its surface
+_PUSH_PASSES = 2  # projections per substep (the second for discs pushed from one face into another)
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,8 @@ class SimConfig:
         lets crowds squeeze people harder against door posts.
     physics_reach: wall clearance is recomputed every substep only for people within
         ``social.wall_cutoff`` plus this [m] of an obstacle at the start of the observation step
-        (more than anyone moves in one step); the others feel no wall force.
+        (more than anyone moves in one step); the others feel no wall force and are not checked
+        for overlap with obstacles.
     record: keep a :class:`Tracks` recording (turn off for long benchmark runs).
     max_queue: arrivals waiting to spawn beyond this are dropped (``Simulator.spawner.rejected``).
     """
@@ -237,20 +242,29 @@ class Simulator:
         dt = cfg.obs_dt / cfg.substeps
         mass = cfg.physics.mass
         plan = None
+        if len(self.agents):
+            pos, vel = self.world.read_state()
+            plan = self._plan_step(pos)
+            wall = plan.wall
         for k in range(cfg.substeps):
-            if len(self.agents):
-                pos, vel = self.world.read_state()
-                if plan is None:
-                    plan = self._plan_step(pos)
-                    wall = plan.wall
-                else:
-                    wall = self._wall_clearance(plan, pos)
+            if plan is not None:
                 if k % cfg.interaction_every == 0:
                     self._update_interactions(plan, pos, vel, wall)
                 acc = self._steering(plan, vel, dt, wall)
                 acc *= mass
                 self.world.write_forces(acc)
             self.world.step(dt)
+            if plan is not None:
+                before, wall_before = pos, wall
+                pos, vel = self.world.read_state()
+                if k + 1 < cfg.substeps:  # the next substep's wall force needs everyone near
+                    wall = self._wall_clearance(plan, pos)
+                else:  # only the check: clearance drops by at most the distance moved
+                    shift = before[plan.near] - pos[plan.near]
+                    shift = np.sqrt(shift[:, 0] * shift[:, 0] + shift[:, 1] * shift[:, 1])
+                    reach = wall_before[0][plan.near] - shift < plan.agents.radii[plan.near]
+                    wall = self._wall_clearance(plan, pos, plan.near[reach])
+                self._push_out_of_obstacles(plan, pos, vel, wall)
         self.time = (self.steps + 1) * cfg.obs_dt
         self.steps += 1
         self._advance_itineraries()
@@ -373,15 +387,46 @@ class Simulator:
             wall=(d_wall, n_wall),
         )
 
-    def _wall_clearance(self, plan: "_StepPlan", pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _wall_clearance(self, plan: "_StepPlan", pos: np.ndarray,
+                        near: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Clearance [m] ``(N,)`` and outward normal ``(N, 2)`` of the nearest obstacle for the
-        people near one (others: inf and zero)."""
-        near = plan.near
+        people near one (``near`` slots, default ``plan.near``; others: inf and zero)."""
+        near = plan.near if near is None else near
         d_wall = np.full(len(pos), np.inf)
         n_wall = np.zeros_like(pos)
         if near.size:
             d_wall[near], n_wall[near] = self.obstacles.clearance(pos[near])
         return d_wall, n_wall
+
+    def _push_out_of_obstacles(self, plan: "_StepPlan", pos: np.ndarray, vel: np.ndarray, wall) -> None:
+        """Project the discs that a substep left overlapping an obstacle back onto its surface.
+
+        pymunk's contacts are soft (an overlap is removed over a few substeps), so a crowd pressing
+        people against a door post can push them centimetres into it. Each disc of radius r whose
+        clearance d is below r moves out along the outward normal by ``r - d`` (plus
+        ``_PUSH_MARGIN``) and loses the part of its velocity pointing into the obstacle; a second
+        pass handles a disc pushed out of one face into another (an inside corner). Only the few
+        discs found inside are touched, with one batch write. Updates ``pos``, ``vel`` ``(N, 2)``
+        and ``wall`` (clearance, normal) in place for the next substep."""
+        near = plan.near
+        if not near.size:
+            return
+        d_wall, n_wall = wall
+        radii = plan.agents.radii
+        hit = near[d_wall[near] < radii[near]]
+        if not hit.size:
+            return
+        moved = hit
+        for _ in range(_PUSH_PASSES):
+            normal = n_wall[hit]
+            pos[hit] += (radii[hit] - d_wall[hit] + _PUSH_MARGIN)[:, None] * normal
+            into = vel[hit, 0] * normal[:, 0] + vel[hit, 1] * normal[:, 1]
+            vel[hit] -= np.minimum(into, 0.0)[:, None] * normal
+            d_wall[hit], n_wall[hit] = self.obstacles.clearance(pos[hit])
+            hit = hit[d_wall[hit] < radii[hit]]
+            if not hit.size:
+                break
+        self.world.move(moved, pos[moved], vel[moved])
 
     def _update_interactions(self, plan: "_StepPlan", pos: np.ndarray, vel: np.ndarray, wall) -> None:
         """Recompute the interaction accelerations at ``pos``, ``vel``."""

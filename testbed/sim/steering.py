@@ -61,13 +61,21 @@ class SocialForceParams:
         earlier to what approaches them (0: circular, distance-only repulsion).
     max_accel: the total steering acceleration is clipped to this norm [m/s^2]; keeps the explicit
         integration at 0.1 s substeps stable (contacts are the physics engine's job, not this one's).
+
+    The defaults are calibrated with ``testbed calibrate`` for radii U(0.2, 0.3) m: the corridor's
+    speed-density relation within about 12 % of Weidmann's up to 2.5 ped/m^2, about 1.55 ped/(m s)
+    through a 1 m door, lanes in the bidirectional corridor. ``ped_strength`` and ``ped_range``
+    set how much people slow down as density grows (larger: slower); ``anisotropy`` how hard those
+    behind push (larger: more flow through a door, faster at medium density); a weak, short wall
+    term lets people use a door's full width (the wall guard and the obstacle projection, not
+    this force, keep them out of walls).
     """
 
-    ped_strength: float = 5.0
-    ped_range: float = 0.15
-    anisotropy: float = 0.3
-    wall_strength: float = 6.0
-    wall_range: float = 0.15
+    ped_strength: float = 3.5
+    ped_range: float = 0.12
+    anisotropy: float = 0.4
+    wall_strength: float = 3.0
+    wall_range: float = 0.05
     cutoff: float = 2.0
     wall_cutoff: float = 1.0
     group_strength: float = 1.0

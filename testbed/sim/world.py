@@ -50,9 +50,11 @@ class PhysicsParams:
     iterations: solver iterations per substep (more: stiffer contacts, slower).
     collision_bias: fraction of an overlap left after one second (pymunk's meaning); the default
         0.7**60 removes about 88 % of an overlap per 0.1 s substep (pymunk's own default, 0.9**60,
-        about 47 %), so people pressed against walls by a crowd stay within about a centimetre.
+        about 47 %). Contacts stay soft all the same: a crowd pressing at a door can push people
+        several centimetres into its posts within a substep, which the simulator's projection
+        after each substep undoes (see :class:`~testbed.sim.simulator.Simulator`).
     obstacle_skin: obstacles' collision shapes are rounded outwards by this much [m], so that the
-        solver's slop and people pushed against a wall by a crowd stay outside the true outline.
+        solver's slop stays outside the true outline.
     """
 
     mass: float = 80.0
@@ -158,6 +160,15 @@ class PhysicsWorld:
         self._read_buf = pb.Buffer()
         self._write_buf = pb.Buffer()
         self._force_records = np.zeros((0, self._force_stride), dtype=np.float64)
+        self._fields_move = pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
+        move_layout = pb.get_body_layout(self._fields_move)
+        if move_layout.float_stride != self._stride or move_layout[pb.BodyFields.POSITION][0] != self._pos_off \
+                or move_layout[pb.BodyFields.VELOCITY][0] != self._vel_off:
+            raise RuntimeError("PhysicsWorld: pymunk's position/velocity layout differs from its read layout")
+        self._records: np.ndarray | None = None  # all bodies' records of the read behind _state (a view
+        # of the read buffer, valid while _state is not None: every re-read resets _state first)
+        self._move_records = np.zeros((0, self._stride), dtype=np.float64)
+        self._move_buf = pb.Buffer()
         self._dirty = True
         self._state: np.ndarray | None = None  # (n, 4) x, y, vx, vy of the last read, until it goes stale
         self._ped_filter = pymunk.ShapeFilter(categories=PED_CATEGORY,
@@ -247,7 +258,7 @@ class PhysicsWorld:
         One batch call after each step or membership change; later reads return copies of it.
         Call :meth:`invalidate` after moving pedestrian bodies by hand."""
         if self._state is None:
-            records = self._read_records()
+            records = self._records = self._read_records()
             if self._contiguous_state:  # records are exactly (x, y, vx, vy): gather whole rows
                 self._state = records.take(self._rows, axis=0)
             else:
@@ -258,6 +269,31 @@ class PhysicsWorld:
     def invalidate(self) -> None:
         """Forget the kept state read (for callers that moved bodies outside :meth:`step`)."""
         self._state = None
+
+    def move(self, slots: np.ndarray, positions: np.ndarray, velocities: np.ndarray) -> None:
+        """Overwrite the positions ``(k, 2)`` [m] and velocities ``(k, 2)`` [m/s] of the pedestrians
+        in ``slots`` ``(k,)`` (between two steps; the kept state read follows).
+
+        One batch write of every body's position and velocity: the others get back what the last
+        read gave them (the static body and the robot included), so nothing else moves."""
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        if not slots.size:
+            return
+        if self._state is None:
+            self.read_state()
+        records = self._records
+        if len(self._move_records) != len(records):
+            self._move_records = np.zeros_like(records)
+            self._move_buf = pb.Buffer()
+            self._move_buf.set_float_buf(self._move_records)
+        out = self._move_records
+        np.copyto(out, records)
+        rows = self._rows[slots]
+        out[rows, self._pos_off:self._pos_off + 2] = positions
+        out[rows, self._vel_off:self._vel_off + 2] = velocities
+        pb.set_space_bodies(self.space, self._fields_move, self._move_buf)
+        self._state[slots, 0:2] = positions
+        self._state[slots, 2:4] = velocities
 
     def write_forces(self, forces: np.ndarray) -> None:
         """Set the force [N] on every pedestrian for the next substep, ``(n, 2)`` by slot."""
