@@ -110,8 +110,8 @@ def test_pool_grows_causally_and_error_matches_brute_force(gallery):
     assert scored["pred_min_fde"] == pytest.approx(np.mean(fde), rel=1e-5)
     assert np.isnan(trace[T_PRED - 1][1]["pred_min_ade"])
     # the pool keeps growing across episodes unless told to reset
-    second = run(env, 40, options=GALLERY_SEAT)
-    assert len(second) == 41
+    second = run(env, 60, options=GALLERY_SEAT)
+    assert len(second) == 61
     assert rec.resets == 0 and sum(len(w) for w in rec.windows) > total
     env2 = PredictionWrapper(env.env, rec, reset_pool_per_episode=True)
     env2.reset(seed=1)
