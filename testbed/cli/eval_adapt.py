@@ -25,6 +25,8 @@ def register(sub) -> None:
     p.add_argument("--finetune-steps", type=int, default=300, help="steps of the fine-tuning baselines")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods (default: all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: many small calls; 2 threads contend on a 2-core machine)")
     p.set_defaults(func=run)
 
 
@@ -39,6 +41,9 @@ def run(args) -> int:
         raise UserError(f"--methods: unknown {unknown}; known: {', '.join(METHODS)}")
     if args.layouts < 1 or args.query_stride < 1 or args.curve_layouts < 0 or not args.duration > 0:
         raise UserError("--layouts and --query-stride must be >= 1, --curve-layouts >= 0, --duration > 0")
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
     model, _ = load_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT)
     cfg = AdaptationConfig(layouts=args.layouts, duration_s=args.duration, query_stride=args.query_stride,
                            curve_layouts=args.curve_layouts, finetune_steps=args.finetune_steps, seed=args.seed)
