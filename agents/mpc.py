@@ -131,7 +131,7 @@ class PredictiveMPC(Agent):
 
     # -- the decision ---------------------------------------------------------------------------
     def act(self, observation: dict) -> np.ndarray:
-        cfg, robot = self.config, self.robot
+        robot = self.robot
         pos, vel, heading, goal = self._robot_state(observation)
         field = self._field(observation, pos, goal)
         controls, track = self._samples()

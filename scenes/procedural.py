@@ -512,7 +512,7 @@ def junction(rng, *, arms, arm_width, arm_length, turn_share, density) -> dict:
     """Corridors meeting at a square: a T or a crossroads."""
     L, w = arm_length, arm_width
     side = 2 * L + w
-    lo, hi = L, L + w  # the junction square spans [lo, hi] on both axes
+    hi = L + w  # the junction square spans [L, hi] on both axes
     present = list(_ARMS)
     if arms == 3:
         present.remove(_ARMS[int(rng.integers(4))])

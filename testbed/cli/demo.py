@@ -177,16 +177,9 @@ def run(args) -> int:
 
 def _serve(path: Path, host: str, port: int) -> int:
     from testbed.viz.recording import read_recording
-    from testbed.viz.viewer import serve_recording
+    from testbed.viz.viewer import serve_recording, serve_until_interrupted
 
     server, _, replay = serve_recording(read_recording(path), host=host, port=port, verbose=False)
     print(f"viewer at http://{host}:{server.get_port()}/ (Ctrl-C to stop)", flush=True)
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        replay.close()
-        server.stop()
+    serve_until_interrupted(server, replay)
     return 0

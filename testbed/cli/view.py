@@ -10,7 +10,6 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 from testbed.errors import UserError
@@ -58,7 +57,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from testbed import K_MODES
     from testbed.viz.recording import read_recording
-    from testbed.viz.viewer import ViewerOptions, export_html, serve_recording
+    from testbed.viz.viewer import ViewerOptions, export_html, serve_recording, serve_until_interrupted
 
     if not 0 <= args.port <= 65535:
         raise UserError(f"--port must be in 0..65535, got {args.port}")
@@ -89,12 +88,5 @@ def run(args) -> int:
     print(f"viewer at http://{args.host}:{server.get_port()}/ (Ctrl-C to stop)", flush=True)
     if args.no_block:
         return 0
-    try:
-        while True:
-            time.sleep(1.0)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        replay.close()
-        server.stop()
+    serve_until_interrupted(server, replay)
     return 0

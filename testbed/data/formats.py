@@ -48,6 +48,13 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise UserError(f"{path}: cannot read: {getattr(err, 'strerror', None) or err}") from None
+
+
 def write_eth_ucy(tracks: Tracks, path: str | Path, decimals: int = 4) -> None:
     """Write ``tracks`` as ETH-UCY text: rows sorted by frame then pedestrian id."""
     path = Path(path)
@@ -70,10 +77,7 @@ def read_eth_ucy(path: str | Path, dt: float = 0.4) -> Tracks:
     must lie on the grid ``frame0 + 10 k``.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise UserError(f"{path}: cannot read: {err.strerror or err}") from None
+    text = _read_text(path)
     rows = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         fields = line.split()
@@ -212,10 +216,7 @@ def write_trajnet(tracks: Tracks, path: str | Path, window: int = 21, stride: in
 def read_trajnet(path: str | Path, dt: float = 0.4) -> Tracks:
     """Read the track rows of a TrajNet++ ndjson file into Tracks (scene rows are skipped)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise UserError(f"{path}: cannot read: {err.strerror or err}") from None
+    text = _read_text(path)
     rows = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip():

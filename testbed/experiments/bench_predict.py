@@ -218,8 +218,8 @@ def run_bench_predict(pool_sizes=POOL_SIZES, n_peds: int = 50, m: int = 8, repea
 def format_markdown(record: dict) -> str:
     """Markdown table of the medians, with the model, pool and machine notes under it."""
     mb = 1024.0**2
-    lines = [f"| pool | zero-shot [ms] | STES [ms] | PG-ES [ms] | retrieval [ms] | dense retrieval [ms] | exact "
-             f"| index build [ms] | pool [MiB] | pool + feature cache [MiB] | index [MiB] |",
+    lines = ["| pool | zero-shot [ms] | STES [ms] | PG-ES [ms] | retrieval [ms] | dense retrieval [ms] | exact "
+             "| index build [ms] | pool [MiB] | pool + feature cache [MiB] | index [MiB] |",
              "|---:|---:|---:|---:|---:|---:|:---:|---:|---:|---:|---:|"]
     for r in record["results"]:
         lines.append(f"| {r['pool_size']} | {r['zero-shot_ms']:.1f} | {r['stes_ms']:.1f} | {r['pg_es_ms']:.1f} "

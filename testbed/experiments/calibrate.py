@@ -25,14 +25,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from testbed.data.tracks import Tracks
 from testbed.scene import (
     Bounds,
-    DomainShift,
     Flow,
     PedestrianParams,
     Rectangle,

@@ -41,6 +41,7 @@ from testbed.viz import meshes
 from testbed.viz.recording import EpisodeRecording, Frame, RobotSpec
 
 __all__ = ["ViewerOptions", "EpisodeViewer", "ReplayController", "export_html", "serve_recording",
+           "serve_until_interrupted",
            "OBSTACLE_RGB", "ROBOT_RGB"]
 
 OBSTACLE_RGB = (150, 120, 95)
@@ -605,6 +606,20 @@ def _server(host: str, port: int, verbose: bool = True):
 
 def _stop(server) -> None:
     with contextlib.redirect_stdout(io.StringIO()):
+        server.stop()
+
+
+def serve_until_interrupted(server, replay) -> None:
+    """Keep a served replay alive until Ctrl-C, then stop its playback and the server."""
+    import time
+
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        replay.close()
         server.stop()
 
 
