@@ -147,10 +147,30 @@ def _bench_full_and_raw(scene: Scene, steps: int, repeats: int, warmup: int, see
 
 def _bench_pysocialforce(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> BenchResult:
     n = scene.sim.max_population
+    import logging
+    import os
+    import tempfile
+
+    # pysocialforce configures the root logger at import (DEBUG to stdout and ./file.log): import it
+    # from a scratch folder and restore the logging state afterwards.
+    root, cwd = logging.getLogger(), os.getcwd()
+    handlers, level = list(root.handlers), root.level
     try:
-        import pysocialforce as psf
+        with tempfile.TemporaryDirectory() as scratch:
+            os.chdir(scratch)
+            logging.disable(logging.INFO)
+            try:
+                import pysocialforce as psf
+            finally:
+                logging.disable(logging.NOTSET)
+                os.chdir(cwd)
     except ImportError:
         return BenchResult("pysocialforce", n, None, note="not installed (pip install pysocialforce)")
+    finally:
+        for h in list(root.handlers):
+            if h not in handlers:
+                root.removeHandler(h)
+        root.setLevel(level)
     rng = np.random.default_rng(seed)
     b = scene.bounds
     pos = rng.uniform([b.xmin + 1, b.ymin + 1], [b.xmax - 1, b.ymax - 1], (n, 2))
