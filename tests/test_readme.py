@@ -24,3 +24,11 @@ def test_readme_commands_exist():
     ci = (README.parent / ".ci" / "run").read_text()
     assert 'pip install -q -e ".[dev]"' in ci and "python -m pytest" in ci
     assert 'pip install -e ".[dev]" && python -m pytest' in text
+
+
+def test_readme_python_example_runs():
+    """The README's closed-loop example runs as written (shipped checkpoint, one episode)."""
+    code = re.search(r"```python\n(.*?)```", README.read_text(), re.S).group(1)
+    namespace: dict = {}
+    exec(compile(code, str(README), "exec"), namespace)
+    assert namespace["info"]["outcome"] in ("success", "collision", "timeout")
