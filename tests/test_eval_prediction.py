@@ -51,5 +51,6 @@ def test_cli_errors(tmp_path, capsys):
     write_scene(f)
     assert main(["eval-pred", str(f), "--predictors", "bogus"]) == 2
     assert "unknown predictor" in capsys.readouterr().err
-    assert main(["eval-pred", str(f), "--predictors", "trajicl"]) == 2
+    assert main(["eval-pred", str(f), "--predictors", f"trajicl:{tmp_path / 'missing.safetensors'}"]) == 2
+    assert main(["eval-pred", str(f), "--predictors", "trajicl@bogus"]) == 2
     assert main(["eval-pred", str(tmp_path / "missing.txt")]) == 2

@@ -4,6 +4,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from testbed.cli import main
 from testbed.data import Tracks
@@ -64,6 +65,10 @@ def test_tracks_from_step_drops_gone_tracks_and_cuts_per_step_meta():
 
 
 def test_realism_cli_smoke(tmp_path, capsys):
+    from testbed.experiments.realism import default_data_dir
+
+    if not (default_data_dir() / "eth.txt").exists():
+        pytest.skip(f"real data not present at {default_data_dir()} (../shared/data/eth_ucy)")
     out = tmp_path / "real"
     code = main(["realism", "--duration", "12", "--warmup", "2", "--out", str(out),
                  "--scenes", "corridor_bidirectional,bottleneck_door"])
