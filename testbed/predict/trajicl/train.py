@@ -44,7 +44,7 @@ from testbed.errors import UserError
 from testbed.predict.selection import stes_scores, top_m
 from testbed.predict.trajicl.batch import AugmentConfig, TrajICLBatch, collate_windows
 from testbed.predict.trajicl.checkpoint import load_checkpoint, load_tensors, save_checkpoint, save_tensors
-from testbed.predict.trajicl.config import PRESETS, TrajICLConfig, preset
+from testbed.predict.trajicl.config import PRESETS, TrajICLConfig, config_from_mapping, preset
 from testbed.predict.trajicl.model import TrajICL, count_parameters
 
 __all__ = ["StageConfig", "TrainConfig", "TrainResult", "train", "load_train_config", "select_training_examples",
@@ -145,24 +145,11 @@ class TrainConfig:
             raise UserError(f"{source}: model must be a preset name or a table")
         for name, kind in (("stage1", StageConfig), ("stage2", StageConfig), ("augment", AugmentConfig)):
             if name in data:
-                data[name] = _sub_config(kind, data[name], f"{source} [{name}]")
+                data[name] = config_from_mapping(kind, data[name], f"{source} [{name}]")
         try:
             return cls(**data)
         except TypeError as err:
             raise UserError(f"{source}: {err}") from None
-
-
-def _sub_config(kind, value, source: str):
-    if not isinstance(value, Mapping):
-        raise UserError(f"{source}: expected a table")
-    known = {f.name for f in dataclasses.fields(kind)}
-    unknown = sorted(set(value) - known)
-    if unknown:
-        raise UserError(f"{source}: unknown field(s) {unknown}; known: {sorted(known)}")
-    try:
-        return kind(**value)
-    except (TypeError, UserError) as err:
-        raise UserError(f"{source}: {err}") from None
 
 
 def load_train_config(path: str | Path) -> TrainConfig:
