@@ -9,7 +9,7 @@ import importlib
 import sys
 
 # Subcommand modules, in the order --help lists them.
-COMMANDS = ["sim", "scenes", "calibrate", "realism", "bench", "train", "eval_pred", "eval_adapt", "view", "eval_nav", "demo"]
+COMMANDS = ["sim", "scenes", "calibrate", "realism", "bench", "generate", "train", "eval_pred", "eval_adapt", "view", "eval_nav", "demo"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -13,9 +13,10 @@ key and the reason.
 
 from __future__ import annotations
 
+import io
 import json
-import zipfile
 import math
+import zipfile
 import os
 import tempfile
 from pathlib import Path
@@ -25,8 +26,9 @@ import numpy as np
 from testbed.data.tracks import Tracks
 from testbed.errors import UserError
 
-__all__ = ["FRAMES_PER_STEP", "write_eth_ucy", "read_eth_ucy", "write_npz", "read_npz", "read_tracks",
-           "write_windows", "read_windows", "write_trajnet", "read_trajnet"]
+__all__ = ["FRAMES_PER_STEP", "eth_ucy_text", "write_eth_ucy", "read_eth_ucy", "write_npz", "read_npz",
+           "read_tracks", "windows_bytes", "write_windows", "read_windows", "trajnet_text", "write_trajnet",
+           "read_trajnet", "archive_bytes", "write_bytes_atomic"]
 
 FRAMES_PER_STEP = 10
 NPZ_FORMAT = "testbed.tracks"
@@ -35,13 +37,15 @@ WINDOWS_FORMAT = "testbed.windows"
 WINDOWS_VERSION = 1
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename, so a crash leaves no half file."""
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename, so a crash
+    never leaves a half-written file under the final name."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
     try:
-        write(Path(tmp))
+        os.fchmod(fd, 0o644)  # mkstemp makes 0600; datasets are meant to be shared
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -55,19 +59,20 @@ def _read_text(path: Path) -> str:
         raise UserError(f"{path}: cannot read: {getattr(err, 'strerror', None) or err}") from None
 
 
-def write_eth_ucy(tracks: Tracks, path: str | Path, decimals: int = 4) -> None:
-    """Write ``tracks`` as ETH-UCY text: rows sorted by frame then pedestrian id."""
-    path = Path(path)
+def eth_ucy_text(tracks: Tracks, decimals: int = 4) -> str:
+    """``tracks`` as ETH-UCY text: rows sorted by frame then pedestrian id."""
     t_idx, p_idx = np.nonzero(tracks.mask)
     frames = tracks.frame0 + FRAMES_PER_STEP * t_idx
     ids = tracks.ids[p_idx]
     order = np.lexsort((ids, frames))
     xy = tracks.positions[t_idx, p_idx][order]
-    lines = [
-        f"{f}\t{float(i):.1f}\t{x:.{decimals}f}\t{y:.{decimals}f}\n"
-        for f, i, (x, y) in zip(frames[order], ids[order], xy)
-    ]
-    _atomic_write(path, lambda tmp: tmp.write_text("".join(lines)))
+    return "".join(f"{f}\t{float(i):.1f}\t{x:.{decimals}f}\t{y:.{decimals}f}\n"
+                   for f, i, (x, y) in zip(frames[order], ids[order], xy))
+
+
+def write_eth_ucy(tracks: Tracks, path: str | Path, decimals: int = 4) -> None:
+    """Write :func:`eth_ucy_text` of ``tracks`` to ``path`` (atomically)."""
+    write_bytes_atomic(Path(path), eth_ucy_text(tracks, decimals).encode())
 
 
 def read_eth_ucy(path: str | Path, dt: float = 0.4) -> Tracks:
@@ -123,18 +128,33 @@ def _tracks_from_rows(path: Path, data: np.ndarray, dt: float) -> Tracks:
     return Tracks(positions, mask, ids, dt=dt, frame0=frame0, meta={"source": str(path)})
 
 
-def _write_archive(path: Path, what: str, header: dict, arrays: dict) -> None:
-    """Write ``arrays`` plus a JSON ``header`` as a compressed npz, atomically."""
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def archive_bytes(header: dict, arrays: dict, what: str = "archive", where: str = "") -> bytes:
+    """``arrays`` plus a JSON ``header`` as the bytes of a compressed npz.
+
+    Unlike ``np.savez_compressed`` the zip entries carry a fixed date, so equal inputs give equal
+    bytes (with the same numpy and zlib).
+    """
     try:
         header_json = json.dumps(header)
     except TypeError as err:
-        raise UserError(f"{path}: {what} metadata is not JSON-serialisable: {err}") from None
+        raise UserError(f"{where or what}: {what} metadata is not JSON-serialisable: {err}") from None
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, value in {"header": np.array(header_json), **arrays}.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
+    return buf.getvalue()
 
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, header=np.array(header_json), **arrays)
 
-    _atomic_write(path, write)
+def _write_archive(path: Path, what: str, header: dict, arrays: dict) -> None:
+    """Write :func:`archive_bytes` to ``path``, atomically."""
+    write_bytes_atomic(path, archive_bytes(header, arrays, what, str(path)))
 
 
 def _read_archive(path: Path, what: str, fmt: str, version: int, required: set[str], build):
@@ -191,10 +211,9 @@ def read_tracks(path: str | Path) -> Tracks:
     return read_eth_ucy(path)
 
 
-def write_trajnet(tracks: Tracks, path: str | Path, window: int = 21, stride: int = 1, decimals: int = 4) -> None:
-    """Write ``tracks`` as TrajNet++ ndjson: track rows sorted by frame, then one scene row per
+def trajnet_text(tracks: Tracks, window: int = 21, stride: int = 1, decimals: int = 4) -> str:
+    """``tracks`` as TrajNet++ ndjson: track rows sorted by frame, then one scene row per
     (pedestrian, start) where the pedestrian is present for ``window`` steps (every ``stride`` steps)."""
-    path = Path(path)
     fps = 1.0 / tracks.dt
     t_idx, p_idx = np.nonzero(tracks.mask)
     frames = tracks.frame0 + FRAMES_PER_STEP * t_idx
@@ -210,7 +229,12 @@ def write_trajnet(tracks: Tracks, path: str | Path, window: int = 21, stride: in
         start = tracks.frame0 + FRAMES_PER_STEP * int(t0)
         lines.append(json.dumps({"scene": {"id": scene_id, "p": int(tracks.ids[p]), "s": start,
                                            "e": start + FRAMES_PER_STEP * (window - 1), "fps": fps, "tag": 0}}))
-    _atomic_write(path, lambda tmp: tmp.write_text("\n".join(lines) + ("\n" if lines else "")))
+    return "\n".join(lines) + ("\n" if lines else "")
+
+
+def write_trajnet(tracks: Tracks, path: str | Path, window: int = 21, stride: int = 1, decimals: int = 4) -> None:
+    """Write :func:`trajnet_text` of ``tracks`` to ``path`` (atomically)."""
+    write_bytes_atomic(Path(path), trajnet_text(tracks, window, stride, decimals).encode())
 
 
 def read_trajnet(path: str | Path, dt: float = 0.4) -> Tracks:
@@ -244,13 +268,17 @@ def read_trajnet(path: str | Path, dt: float = 0.4) -> Tracks:
     return _tracks_from_rows(path, np.asarray(rows), dt)
 
 
-def write_windows(windows, path: str | Path, meta: dict | None = None) -> None:
-    """Write a :class:`~testbed.data.windows.WindowSet` (and JSON-able ``meta``) to ``path`` (.npz)."""
+def windows_bytes(windows, meta: dict | None = None) -> bytes:
+    """A :class:`~testbed.data.windows.WindowSet` (and JSON-able ``meta``) as the bytes of an npz."""
     header = {"format": WINDOWS_FORMAT, "version": WINDOWS_VERSION, "t_obs": windows.t_obs,
               "scene_names": list(windows.scene_names), "meta": meta or {}}
-    _write_archive(Path(path), "windows", header,
-                   {"traj": windows.traj, "mask": windows.mask, "primary_id": windows.primary_id,
-                    "t0": windows.t0, "scene": windows.scene})
+    return archive_bytes(header, {"traj": windows.traj, "mask": windows.mask, "primary_id": windows.primary_id,
+                                  "t0": windows.t0, "scene": windows.scene}, "windows")
+
+
+def write_windows(windows, path: str | Path, meta: dict | None = None) -> None:
+    """Write :func:`windows_bytes` to ``path`` (.npz), atomically."""
+    write_bytes_atomic(Path(path), windows_bytes(windows, meta))
 
 
 def read_windows(path: str | Path):

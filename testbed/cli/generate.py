@@ -1,0 +1,130 @@
+"""``testbed generate``: simulate procedural scenes into a training dataset (one shard per scene).
+
+Examples::
+
+    testbed generate runs/data --scenes 100                              # all families, in parallel
+    testbed generate runs/data --scenes 40 --families corridor,junction \\
+        --param corridor.width=3:5 --param junction.arms=4 --duration 120
+    testbed generate runs/data --scenes 1000 --backend ray --address auto  # on a Ray cluster
+    testbed train --data runs/data --out runs/train                      # train on it
+
+Rerunning the same command resumes: finished shards are skipped. The folder holds windows/*.npz
+(training windows), eth_ucy/*.txt and trajnet/*.ndjson (exports) and manifest.json; see
+``testbed.data.dataset``. The same settings give the same bytes on every backend.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+from pathlib import Path
+
+from testbed.errors import UserError
+
+
+def _csv(text: str) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
+def register(sub) -> None:
+    from testbed.parallel import add_backend_arguments
+
+    p = sub.add_parser("generate", help="simulate procedural scenes into a training dataset (parallel, resumable)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out", help="dataset folder (created; an existing one with the same settings is resumed)")
+    p.add_argument("--config", help="TOML file with GenerateConfig fields (scenes, families, params.FAMILY.NAME, ...); "
+                                    "flags given on the command line override it")
+    p.add_argument("--scenes", type=int, help="number of scenes / shards")
+    p.add_argument("--families", type=_csv, help="comma-separated layout families (default: all)")
+    p.add_argument("--first-seed", type=int, help="seed of the first scene (default 0)")
+    p.add_argument("--split", choices=("train", "held_out"),
+                   help="train (default): seeds below 1,000,000; held_out: the evaluation seeds from 1,000,000")
+    p.add_argument("--param", action="append", default=[], metavar="FAMILY.NAME=VALUE|LOW:HIGH",
+                   help="fix a layout parameter or draw it from a range (repeatable)")
+    p.add_argument("--duration", type=float, help="simulated seconds recorded per scene (default 150)")
+    p.add_argument("--warmup", type=float, help="seconds simulated before recording (default 10)")
+    p.add_argument("--stride", type=int, help="window start stride [steps] (default 2)")
+    p.add_argument("--n-max", type=int, help="agents per window, primary included (default 16)")
+    p.add_argument("--exports", type=_csv, help="track exports: eth_ucy,trajnet (default both; 'none' for none)")
+    p.add_argument("--verify", action="store_true", help="on resume, check SHA-256 of finished shards (not only sizes)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_backend_arguments(p)
+    p.set_defaults(func=run)
+
+
+def parse_param(text: str) -> tuple[str, str, object]:
+    """``FAMILY.NAME=VALUE`` or ``FAMILY.NAME=LOW:HIGH`` -> (family, name, value or [low, high])."""
+    key, sep, value = text.partition("=")
+    family, dot, name = key.partition(".")
+    if not sep or not dot or not family or not name or not value:
+        raise UserError(f"--param {text!r}: expected FAMILY.NAME=VALUE or FAMILY.NAME=LOW:HIGH")
+
+    def number(v: str):
+        try:
+            f = float(v)
+        except ValueError:
+            return v  # a categorical value; checked against the family's choices later
+        return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() else f
+
+    if ":" in value:
+        low, _, high = value.partition(":")
+        parsed = [number(low), number(high)]
+        if any(isinstance(v, str) for v in parsed):
+            raise UserError(f"--param {text!r}: a range needs numbers, got {value!r}")
+        return family, name, parsed
+    return family, name, number(value)
+
+
+def config_from_args(args):
+    """The GenerateConfig of ``--config`` (if any) with the command-line flags applied over it."""
+    from testbed.data.generate import GenerateConfig
+
+    fields: dict = {}
+    if args.config:
+        path = Path(args.config)
+        try:
+            fields = tomllib.loads(path.read_text())
+        except OSError as err:
+            raise UserError(f"{path}: cannot read: {err.strerror}") from None
+        except tomllib.TOMLDecodeError as err:
+            raise UserError(f"{path}: not valid TOML: {err}") from None
+        known = set(GenerateConfig.__dataclass_fields__)
+        unknown = sorted(set(fields) - known)
+        if unknown:
+            raise UserError(f"{path}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}")
+    flags = {"scenes": args.scenes, "families": args.families, "first_seed": args.first_seed, "split": args.split,
+             "duration_s": args.duration, "warmup_s": args.warmup, "stride": args.stride, "n_max": args.n_max}
+    fields.update({k: v for k, v in flags.items() if v is not None})
+    if args.exports is not None:
+        fields["exports"] = () if args.exports == ("none",) else args.exports
+    params = {f: dict(t) for f, t in fields.get("params", {}).items()} if isinstance(fields.get("params", {}), dict) \
+        else fields["params"]
+    for text in args.param:
+        family, name, value = parse_param(text)
+        params.setdefault(family, {})[name] = value
+    if params:
+        fields["params"] = params
+    if "scenes" not in fields:
+        raise UserError("generate: give --scenes N (or scenes in --config)")
+    try:
+        return GenerateConfig(**fields)
+    except TypeError as err:
+        raise UserError(f"generate: bad configuration: {err}") from None
+
+
+def run(args) -> int:
+    from testbed.data.generate import generate_dataset
+    from testbed.parallel import backend_options
+
+    config = config_from_args(args)
+    result = generate_dataset(config, args.out, verify=args.verify, progress=not args.no_progress,
+                              **backend_options(args))
+    print(f"{args.out}: {result.planned} scenes planned, {result.skipped} already finished, "
+          f"{result.written} written ({result.windows_written:,} windows)")
+    if result.report is not None:
+        rate = result.windows_written / result.report.seconds if result.report.seconds > 0 else float("nan")
+        print(result.report.summary() + f"; {rate:,.0f} windows/s")
+    if result.failures:
+        print(f"{len(result.failures)} scene(s) failed; rerun the same command to retry them")
+        return 1
+    return 0

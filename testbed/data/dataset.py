@@ -1,0 +1,172 @@
+"""Generated datasets on disk: a folder of per-scene shards and a manifest, read shard by shard.
+
+Layout of a dataset folder (written by :mod:`testbed.data.generate`)::
+
+    manifest.json            what was generated and how (see below); the one file to read
+    windows/NAME.npz         WindowSet of one scene (read_windows); NAME = FAMILY_SEED
+    eth_ucy/NAME.txt         the scene's tracks as ETH-UCY text (optional export)
+    trajnet/NAME.ndjson      the scene's tracks as TrajNet++ ndjson (optional export)
+    progress.jsonl           the generator's log of finished shards, in completion order (resume)
+
+``manifest.json`` holds ``format``/``version``, the generation ``config``, the ``generator``
+(testbed version, code fingerprint, pymunk/numpy versions, simulator parameters), the window
+geometry, ``shards`` (in plan order: name, family, seed, params, scene source spec, counts, and per
+file its path, size and SHA-256), ``totals``, ``complete`` and ``missing`` (planned shards not
+written yet, or failed).
+
+:class:`Dataset` reads the manifest and yields one shard's windows at a time, so memory stays at
+about one shard (:meth:`Dataset.iter_windows`) or ``buffer_shards`` shards (:meth:`Dataset.iter_batches`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from testbed.data.windows import WindowSet
+from testbed.errors import UserError
+
+__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "MANIFEST", "Dataset", "ShardInfo", "sha256_of"]
+
+DATASET_FORMAT = "testbed.dataset"
+DATASET_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+def sha256_of(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+@dataclass(frozen=True)
+class ShardInfo:
+    """One shard of the manifest: a simulated scene and its files (kind -> path relative to the folder)."""
+
+    name: str
+    family: str
+    seed: int
+    params: dict
+    source: str
+    num_windows: int
+    num_tracks: int
+    files: dict  # kind -> {"path", "bytes", "sha256"}
+
+    @staticmethod
+    def from_record(record: dict, where: str) -> "ShardInfo":
+        try:
+            return ShardInfo(str(record["name"]), str(record["family"]), int(record["seed"]), dict(record["params"]),
+                             str(record["source"]), int(record["windows"]), int(record["tracks"]),
+                             {k: dict(v) for k, v in record["files"].items()})
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise UserError(f"{where}: malformed shard record ({type(err).__name__}: {err})") from None
+
+
+class Dataset:
+    """A generated dataset folder (see the module docstring). ``Dataset(path)`` reads its manifest."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        manifest_path = self.path / MANIFEST
+        if not manifest_path.is_file():
+            raise UserError(f"{self.path}: not a dataset folder (no {MANIFEST}; make one with `testbed generate`)")
+        try:
+            manifest = json.loads(manifest_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise UserError(f"{manifest_path}: cannot read: {err}") from None
+        if not isinstance(manifest, dict) or manifest.get("format") != DATASET_FORMAT:
+            raise UserError(f"{manifest_path}: format is {manifest.get('format') if isinstance(manifest, dict) else None!r}, "
+                            f"expected {DATASET_FORMAT!r}")
+        if manifest.get("version") != DATASET_VERSION:
+            raise UserError(f"{manifest_path}: version {manifest.get('version')} is not supported (expected {DATASET_VERSION})")
+        self.manifest = manifest
+        self.shards = [ShardInfo.from_record(r, f"{manifest_path}: shards[{i}]")
+                       for i, r in enumerate(manifest.get("shards", []))]
+        if not self.shards:
+            raise UserError(f"{manifest_path}: the dataset has no finished shards")
+
+    def __len__(self) -> int:
+        """Number of shards (scenes)."""
+        return len(self.shards)
+
+    @property
+    def num_windows(self) -> int:
+        return sum(s.num_windows for s in self.shards)
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.manifest.get("complete"))
+
+    def _file(self, shard: ShardInfo, kind: str) -> Path:
+        if kind not in shard.files:
+            raise UserError(f"{self.path}: shard {shard.name} has no {kind} file (exported: {', '.join(shard.files)})")
+        return self.path / shard.files[kind]["path"]
+
+    def read_shard(self, shard: int | str | ShardInfo, *, verify: bool = False) -> WindowSet:
+        """The windows ``(W, N, T, 2)`` of one shard (by index, name or ShardInfo); ``verify`` checks its SHA-256."""
+        from testbed.data.formats import read_windows
+
+        info = self._shard(shard)
+        path = self._file(info, "windows")
+        if verify:
+            problem = self._check_file(info, "windows")
+            if problem:
+                raise UserError(problem)
+        windows, _ = read_windows(path)
+        if len(windows) != info.num_windows:
+            raise UserError(f"{path}: holds {len(windows)} windows, the manifest says {info.num_windows}")
+        return windows
+
+    def _shard(self, shard: int | str | ShardInfo) -> ShardInfo:
+        if isinstance(shard, ShardInfo):
+            return shard
+        if isinstance(shard, str):
+            for s in self.shards:
+                if s.name == shard:
+                    return s
+            raise UserError(f"{self.path}: no shard named {shard!r}")
+        if not -len(self.shards) <= shard < len(self.shards):
+            raise UserError(f"{self.path}: shard index {shard} outside 0..{len(self.shards) - 1}")
+        return self.shards[shard]
+
+    def iter_windows(self, shards: Sequence[int] | None = None) -> Iterator[WindowSet]:
+        """Each shard's WindowSet in turn (all, or the given indices); one shard in memory at a time."""
+        for i in range(len(self.shards)) if shards is None else shards:
+            yield self.read_shard(i)
+
+    def iter_batches(self, batch_size: int, *, seed: int = 0, buffer_shards: int = 4,
+                     shards: Sequence[int] | None = None) -> Iterator[WindowSet]:
+        """Shuffled batches of ``batch_size`` windows for one pass over the data, bounded memory.
+
+        Shards are visited in a seeded random order, ``buffer_shards`` at a time; the windows of the
+        shards in the buffer are shuffled together and cut into batches (the last one may be short).
+        Memory: about ``buffer_shards`` shards.
+        """
+        if batch_size < 1 or buffer_shards < 1:
+            raise UserError(f"iter_batches: batch_size and buffer_shards must be >= 1, got {batch_size}, {buffer_shards}")
+        rng = np.random.default_rng(seed)
+        order = list(range(len(self.shards)) if shards is None else shards)
+        order = [order[i] for i in rng.permutation(len(order))]
+        for start in range(0, len(order), buffer_shards):
+            buffer = WindowSet.concat([self.read_shard(i) for i in order[start:start + buffer_shards]])
+            perm = rng.permutation(len(buffer))
+            for b in range(0, len(perm), batch_size):
+                yield buffer.subset(perm[b:b + batch_size])
+
+    def _check_file(self, shard: ShardInfo, kind: str) -> str | None:
+        entry = shard.files[kind]
+        path = self.path / entry["path"]
+        try:
+            data = path.read_bytes()
+        except OSError as err:
+            return f"{path}: cannot read ({err.strerror})"
+        if len(data) != entry["bytes"] or sha256_of(data) != entry["sha256"]:
+            return f"{path}: checksum does not match the manifest (file changed or damaged)"
+        return None
+
+    def verify(self) -> list[str]:
+        """Problems found by checking every file's size and SHA-256 against the manifest (empty: all good)."""
+        return [p for s in self.shards for kind in s.files if (p := self._check_file(s, kind))]

@@ -1,0 +1,320 @@
+"""Generate a training dataset: many procedural scenes simulated in parallel, one shard per scene.
+
+The plan is a pure function of the :class:`GenerateConfig`: scene ``i`` is family
+``families[i % len(families)]`` with seed ``first_seed + i`` (training seeds stay below
+:data:`scenes.splits.HELD_OUT_SEED_BASE`; ``split="held_out"`` counts from it), parameters drawn by
+:func:`scenes.procedural.sample_scene`, except those given in ``params`` as a value or a
+``[low, high]`` range (drawn from a generator seeded by the scene seed). Each shard is computed by
+:func:`make_shard` in a worker, which returns file bytes; only this process writes, each file
+through a temporary name and a rename, windows last, then a line in ``progress.jsonl``. A rerun
+skips every shard whose line and files are there, so an interrupted run resumes, and a half-written
+shard never counts. The dataset format is described in :mod:`testbed.data.dataset`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from testbed import OBS_DT, T_OBS, T_PRED
+from testbed.data.dataset import DATASET_FORMAT, DATASET_VERSION, MANIFEST, sha256_of
+from testbed.errors import UserError
+
+__all__ = ["EXPORTS", "GenerateConfig", "GenerateResult", "plan_shards", "make_shard", "generate_dataset"]
+
+EXPORTS = ("eth_ucy", "trajnet")
+PROGRESS = "progress.jsonl"
+_EXTENSION = {"windows": ".npz", "eth_ucy": ".txt", "trajnet": ".ndjson"}
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What to generate.
+
+    families: layout families (default: all of :data:`scenes.procedural.FAMILIES`, sorted).
+    scenes: number of scenes (= shards). first_seed: seed of scene 0 within the split.
+    split: "train" (seeds first_seed + i, below the held-out base) or "held_out" (from the base).
+    params: family -> parameter -> fixed value or ``[low, high]`` (uniform; integers inclusive).
+    duration_s / warmup_s: simulated time recorded per scene / run before recording [s].
+    stride: window start stride [steps]; n_max: agents per window (primary + neighbours).
+    exports: track exports besides the windows, a subset of :data:`EXPORTS`.
+    """
+
+    scenes: int
+    families: tuple[str, ...] = ()
+    first_seed: int = 0
+    split: str = "train"
+    params: dict = field(default_factory=dict)
+    duration_s: float = 150.0
+    warmup_s: float = 10.0
+    stride: int = 2
+    n_max: int = 16
+    exports: tuple[str, ...] = EXPORTS
+
+    def __post_init__(self) -> None:
+        from scenes.procedural import FAMILIES
+        from scenes.splits import HELD_OUT_SEED_BASE
+
+        families = tuple(self.families) or tuple(sorted(FAMILIES))
+        object.__setattr__(self, "families", families)
+        object.__setattr__(self, "exports", tuple(self.exports))
+        unknown = [f for f in families if f not in FAMILIES]
+        if unknown:
+            raise UserError(f"generate: unknown family {unknown[0]!r}; known: {', '.join(sorted(FAMILIES))}")
+        if isinstance(self.scenes, bool) or not isinstance(self.scenes, int) or self.scenes < 1:
+            raise UserError(f"generate: scenes must be an integer >= 1, got {self.scenes!r}")
+        if self.split not in ("train", "held_out"):
+            raise UserError(f"generate: split must be 'train' or 'held_out', got {self.split!r}")
+        if self.first_seed < 0 or (self.split == "train" and self.first_seed + self.scenes > HELD_OUT_SEED_BASE):
+            raise UserError(f"generate: training seeds must lie in [0, {HELD_OUT_SEED_BASE}) (held-out layouts "
+                            f"start there); got first_seed={self.first_seed}, scenes={self.scenes}")
+        for name in ("duration_s", "warmup_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= (0 if name == "warmup_s" else OBS_DT * (T_OBS + T_PRED))):
+                raise UserError(f"generate: {name}={value} is out of range (duration must cover one window, "
+                                f"{OBS_DT * (T_OBS + T_PRED):g} s; warm-up >= 0)")
+        if self.stride < 1 or self.n_max < 1:
+            raise UserError(f"generate: stride and n_max must be >= 1, got {self.stride}, {self.n_max}")
+        bad = [e for e in self.exports if e not in EXPORTS]
+        if bad:
+            raise UserError(f"generate: unknown export {bad[0]!r}; known: {', '.join(EXPORTS)}")
+        self._check_params(FAMILIES)
+
+    def _check_params(self, families: dict) -> None:
+        if not isinstance(self.params, dict):
+            raise UserError(f"generate: params must map family -> parameter -> value or [low, high], got {self.params!r}")
+        for fam, table in self.params.items():
+            if fam not in self.families:
+                raise UserError(f"generate: params given for family {fam!r}, which is not generated "
+                                f"(families: {', '.join(self.families)})")
+            for name, value in (table or {}).items():
+                where = f"params.{fam}.{name}"
+                if name not in families[fam].params:
+                    raise UserError(f"generate: {where}: unknown parameter; valid: {', '.join(families[fam].params)}")
+                param = families[fam].params[name]
+                values = value if isinstance(value, (list, tuple)) else [value]
+                if isinstance(value, (list, tuple)) and (len(value) != 2 or param.choices or value[0] > value[1]):
+                    raise UserError(f"generate: {where}: a range is [low, high] with low <= high on a numeric "
+                                    f"parameter, got {value!r}")
+                for v in values:
+                    try:
+                        param.check(fam, name, v)
+                    except UserError as err:
+                        raise UserError(f"generate: {where}: {err}") from None
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["families"] = list(self.families)
+        out["exports"] = list(self.exports)
+        out["params"] = {f: {k: list(v) if isinstance(v, (list, tuple)) else v for k, v in t.items()}
+                         for f, t in self.params.items()}
+        return out
+
+
+def plan_shards(config: GenerateConfig) -> list[dict]:
+    """The job spec of every shard, in plan order (pure function of ``config``)."""
+    from scenes.procedural import FAMILIES
+    from scenes.splits import HELD_OUT_SEED_BASE
+
+    base = HELD_OUT_SEED_BASE if config.split == "held_out" else 0
+    specs = []
+    for i in range(config.scenes):
+        family = config.families[i % len(config.families)]
+        seed = base + config.first_seed + i
+        rng = np.random.default_rng([seed, 0x5EED])
+        overrides = {}
+        for name, value in sorted(config.params.get(family, {}).items()):
+            if isinstance(value, (list, tuple)):
+                p = FAMILIES[family].params[name]
+                value = (int(rng.integers(int(value[0]), int(value[1]) + 1)) if p.integer
+                         else round(float(rng.uniform(value[0], value[1])), 3))
+            overrides[name] = value
+        specs.append({"index": i, "name": f"{family}_{seed}", "family": family, "seed": seed,
+                      "overrides": overrides, "duration_s": config.duration_s, "warmup_s": config.warmup_s,
+                      "stride": config.stride, "n_max": config.n_max, "exports": list(config.exports)})
+    return specs
+
+
+def make_shard(spec: dict) -> dict:
+    """Simulate one planned scene; returns ``{"record": manifest entry, "files": {relpath: bytes}}``."""
+    from scenes.procedural import sample_scene
+    from testbed.data.formats import eth_ucy_text, trajnet_text, windows_bytes
+    from testbed.data.simulated import simulate_tracks
+    from testbed.data.windows import extract_windows
+
+    scene = sample_scene(spec["family"], spec["seed"], **spec["overrides"])
+    tracks = simulate_tracks(scene, duration_s=spec["duration_s"], seed=spec["seed"], warmup_s=spec["warmup_s"])
+    windows = extract_windows(tracks, t_obs=T_OBS, t_pred=T_PRED, n_max=spec["n_max"], stride=spec["stride"],
+                              scene=spec["name"])
+    name = spec["name"]
+    files = {}
+    for kind in spec["exports"]:
+        text = eth_ucy_text(tracks) if kind == "eth_ucy" else trajnet_text(tracks)
+        files[f"{kind}/{name}{_EXTENSION[kind]}"] = text.encode()
+    files[f"windows/{name}.npz"] = windows_bytes(windows, meta={"scene_source": scene.source, "seed": spec["seed"]})
+    values = dict(parse_source_params(scene.source))
+    record = {"index": spec["index"], "name": name, "family": spec["family"], "seed": spec["seed"],
+              "params": values, "source": scene.source, "windows": len(windows), "tracks": int(tracks.num_tracks),
+              "files": {path.split("/")[0]: {"path": path, "bytes": len(data), "sha256": sha256_of(data)}
+                        for path, data in files.items()}}
+    return {"record": record, "files": files}
+
+
+def parse_source_params(source: str) -> dict:
+    """Parameter values of a ``procedural:FAMILY?k=v&...`` spec (numbers as numbers, seed left out)."""
+    from urllib.parse import parse_qsl
+
+    out: dict[str, Any] = {}
+    for key, value in parse_qsl(source.split("?", 1)[1] if "?" in source else ""):
+        if key == "seed":
+            continue
+        try:
+            number = float(value)
+            out[key] = int(number) if number.is_integer() and "." not in value else number
+        except ValueError:
+            out[key] = value
+    return out
+
+
+def generator_info() -> dict:
+    """Versions and simulator parameters that decide the bytes of a shard."""
+    import pymunk
+
+    import testbed
+    from testbed.parallel import code_fingerprint
+    from testbed.sim import SimConfig
+
+    return {"testbed": testbed.__version__, "code": code_fingerprint(), "pymunk": pymunk.version,
+            "numpy": np.__version__, "simulator": dataclasses.asdict(SimConfig())}
+
+
+@dataclass
+class GenerateResult:
+    """What one :func:`generate_dataset` call did. ``report``: the parallel run (None if nothing ran)."""
+
+    path: Path
+    planned: int
+    skipped: int
+    written: int
+    windows_written: int
+    failures: list
+    report: Any = None
+
+    @property
+    def complete(self) -> bool:
+        return not self.failures and self.skipped + self.written == self.planned
+
+
+def _read_progress(path: Path, config: dict) -> dict[str, dict]:
+    """Finished shard records of an earlier run (name -> record); a torn last line is ignored."""
+    progress = path / PROGRESS
+    if not progress.exists():
+        if (path / MANIFEST).exists():
+            raise UserError(f"{path}: has a {MANIFEST} but no {PROGRESS}; it was not made by this generator "
+                            f"or was edited. Use a new folder.")
+        return {}
+    lines = progress.read_text().splitlines()
+    try:
+        header = json.loads(lines[0])
+    except (IndexError, json.JSONDecodeError):
+        raise UserError(f"{progress}: first line is not the generator's header; use a new folder") from None
+    theirs = header.get("config", {})
+    if theirs != config:
+        diff = sorted(k for k in set(theirs) | set(config) if theirs.get(k) != config.get(k))
+        changes = "; ".join(f"{k}: {theirs.get(k)!r} there, {config.get(k)!r} now" for k in diff)
+        raise UserError(f"{path}: was generated with other settings ({changes}); use a new folder or the same settings")
+    done = {}
+    for line in lines[1:]:
+        try:
+            record = json.loads(line)
+            done[record["name"]] = record
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue  # a line cut short by a crash: that shard is simply made again
+    return done
+
+
+def _files_intact(path: Path, record: dict, verify: bool) -> bool:
+    for entry in record["files"].values():
+        f = path / entry["path"]
+        if not f.is_file() or f.stat().st_size != entry["bytes"]:
+            return False
+        if verify and sha256_of(f.read_bytes()) != entry["sha256"]:
+            return False
+    return True
+
+
+def _write_manifest(path: Path, config: GenerateConfig, specs: list[dict], done: dict[str, dict],
+                    failures: list) -> None:
+    from testbed.data.formats import write_bytes_atomic
+
+    shards = [done[s["name"]] for s in specs if s["name"] in done]
+    failed = {f.key: f.error for f in failures}
+    manifest = {
+        "format": DATASET_FORMAT, "version": DATASET_VERSION, "config": config.to_dict(),
+        "generator": generator_info(),
+        "windows": {"t_obs": T_OBS, "t_pred": T_PRED, "n_max": config.n_max, "dt": OBS_DT, "frame": "world"},
+        "totals": {"shards": len(shards), "windows": sum(r["windows"] for r in shards),
+                   "tracks": sum(r["tracks"] for r in shards)},
+        "complete": len(shards) == len(specs),
+        "missing": [{"name": s["name"], **({"error": failed[s["name"]]} if s["name"] in failed else {})}
+                    for s in specs if s["name"] not in done],
+        "shards": shards,
+    }
+    write_bytes_atomic(path / MANIFEST, (json.dumps(manifest, indent=1) + "\n").encode())
+
+
+def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str = "local", workers: int | None = None,
+                     address: str | None = None, retries: int = 2, verify: bool = False,
+                     progress: bool = True) -> GenerateResult:
+    """Generate (or finish) the dataset of ``config`` in folder ``path``; see the module docstring.
+
+    verify: on resume, also check the SHA-256 of finished shards (default: size only).
+    Writes ``manifest.json`` at the end, also when interrupted or when jobs failed.
+    """
+    from testbed.data.formats import write_bytes_atomic
+    from testbed.parallel import Job, run_jobs
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{path}: exists and is not a folder")
+    path.mkdir(parents=True, exist_ok=True)
+    config_dict = config.to_dict()
+    specs = plan_shards(config)
+    done = _read_progress(path, config_dict)
+    done = {name: r for name, r in done.items() if _files_intact(path, r, verify)}
+    todo = [s for s in specs if s["name"] not in done]
+    progress_path = path / PROGRESS
+    if not progress_path.exists():
+        write_bytes_atomic(progress_path, (json.dumps({"config": config_dict}) + "\n").encode())
+    result = GenerateResult(path, len(specs), len(specs) - len(todo), 0, 0, [])
+
+    def store(_key: str, shard: dict) -> None:
+        files = shard["files"]
+        for rel in sorted(files, key=lambda r: r.startswith("windows/")):  # windows last
+            write_bytes_atomic(path / rel, files[rel])
+        record = shard["record"]
+        with open(progress_path, "a") as fh:
+            fh.write(json.dumps(record) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        done[record["name"]] = record
+        result.written += 1
+        result.windows_written += record["windows"]
+
+    try:
+        if todo:
+            report = run_jobs([Job(s["name"], make_shard, (s,)) for s in todo], backend=backend, workers=workers,
+                              address=address, retries=retries, on_result=store,
+                              progress="generating scenes" if progress else None)
+            result.report = report
+            result.failures = report.failures
+    finally:
+        _write_manifest(path, config, specs, done, result.failures)
+    return result

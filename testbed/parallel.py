@@ -1,0 +1,388 @@
+"""One way to run many independent jobs: in this process, on local worker processes, or on Ray.
+
+A job is a module-level function and its arguments (both picklable); its return value travels back
+to the caller, which alone touches the file system. Workers are fresh processes with one BLAS/torch
+thread each, so a job computes the same bytes whichever backend runs it::
+
+    from testbed.parallel import Job, run_jobs
+    report = run_jobs([Job(f"scene_{i}", make_shard, (i,)) for i in range(100)], backend="local")
+    report.raise_for_failures("generate")       # or look at report.failures
+    shard_3 = report.results["scene_3"]
+
+Backends (:data:`BACKENDS`):
+
+- ``local`` (default): a pool of ``workers`` spawned processes (default: the CPUs this process
+  may use). The pool watches every worker: when one dies (killed, out of memory, segfault) its job
+  is started again on a fresh worker.
+- ``ray``: tasks on a Ray cluster: an existing one at ``address`` (``"auto"``, ``"ray://host:10001"``,
+  ``"host:6379"``), else a local Ray with ``workers`` CPUs. Needs the ``ray`` extra; every node must
+  run the same testbed code (checked: each result carries a fingerprint of the code that made it).
+- ``serial``: one job after another in this process (for debugging; a crash ends the run).
+
+Failures: a job whose worker dies, or which raises, is tried again up to ``retries`` more times,
+then reported in :attr:`RunReport.failures`; the other jobs go on. A :class:`~testbed.errors.UserError`
+(bad input) is deterministic and is reported at once, without retries.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import multiprocessing as mp
+import os
+import pickle
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from multiprocessing.connection import wait
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from testbed.errors import UserError
+
+__all__ = ["BACKENDS", "Job", "JobFailure", "RunReport", "run_jobs", "default_workers", "code_fingerprint",
+           "add_backend_arguments", "backend_options"]
+
+BACKENDS = ("local", "ray", "serial")
+_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+@dataclass(frozen=True)
+class Job:
+    """``fn(*args)`` under a unique ``key`` (names the job in results and reports)."""
+
+    key: str
+    fn: Callable
+    args: tuple = ()
+
+
+@dataclass(frozen=True)
+class JobFailure:
+    """A job that did not finish: its key, how often it was tried, and the last error."""
+
+    key: str
+    attempts: int
+    error: str
+
+
+@dataclass
+class RunReport:
+    """Outcome of :func:`run_jobs`. ``results``: key -> return value, in job order (finished jobs only)."""
+
+    backend: str
+    workers: int
+    results: dict[str, Any] = field(default_factory=dict)
+    failures: list[JobFailure] = field(default_factory=list)
+    attempts: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def retried(self) -> dict[str, int]:
+        """Jobs that needed more than one attempt (key -> attempts), finished or not."""
+        return {k: n for k, n in self.attempts.items() if n > 1}
+
+    def summary(self) -> str:
+        """One line per failure after a count line, for the end of a CLI run."""
+        lines = [f"{len(self.results)} of {len(self.results) + len(self.failures)} jobs finished on "
+                 f"{self.backend} ({self.workers} workers) in {self.seconds:.1f} s"
+                 + (f"; {len(self.retried)} needed a retry" if self.retried else "")]
+        lines += [f"  FAILED {f.key} after {f.attempts} attempt(s): {f.error}" for f in self.failures]
+        return "\n".join(lines)
+
+    def raise_for_failures(self, what: str) -> None:
+        """UserError listing the failed jobs, if any."""
+        if self.failures:
+            raise UserError(f"{what}: {len(self.failures)} job(s) failed\n" + self.summary())
+
+
+def default_workers() -> int:
+    """CPUs this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+_FINGERPRINT: str | None = None
+
+
+def code_fingerprint() -> str:
+    """SHA-256 (16 hex digits) over the source files of the testbed, scenes and agents packages."""
+    global _FINGERPRINT
+    if _FINGERPRINT is None:
+        root = Path(__file__).resolve().parent.parent
+        digest = hashlib.sha256()
+        for package in ("testbed", "scenes", "agents"):
+            for path in sorted((root / package).rglob("*")):
+                if path.suffix in (".py", ".toml") and path.is_file():
+                    digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+        _FINGERPRINT = digest.hexdigest()[:16]
+    return _FINGERPRINT
+
+
+def _describe(err: BaseException) -> str:
+    """The error's last frame and message, e.g. ``ValueError: bad (shards.py:12)``."""
+    tb = traceback.extract_tb(err.__traceback__)
+    where = f" ({Path(tb[-1].filename).name}:{tb[-1].lineno})" if tb else ""
+    return f"{type(err).__name__}: {err}{where}"
+
+
+def _call(fn: Callable, args: tuple) -> tuple[str, Any]:
+    """``("ok", value)``, ``("user", message)`` for a UserError, or ``("error", description)``."""
+    try:
+        return "ok", fn(*args)
+    except UserError as err:
+        return "user", str(err)
+    except Exception as err:  # reported to the driver, which decides about retries
+        return "error", _describe(err)
+
+
+def _single_threaded() -> None:
+    for var in _THREAD_VARS:
+        os.environ[var] = "1"
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+# -- local: a pool of spawned processes that notices dead workers ------------------------------------
+def _worker_main(conn) -> None:
+    _single_threaded()
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        index, fn, args = msg
+        status, value = _call(fn, args)
+        try:
+            payload = pickle.dumps((index, status, value), protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as err:
+            payload = pickle.dumps((index, "error", f"result cannot be pickled: {_describe(err)}"))
+        conn.send_bytes(payload)
+
+
+class _Worker:
+    def __init__(self, ctx) -> None:
+        self.conn, child = ctx.Pipe()
+        saved = {v: os.environ.get(v) for v in _THREAD_VARS}
+        os.environ.update({v: "1" for v in _THREAD_VARS})  # before the child imports numpy/torch
+        try:
+            self.process = ctx.Process(target=_worker_main, args=(child,), daemon=True)
+            self.process.start()
+        finally:
+            for v, old in saved.items():
+                if old is None:
+                    os.environ.pop(v, None)
+                else:
+                    os.environ[v] = old
+        child.close()
+        self.job: int | None = None
+
+    def stop(self, force: bool = False) -> None:
+        if not force and self.process.is_alive():
+            try:
+                self.conn.send(None)
+            except OSError:
+                pass
+            self.process.join(timeout=5)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+        self.conn.close()
+
+
+def _exit_reason(process) -> str:
+    code = process.exitcode
+    if code is not None and code < 0:
+        import signal
+
+        try:
+            return f"worker died from signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"worker died from signal {-code}"
+    return f"worker exited with code {code}"
+
+
+def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, Any], bool]) -> None:
+    """Run ``jobs``; ``settle(index, status, value)`` -> True when the job should run again."""
+    ctx = mp.get_context("spawn")
+    queue = collections.deque(range(len(jobs)))
+    pool = [_Worker(ctx) for _ in range(min(workers, len(jobs)))]
+    try:
+        while queue or any(w.job is not None for w in pool):
+            for i, w in enumerate(pool):
+                if w.job is None and queue:
+                    index = queue.popleft()
+                    job = jobs[index]
+                    try:
+                        w.conn.send((index, job.fn, job.args))
+                        w.job = index
+                    except OSError:  # the idle worker died: replace it, the job was not started
+                        queue.appendleft(index)
+                        w.stop(force=True)
+                        pool[i] = _Worker(ctx)
+                    except (pickle.PicklingError, AttributeError, TypeError) as err:
+                        settle(index, "user", f"job cannot be sent to a worker: {_describe(err)}")
+            busy = [w for w in pool if w.job is not None]
+            if not busy:
+                continue
+            ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
+            for i, w in enumerate(pool):
+                if w.job is None or not (w.conn in ready or w.process.sentinel in ready):
+                    continue
+                index, w.job = w.job, None
+                try:
+                    got, status, value = pickle.loads(w.conn.recv_bytes())
+                    assert got == index
+                except (EOFError, OSError):
+                    w.process.join(timeout=5)
+                    status, value = "crash", _exit_reason(w.process)
+                    w.stop(force=True)
+                    pool[i] = w = _Worker(ctx)
+                if settle(index, status, value):
+                    queue.appendleft(index)
+    finally:
+        for w in pool:
+            w.stop(force=sys.exc_info()[0] is not None)
+
+
+# -- ray ------------------------------------------------------------------------------------------
+def _ray_task(fn: Callable, args: tuple) -> tuple[str, str, Any]:
+    _single_threaded()
+    return (code_fingerprint(), *_call(fn, args))
+
+
+def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retries: int,
+             settle: Callable[[int, str, Any], bool]) -> int:
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--backend ray needs Ray: pip install 'crowd-testbed[ray]' (or pip install ray)") from None
+    started = not ray.is_initialized()
+    if started:
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers or default_workers(), include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as err:
+            raise UserError(f"--backend ray: cannot connect to Ray at {address or 'a new local instance'}: {err}") from None
+    try:
+        capacity = int(ray.cluster_resources().get("CPU", 1))
+        limit = min(workers, capacity) if workers else capacity
+        task = ray.remote(num_cpus=1, max_retries=retries)(_ray_task)
+        mine = code_fingerprint()
+        queue = collections.deque(range(len(jobs)))
+        running: dict[Any, int] = {}
+        while queue or running:
+            while queue and len(running) < limit:
+                index = queue.popleft()
+                running[task.remote(jobs[index].fn, jobs[index].args)] = index
+            done, _ = ray.wait(list(running), num_returns=1)
+            for ref in done:
+                index = running.pop(ref)
+                try:
+                    theirs, status, value = ray.get(ref)
+                    if theirs != mine:
+                        status, value = "user", (f"the Ray worker runs other testbed code (fingerprint {theirs}, "
+                                                 f"here {mine}); install the same version on every node")
+                except ray.exceptions.RayError as err:  # the worker died more often than max_retries
+                    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+                    status, value = "crash", f"{type(err).__name__}: {lines[-1] if lines else ''}"
+                if status == "crash":
+                    settle(index, "exhausted", value)
+                elif settle(index, status, value):
+                    queue.appendleft(index)
+        return limit
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# -- the one entry point ----------------------------------------------------------------------------
+def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None = None,
+             address: str | None = None, retries: int = 2, progress: str | None = None,
+             on_result: Callable[[str, Any], None] | None = None) -> RunReport:
+    """Run every job on ``backend`` and collect what they return (see the module docstring).
+
+    workers: processes (local) or concurrent tasks (ray; default: the cluster's CPUs).
+    retries: further attempts after a crash or an exception (not after a UserError).
+    progress: a tqdm bar with this description (None: no bar).
+    on_result: called in this process as ``on_result(key, value)`` as each job finishes, in
+    completion order (e.g. to write its file at once, so an interrupted run keeps it).
+    """
+    jobs = list(jobs)
+    if backend not in BACKENDS:
+        raise UserError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if workers is not None and workers < 1:
+        raise UserError(f"workers must be >= 1, got {workers}")
+    if retries < 0:
+        raise UserError(f"retries must be >= 0, got {retries}")
+    keys = [j.key for j in jobs]
+    if len(set(keys)) != len(keys):
+        dup = next(k for k, n in collections.Counter(keys).items() if n > 1)
+        raise UserError(f"job keys must be unique; {dup!r} appears more than once")
+    if address and backend != "ray":
+        raise UserError(f"--address is for --backend ray (got --backend {backend})")
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    n_workers = 1 if backend == "serial" else (workers or default_workers())
+    report = RunReport(backend, n_workers)
+    bar = tqdm(total=len(jobs), desc=progress, unit="job", disable=progress is None)
+    finished: dict[int, Any] = {}
+
+    def settle(index: int, status: str, value: Any) -> bool:
+        key = jobs[index].key
+        report.attempts[key] = report.attempts.get(key, 0) + (retries + 1 if status == "exhausted" else 1)
+        if status == "ok":
+            finished[index] = value
+            if on_result is not None:
+                on_result(key, value)
+            bar.update()
+            return False
+        if status not in ("user", "exhausted") and report.attempts[key] <= retries:
+            return True
+        report.failures.append(JobFailure(key, report.attempts[key], str(value)))
+        bar.update()
+        return False
+
+    try:
+        if not jobs:
+            pass
+        elif backend == "serial":
+            for index, job in enumerate(jobs):
+                while settle(index, *_call(job.fn, job.args)):
+                    pass
+        elif backend == "local":
+            _run_local(jobs, n_workers, settle)
+        else:
+            report.workers = _run_ray(jobs, workers, address, retries, settle)
+    finally:
+        bar.close()
+    report.results = {jobs[i].key: finished[i] for i in sorted(finished)}
+    order = {k: i for i, k in enumerate(keys)}
+    report.failures.sort(key=lambda f: order[f.key])
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+# -- CLI wiring shared by the commands that fan out --------------------------------------------------
+def add_backend_arguments(parser, *, default_workers_help: str = "the CPUs of this machine") -> None:
+    """``--backend``, ``--workers``, ``--address``, ``--retries`` on an argparse parser."""
+    g = parser.add_argument_group("parallel execution")
+    g.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="local: worker processes (default); ray: a Ray cluster; serial: in this process")
+    g.add_argument("--workers", type=int, default=None, help=f"worker processes / concurrent Ray tasks "
+                                                             f"(default: {default_workers_help})")
+    g.add_argument("--address", default=None,
+                   help="Ray cluster to join (e.g. auto, ray://head:10001); default: start a local Ray")
+    g.add_argument("--retries", type=int, default=2, help="attempts after a crashed or failed job (default 2)")
+
+
+def backend_options(args) -> dict:
+    """The :func:`run_jobs` keyword arguments from parsed :func:`add_backend_arguments` options."""
+    return {"backend": args.backend, "workers": args.workers, "address": args.address, "retries": args.retries}
