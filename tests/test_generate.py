@@ -163,7 +163,7 @@ def test_generate_then_train_cli(tmp_path, capsys):
     assert "3 written" in capsys.readouterr().out
     assert not (data / "eth_ucy").exists()
     assert main(["train", "--data", str(data), "--out", str(tmp_path / "train"), "--preset", "tiny",
-                 "--val-layouts", "1", "--steps", "2", "2"]) == 0
+                 "--val-layouts", "1", "--steps", "2", "2", "--stream-shards", "1"]) == 0
     assert (tmp_path / "train" / "trajicl.safetensors").exists()
     layouts = json.loads((tmp_path / "train" / "layouts.json").read_text())
     assert len(layouts["train"]) == 2 and len(layouts["validation"]) == 1

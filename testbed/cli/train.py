@@ -41,6 +41,8 @@ def register(sub) -> None:
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on a shared 2-core machine 2 threads ran 10x slower)")
     p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--stream-shards", type=int, default=None, metavar="K",
+                   help="hold only K scenes (shards) in memory at a time instead of the whole dataset")
     add_backend_arguments(p, default_workers_help="the CPUs of this machine; used to generate the layouts")
     p.set_defaults(func=run)
 
@@ -74,6 +76,8 @@ def run(args) -> int:
         changes["model"] = preset(args.preset)
     if args.threads is not None:
         changes["threads"] = args.threads
+    if args.stream_shards is not None:
+        changes["stream_shards"] = args.stream_shards
     stage2 = config.stage2
     if args.steps:
         changes["stage1"] = dataclasses.replace(config.stage1, steps=args.steps[0])
@@ -92,7 +96,7 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "layouts.json").write_text(json.dumps({"dataset": str(dataset.path), "train": layouts[:n_train],
                                                   "validation": layouts[n_train:]}, indent=1))
-    result = train(config, dataset.iter_windows, out)
+    result = train(config, dataset, out)
     print(f"checkpoint: {result.checkpoint}")
     for stage, loss in sorted(result.final_loss.items()):
         print(f"stage {stage}: final training loss {loss:.3f} m")

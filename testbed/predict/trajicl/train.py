@@ -97,6 +97,8 @@ class TrainConfig:
     ones). val_queries: at most this many validation queries (evaluated at each checkpoint).
     example_rule: which windows may serve as a query's examples (see the module docstring).
     threads: torch CPU threads (None: leave torch's default).
+    stream_shards: with a :class:`~testbed.data.dataset.Dataset` as data, hold only this many
+        shards (scenes) in memory at a time (0: load everything). See :class:`_ShardStream`.
     """
 
     model: TrajICLConfig = PRESETS["cpu"]
@@ -113,6 +115,7 @@ class TrainConfig:
     example_rule: str = "no_future_overlap"
     threads: int | None = None
     progress: bool = True
+    stream_shards: int = 0
 
     def __post_init__(self) -> None:
         if self.example_rule not in EXAMPLE_RULES:
@@ -123,6 +126,8 @@ class TrainConfig:
             raise UserError("TrainConfig.val_groups must be >= 0 and val_queries >= 1")
         if not self.grad_clip > 0 or self.weight_decay < 0:
             raise UserError("TrainConfig.grad_clip must be > 0 and weight_decay >= 0")
+        if self.stream_shards < 0:
+            raise UserError(f"TrainConfig.stream_shards must be >= 0, got {self.stream_shards}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -266,6 +271,82 @@ def _epoch_rows(n: int, batch: int, seed: int, stage: int, step: int, cache: dic
             cache[e] = np.random.default_rng([seed, stage, int(e)]).permutation(n)
         out[epochs == e] = cache[e][pos[epochs == e]]
     return out
+
+
+@dataclass
+class _Block:
+    """Windows a stretch of training steps draws from: a corpus, its trainable rows, their examples."""
+
+    corpus: _Corpus
+    rows: np.ndarray  # (R,) trainable rows of corpus
+    examples: np.ndarray | None  # (W, M) example rows for every corpus row, or None in stage 1
+    features: torch.Tensor | None = None  # frozen-encoder example features (W, T, D)
+
+
+def _examples_for(corpus: _Corpus, m: int, mc: TrajICLConfig, rule: str) -> np.ndarray | None:
+    if not m:
+        return None
+    return select_training_examples(corpus.traj[:, 0, :mc.t_obs], corpus.t0, corpus.group, m,
+                                    t_obs=mc.t_obs, t_total=mc.t_total, rule=rule)
+
+
+class _InMemory:
+    """All training windows in one block; batches are slices of one permutation per epoch."""
+
+    def __init__(self, block: _Block, batch: int, seed: int, stage: int) -> None:
+        self.block, self.batch, self.seed, self.stage = block, batch, seed, stage
+        self._perm: dict = {}
+
+    def batch_rows(self, step: int) -> tuple[_Block, np.ndarray]:
+        local = _epoch_rows(len(self.block.rows), self.batch, self.seed, self.stage, step, self._perm)
+        return self.block, self.block.rows[local]
+
+
+class _ShardStream:
+    """Training blocks of ``k`` dataset shards, so memory holds about k shards at a time.
+
+    Each epoch visits the training shards in a seeded order, k at a time; a block serves
+    ``ceil(windows / batch)`` steps (one pass over its windows, in a seeded permutation), then the
+    next block is loaded. The schedule is a function of (seed, stage, the manifest's window counts),
+    so a resumed run loads the same blocks at the same steps. Examples (stage 2) are chosen within
+    each shard, as in memory.
+    """
+
+    def __init__(self, dataset, shards: np.ndarray, k: int, batch: int, seed: int, stage: StageConfig,
+                 stage_id: int, mc: TrajICLConfig, rule: str, prepare: Callable[[_Block], _Block]) -> None:
+        self.dataset, self.shards, self.k, self.batch = dataset, np.asarray(shards), k, batch
+        self.seed, self.stage, self.stage_id, self.mc, self.rule = seed, stage, stage_id, mc, rule
+        self.prepare = prepare
+        self.counts = np.array([dataset.shards[i].num_windows for i in range(len(dataset))])
+        self.starts: list[int] = [0]  # first step of each scheduled block, plus the end of the last
+        self.members: list[tuple[int, ...]] = []
+        self.keys: list[tuple[int, int]] = []  # (epoch, block in epoch)
+        self._loaded: tuple[int, _Block, np.ndarray] | None = None
+
+    def _extend(self) -> None:
+        epoch = self.keys[-1][0] + 1 if self.keys else 0
+        order = self.shards[np.random.default_rng([self.seed, self.stage_id, epoch, 7]).permutation(len(self.shards))]
+        for b, start in enumerate(range(0, len(order), self.k)):
+            members = tuple(int(i) for i in order[start:start + self.k])
+            n = int(self.counts[list(members)].sum())
+            self.members.append(members)
+            self.keys.append((epoch, b))
+            self.starts.append(self.starts[-1] + max(1, math.ceil(n / self.batch)))
+
+    def batch_rows(self, step: int) -> tuple[_Block, np.ndarray]:
+        while self.starts[-1] <= step:
+            self._extend()
+        index = int(np.searchsorted(self.starts, step, side="right")) - 1
+        if self._loaded is None or self._loaded[0] != index:
+            windows = [self.dataset.read_shard(i) for i in self.members[index]]
+            corpus = _gather_corpus(windows, self.mc.max_agents, self.mc.t_obs, self.mc.t_total)
+            block = self.prepare(_Block(corpus, np.arange(len(corpus.traj)),
+                                        _examples_for(corpus, self.stage.num_examples, self.mc, self.rule)))
+            perm = np.random.default_rng([self.seed, self.stage_id, *self.keys[index], 8]).permutation(len(block.rows))
+            self._loaded = (index, block, perm)
+        _, block, perm = self._loaded
+        offset = (step - self.starts[index]) * self.batch
+        return block, block.rows[perm[np.arange(offset, offset + self.batch) % len(perm)]]
 
 
 # -- state files -----------------------------------------------------------------------------------
@@ -422,11 +503,11 @@ def _precompute_example_features(model: TrajICL, corpus: _Corpus, rows: np.ndarr
     return feat
 
 
-def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, corpus: _Corpus, train_rows: np.ndarray,
-               val_rows: np.ndarray, examples: np.ndarray | None, config: TrainConfig, out_dir: Path,
-               log: _Log, budget: int | None) -> tuple[float, dict[str, float], int]:
+def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: Callable, val: _Block | None,
+               config: TrainConfig, out_dir: Path, log: _Log, budget: int | None) -> tuple[float, dict[str, float], int]:
     """Run (the rest of) one stage, at most ``budget`` steps; returns (last logged loss, last
-    validation, steps run)."""
+    validation, steps run). ``make_source(prepare)`` gives the batch source (:class:`_InMemory` or
+    :class:`_ShardStream`), which calls ``prepare`` on every block it builds."""
     trainable = model.parameters()
     if stage.freeze_encoder:
         for p in list(model.embedding.parameters()) + list(model.encoder.parameters()):
@@ -439,31 +520,34 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, corpus: _Corpu
         start = _load_state(state_path, model, optimizer, stage_id)
         log.truncate_after(stage_id, start)
     augment = config.augment
-    features = None
-    if stage.freeze_encoder and examples is not None:
-        used = np.unique(examples[examples >= 0])
-        features = _precompute_example_features(model, corpus, used)
+    freeze = stage.freeze_encoder and stage.num_examples > 0
+    if freeze:
         augment = dataclasses.replace(augment, rotate=False)  # cached features cannot be rotated
 
-    perm_cache: dict = {}
+    def prepare(block: _Block) -> _Block:
+        if freeze and block.examples is not None:
+            used = np.unique(block.examples[block.examples >= 0])
+            block.features = _precompute_example_features(model, block.corpus, used)
+        return block
+
+    source = make_source(prepare)
     running, n_running = 0.0, 0
-    last_loss, val = float("nan"), {}
+    last_loss, val_scores = float("nan"), {}
     t_start = time.perf_counter()
     model.train()
     bar = tqdm(total=stage.steps, initial=start, desc=f"stage {stage_id}", disable=not config.progress,
                dynamic_ncols=True)
     end = stage.steps if budget is None else min(stage.steps, start + budget)
     for step in range(start, end):
-        local = _epoch_rows(len(train_rows), stage.batch_size, config.seed, stage_id, step, perm_cache)
-        rows = train_rows[local]
+        block, rows = source.batch_rows(step)
         rng = np.random.default_rng([config.seed, stage_id, step, 1])
-        ex_rows = None if examples is None else examples[rows]
-        batch = collate_windows(corpus.traj, corpus.mask, rows, ex_rows, t_obs=corpus.t_obs,
+        ex_rows = None if block.examples is None else block.examples[rows]
+        batch = collate_windows(block.corpus.traj, block.corpus.mask, rows, ex_rows, t_obs=block.corpus.t_obs,
                                 max_agents=model.config.max_agents, augment=augment, rng=rng)
-        if features is not None:
+        if block.features is not None:
             safe = torch.from_numpy(np.maximum(ex_rows, 0))
             batch = TrajICLBatch(batch.query, batch.query_mask, None, None, batch.ex_rel, batch.ex_valid,
-                                 batch.target, ex_feat=features[safe] * batch.ex_valid[..., None, None])
+                                 batch.target, ex_feat=block.features[safe] * batch.ex_valid[..., None, None])
         lr = lr_at(stage, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
@@ -486,16 +570,93 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, corpus: _Corpu
                       elapsed_s=f"{elapsed:.1f}")
             running, n_running = 0.0, 0
         if done % config.checkpoint_every == 0 or done == end:
-            if len(val_rows) and (done % config.checkpoint_every == 0 or done == stage.steps):
-                val = _evaluate(model, corpus, val_rows, examples, 256)
-                log.write(stage=stage_id, step=done, val_minade=f"{val['minade']:.5f}", val_minfde=f"{val['minfde']:.5f}")
+            if val is not None and len(val.rows) and (done % config.checkpoint_every == 0 or done == stage.steps):
+                val_scores = _evaluate(model, val.corpus, val.rows, val.examples, 256)
+                log.write(stage=stage_id, step=done, val_minade=f"{val_scores['minade']:.5f}",
+                          val_minfde=f"{val_scores['minfde']:.5f}")
             _save_state(state_path, model, optimizer, stage_id, done, config)
     if end > start:
         _plot(log, out_dir / "loss.png")
     bar.close()
     for p in model.parameters():
         p.requires_grad_(True)
-    return last_loss, val, end - start
+    return last_loss, val_scores, end - start
+
+
+@dataclass
+class _TrainingData:
+    """Where a run's batches come from: in memory (one corpus) or streamed from a Dataset."""
+
+    config: TrainConfig
+    num_train: int
+    num_val: int
+    num_groups: int
+    group_names: list
+    stream: bool
+    corpus: _Corpus | None = None  # in memory
+    train_rows: np.ndarray | None = None
+    val_rows: np.ndarray | None = None
+    dataset: Any = None  # streamed
+    train_shards: np.ndarray | None = None
+    val_corpus: _Corpus | None = None
+    _examples: dict = field(default_factory=dict)
+
+    def _stage_examples(self, corpus: _Corpus, m: int) -> np.ndarray | None:
+        key = (id(corpus), m)
+        if key not in self._examples:
+            self._examples[key] = _examples_for(corpus, m, self.config.model, self.config.example_rule)
+        return self._examples[key]
+
+    def factory(self, stage_id: int, stage: StageConfig) -> Callable:
+        cfg = self.config
+        if not self.stream:
+            block = _Block(self.corpus, self.train_rows, self._stage_examples(self.corpus, stage.num_examples))
+            return lambda prepare: _InMemory(prepare(block), stage.batch_size, cfg.seed, stage_id)
+        return lambda prepare: _ShardStream(self.dataset, self.train_shards, cfg.stream_shards, stage.batch_size,
+                                            cfg.seed, stage, stage_id, cfg.model, cfg.example_rule, prepare)
+
+    def validation(self, stage: StageConfig) -> _Block | None:
+        corpus = self.val_corpus if self.stream else self.corpus
+        if corpus is None or not len(self.val_rows):
+            return None
+        return _Block(corpus, self.val_rows, self._stage_examples(corpus, stage.num_examples))
+
+
+def _training_data(config: TrainConfig, data) -> _TrainingData:
+    from testbed.data.dataset import Dataset
+
+    mc = config.model
+    stream = isinstance(data, Dataset) and config.stream_shards > 0
+    if isinstance(data, Dataset) and not stream:
+        data = data.iter_windows
+    if not stream:
+        corpus = _gather_corpus(data, mc.max_agents, mc.t_obs, mc.t_total)
+        n_groups = len(corpus.group_names)
+        if config.val_groups >= n_groups:
+            raise UserError(f"train: val_groups={config.val_groups} leaves no training scene (there are {n_groups})")
+        val_group_ids = np.arange(n_groups - config.val_groups, n_groups)
+        train_rows = np.nonzero(~np.isin(corpus.group, val_group_ids))[0]
+        val_rows = _cap_validation(corpus.rows_of_groups(val_group_ids), config)
+        return _TrainingData(config, len(train_rows), len(val_rows), n_groups, corpus.group_names, False,
+                             corpus=corpus, train_rows=train_rows, val_rows=val_rows)
+    n_groups = len(data)
+    if config.val_groups >= n_groups:
+        raise UserError(f"train: val_groups={config.val_groups} leaves no training shard (the dataset has {n_groups})")
+    n_train = n_groups - config.val_groups
+    val_corpus, val_rows = None, np.zeros(0, np.int64)
+    if config.val_groups:
+        val_corpus = _gather_corpus(list(data.iter_windows(range(n_train, n_groups))), mc.max_agents, mc.t_obs,
+                                    mc.t_total)
+        val_rows = _cap_validation(np.arange(len(val_corpus.traj)), config)
+    names = [s.name for s in data.shards]
+    return _TrainingData(config, sum(s.num_windows for s in data.shards[:n_train]), len(val_rows), n_groups, names,
+                         True, dataset=data, train_shards=np.arange(n_train), val_rows=val_rows, val_corpus=val_corpus)
+
+
+def _cap_validation(rows: np.ndarray, config: TrainConfig) -> np.ndarray:
+    if len(rows) > config.val_queries:
+        rows = np.sort(np.random.default_rng([config.seed, 99]).choice(rows, config.val_queries, replace=False))
+    return rows
 
 
 def _stage_finished(out_dir: Path, stage_id: int, stage: StageConfig) -> bool:
@@ -511,7 +672,9 @@ def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable
     return with ``complete`` False); a later call with the same arguments continues.
 
     data: WindowSets (each may hold several scenes; every (WindowSet, scene) pair is one scene group
-    that examples are drawn from), or a callable returning them. Returns a TrainResult with the path
+    that examples are drawn from), a callable returning them, or a
+    :class:`~testbed.data.dataset.Dataset` (streamed ``config.stream_shards`` shards at a time when
+    that is > 0; its last ``val_groups`` shards validate). Returns a TrainResult with the path
     of the final checkpoint.
     """
     out_dir = Path(out_dir)
@@ -519,24 +682,16 @@ def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     mc = config.model
-    corpus = _gather_corpus(data, mc.max_agents, mc.t_obs, mc.t_total)
-    n_groups = len(corpus.group_names)
-    if config.val_groups >= n_groups:
-        raise UserError(f"train: val_groups={config.val_groups} leaves no training scene (there are {n_groups})")
-    val_group_ids = np.arange(n_groups - config.val_groups, n_groups)
-    train_rows = np.nonzero(~np.isin(corpus.group, val_group_ids))[0]
-    val_rows = corpus.rows_of_groups(val_group_ids)
-    if len(val_rows) > config.val_queries:
-        val_rows = np.sort(np.random.default_rng([config.seed, 99]).choice(val_rows, config.val_queries, replace=False))
-
+    sources = _training_data(config, data)
     torch.manual_seed(config.seed)
     model = TrajICL(mc)
     n_params = count_parameters(model)
-    tqdm.write(f"TrajICL: {n_params:,} parameters; {len(train_rows):,} training windows in "
-               f"{n_groups - config.val_groups} scene groups, {len(val_rows):,} validation queries")
+    tqdm.write(f"TrajICL: {n_params:,} parameters; {sources.num_train:,} training windows in "
+               f"{sources.num_groups - config.val_groups} scene groups, {sources.num_val:,} validation queries"
+               + (f" (streamed {config.stream_shards} shards at a time)" if sources.stream else ""))
     log = _Log(out_dir / "log.csv")
     meta_base = {"train_config": config.to_dict(), "num_parameters": n_params, "seed": config.seed,
-                 "num_train_windows": int(len(train_rows)), "scene_groups": corpus.group_names}
+                 "num_train_windows": int(sources.num_train), "scene_groups": sources.group_names}
     result = TrainResult(checkpoint=out_dir / "trajicl.safetensors", stage_checkpoints={}, num_parameters=n_params)
     budget = stop_after
 
@@ -548,13 +703,8 @@ def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable
             model.train()
             result.final_loss[stage_id] = meta.get("final_loss", float("nan"))
             continue
-        examples = None
-        if stage.num_examples:
-            past = corpus.traj[:, 0, :mc.t_obs]
-            examples = select_training_examples(past, corpus.t0, corpus.group, stage.num_examples,
-                                                t_obs=mc.t_obs, t_total=mc.t_total, rule=config.example_rule)
-        loss, val, ran = _run_stage(stage_id, stage, model, corpus, train_rows, val_rows, examples, config,
-                                    out_dir, log, budget)
+        loss, val, ran = _run_stage(stage_id, stage, model, sources.factory(stage_id, stage),
+                                    sources.validation(stage), config, out_dir, log, budget)
         if budget is not None:
             budget -= ran
             if budget <= 0 and not _stage_finished(out_dir, stage_id, stage):

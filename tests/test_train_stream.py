@@ -1,0 +1,79 @@
+"""Training streamed from a generated dataset: bounded blocks, full coverage, bit-for-bit resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from testbed.data.dataset import Dataset
+from testbed.data.generate import GenerateConfig, generate_dataset
+from testbed.predict.trajicl import load_checkpoint, preset
+from testbed.predict.trajicl.train import StageConfig, TrainConfig, _ShardStream, train
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Dataset:
+    out = tmp_path_factory.mktemp("stream") / "data"
+    generate_dataset(GenerateConfig(scenes=5, duration_s=20.0, warmup_s=4.0, exports=()), out, backend="serial",
+                     progress=False)
+    return Dataset(out)
+
+
+def _config(**overrides) -> TrainConfig:
+    base = dict(model=preset("tiny"), stage1=StageConfig(steps=12, batch_size=16, warmup_steps=3),
+                stage2=StageConfig(steps=8, batch_size=8, warmup_steps=3, num_examples=3),
+                checkpoint_every=5, log_every=5, val_groups=1, val_queries=32, seed=3, progress=False,
+                stream_shards=2)
+    base.update(overrides)
+    return TrainConfig(**base)
+
+
+def test_stream_blocks_hold_at_most_k_shards_and_cover_each_epoch(dataset):
+    cfg = _config()
+    train_shards = np.arange(len(dataset) - 1)  # the last one validates
+    stream = _ShardStream(dataset, train_shards, 2, 16, cfg.seed, cfg.stage2, 2, cfg.model, cfg.example_rule,
+                          prepare=lambda b: b)
+    seen: dict[int, list] = {}
+    step = 0
+    while len(stream.keys) < 2 * 2 or stream.keys[-1][0] < 1:  # two epochs scheduled
+        block, rows = stream.batch_rows(step)
+        assert len(rows) == 16 and len(block.corpus.group_names) <= 2
+        ex = block.examples[rows]
+        # examples come from the query's own shard
+        assert all(block.corpus.group[e] == block.corpus.group[r] for r, es in zip(rows, ex) for e in es if e >= 0)
+        step += 1
+    for (epoch, _), members in zip(stream.keys, stream.members):
+        seen.setdefault(epoch, []).extend(members)
+    for epoch, members in seen.items():
+        if epoch < stream.keys[-1][0]:  # finished epochs
+            assert sorted(members) == list(train_shards)
+    # a block serves about one pass over its windows
+    for i, members in enumerate(stream.members):
+        n = sum(dataset.shards[m].num_windows for m in members)
+        assert stream.starts[i + 1] - stream.starts[i] == max(1, -(-n // 16))
+
+
+def test_streamed_training_resumes_bit_for_bit(dataset, tmp_path):
+    cfg = _config()
+    full = train(cfg, dataset, tmp_path / "full")
+    assert full.complete and full.val[2]["minfde"] > 0
+    part = train(cfg, dataset, tmp_path / "part", stop_after=15)  # stops in stage 2
+    assert not part.complete
+    resumed = train(cfg, dataset, tmp_path / "part")
+    a, meta = load_checkpoint(full.checkpoint)
+    b, _ = load_checkpoint(resumed.checkpoint)
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(x, y), name
+    assert meta["train_config"]["stream_shards"] == 2
+
+
+def test_stream_and_memory_see_the_same_training_windows(dataset, tmp_path):
+    streamed = train(_config(stage2=StageConfig(steps=1, batch_size=4, num_examples=2)), dataset, tmp_path / "s")
+    loaded = train(_config(stream_shards=0, stage2=StageConfig(steps=1, batch_size=4, num_examples=2)), dataset,
+                   tmp_path / "m")
+    _, ms = load_checkpoint(streamed.checkpoint)
+    _, mm = load_checkpoint(loaded.checkpoint)
+    assert ms["num_train_windows"] == mm["num_train_windows"] == sum(s.num_windows for s in dataset.shards[:-1])
+    # validation uses the same held-out shard either way
+    assert streamed.val[1]["minade"] > 0 and loaded.val[1]["minade"] > 0
