@@ -11,13 +11,14 @@ thread each, so a job computes the same bytes whichever backend runs it::
 
 Backends (:data:`BACKENDS`):
 
-- ``local`` (default): a pool of ``workers`` spawned processes (default: the CPUs this process
-  may use). The pool watches every worker: when one dies (killed, out of memory, segfault) its job
+- ``local`` (default): a pool of ``workers`` processes (default: the CPUs this process may use),
+  forked from a fork server that has imported the simulator once. The pool watches every worker: when one dies (killed, out of memory, segfault) its job
   is started again on a fresh worker.
 - ``ray``: tasks on a Ray cluster: an existing one at ``address`` (``"auto"``, ``"ray://host:10001"``,
   ``"host:6379"``), else a local Ray with ``workers`` CPUs. Needs the ``ray`` extra; every node must
   run the same testbed code (checked: each result carries a fingerprint of the code that made it).
-- ``serial``: one job after another in this process (for debugging; a crash ends the run).
+- ``serial``: one job after another in this process, torch on one thread (for debugging; a crash
+  ends the run).
 
 Failures: a job whose worker dies, or which raises, is tried again up to ``retries`` more times,
 then reported in :attr:`RunReport.failures`; the other jobs go on. A :class:`~testbed.errors.UserError`
@@ -37,12 +38,13 @@ import traceback
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from contextlib import contextmanager
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from testbed.errors import UserError
 
 __all__ = ["BACKENDS", "Job", "JobFailure", "RunReport", "run_jobs", "default_workers", "code_fingerprint",
-           "add_backend_arguments", "backend_options"]
+           "torch_threads", "add_backend_arguments", "backend_options"]
 
 BACKENDS = ("local", "ray", "serial")
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -138,6 +140,34 @@ def _call(fn: Callable, args: tuple) -> tuple[str, Any]:
         return "error", _describe(err)
 
 
+@contextmanager
+def torch_threads(n: int = 1, *, import_torch: bool = True) -> Iterator[None]:
+    """Inside the block torch runs on ``n`` CPU threads; the previous count is restored after.
+
+    Job functions that use torch wrap their work in this, so they compute the same numbers on the
+    ``serial`` backend (the caller's process, whose torch may use every core) as in a worker.
+    import_torch: False leaves torch alone when it is not imported yet (a job that needs no torch
+    does not pay its import).
+    """
+    if not import_torch and "torch" not in sys.modules:
+        yield
+        return
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _call_single_threaded(fn: Callable, args: tuple) -> tuple[str, Any]:
+    """:func:`_call` with an already imported torch on one thread, as in a worker (serial backend)."""
+    with torch_threads(1, import_torch=False):
+        return _call(fn, args)
+
+
 def _single_threaded() -> None:
     for var in _THREAD_VARS:
         os.environ[var] = "1"
@@ -146,8 +176,12 @@ def _single_threaded() -> None:
 
 
 # -- local: a pool of spawned processes that notices dead workers ------------------------------------
+_READY = b"ready"
+
+
 def _worker_main(conn) -> None:
     _single_threaded()
+    conn.send_bytes(_READY)
     while True:
         try:
             msg = conn.recv()
@@ -180,6 +214,7 @@ class _Worker:
                     os.environ[v] = old
         child.close()
         self.job: int | None = None
+        self.ready = False  # set by the worker's first message; a worker dying before it did not start
 
     def stop(self, force: bool = False) -> None:
         if not force and self.process.is_alive():
@@ -206,9 +241,25 @@ def _exit_reason(process) -> str:
     return f"worker exited with code {code}"
 
 
-def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, Any], bool]) -> None:
-    """Run ``jobs``; ``settle(index, status, value)`` -> True when the job should run again."""
-    ctx = mp.get_context("spawn")
+_PRELOAD = ["numpy", "scipy.ndimage", "scipy.sparse.csgraph", "shapely", "pymunk", "testbed.sim",
+            "testbed.data.formats", "testbed.data.windows", "scenes.procedural"]
+"""Imported once by the fork server, so a new worker starts in milliseconds instead of a second."""
+
+
+def _context():
+    """A fork server (fresh interpreter, then forks: no inherited threads or torch state) where the
+    platform has one, else spawn."""
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(_PRELOAD)
+        return ctx
+    return mp.get_context("spawn")  # pragma: no cover - macOS/Windows
+
+
+def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, Any], bool]) -> int:
+    """Run ``jobs``; ``settle(index, status, value)`` -> True when the job should run again.
+    Returns the number of workers started."""
+    ctx = _context()
     queue = collections.deque(range(len(jobs)))
     pool = [_Worker(ctx) for _ in range(min(workers, len(jobs)))]
     try:
@@ -233,20 +284,31 @@ def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, An
             for i, w in enumerate(pool):
                 if w.job is None or not (w.conn in ready or w.process.sentinel in ready):
                     continue
-                index, w.job = w.job, None
                 try:
-                    got, status, value = pickle.loads(w.conn.recv_bytes())
-                    assert got == index
+                    message = w.conn.recv_bytes()
                 except (EOFError, OSError):
                     w.process.join(timeout=5)
+                    if not w.ready:
+                        raise UserError(f"parallel: a worker process failed to start ({_exit_reason(w.process)}). "
+                                        "A script that runs jobs must guard its top level with "
+                                        "`if __name__ == \"__main__\":`; --backend serial shows the error") from None
+                    index, w.job = w.job, None
                     status, value = "crash", _exit_reason(w.process)
                     w.stop(force=True)
-                    pool[i] = w = _Worker(ctx)
+                    pool[i] = _Worker(ctx)
+                else:
+                    if message == _READY:
+                        w.ready = True
+                        continue
+                    index, w.job = w.job, None
+                    got, status, value = pickle.loads(message)
+                    assert got == index
                 if settle(index, status, value):
                     queue.appendleft(index)
     finally:
         for w in pool:
             w.stop(force=sys.exc_info()[0] is not None)
+    return len(pool)
 
 
 # -- ray ------------------------------------------------------------------------------------------
@@ -267,7 +329,9 @@ def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retr
             if address:
                 ray.init(address=address, log_to_driver=False)
             else:
-                ray.init(num_cpus=workers or default_workers(), include_dashboard=False, log_to_driver=False)
+                # "local": a new instance even when a `ray start` cluster runs on this machine
+                ray.init(address="local", num_cpus=workers or default_workers(), include_dashboard=False,
+                         log_to_driver=False)
         except (ConnectionError, RuntimeError, ValueError) as err:
             raise UserError(f"--backend ray: cannot connect to Ray at {address or 'a new local instance'}: {err}") from None
     try:
@@ -355,10 +419,10 @@ def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None
             pass
         elif backend == "serial":
             for index, job in enumerate(jobs):
-                while settle(index, *_call(job.fn, job.args)):
+                while settle(index, *_call_single_threaded(job.fn, job.args)):
                     pass
         elif backend == "local":
-            _run_local(jobs, n_workers, settle)
+            report.workers = _run_local(jobs, n_workers, settle)
         else:
             report.workers = _run_ray(jobs, workers, address, retries, settle)
     finally:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 from pathlib import Path
 
 import pytest
@@ -119,3 +120,21 @@ def test_ray_backend_matches_local(tmp_path):
     report = run_jobs(jobs, backend="ray", workers=2, retries=1)
     assert report.results == {**{f"j{i}": i * i for i in range(5)}, "dies": 7}
     assert [f.key for f in report.failures] == ["value"] and report.failures[0].attempts == 2
+
+
+def test_worker_that_cannot_start_is_a_clear_error(tmp_path):
+    """A script without a __main__ guard re-runs itself in every worker; say so instead of retrying."""
+    script = tmp_path / "unguarded.py"
+    script.write_text("import sys\nsys.path[:0] = %r\nfrom testbed.parallel import Job, run_jobs\n"
+                      "from test_parallel import square\n"
+                      "print(run_jobs([Job('a', square, (2,))], workers=1).results)\n" % (sys.path,))
+    import subprocess
+
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0
+    assert "failed to start" in out.stderr and "__main__" in out.stderr
+
+
+def test_report_counts_the_workers_started():
+    report = run_jobs([Job("only", square, (3,))], workers=2)
+    assert report.workers == 1 and report.results == {"only": 9}

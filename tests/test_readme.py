@@ -22,8 +22,8 @@ def test_readme_commands_exist():
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert commands <= set(sub.choices), commands - set(sub.choices)
     ci = (README.parent / ".ci" / "run").read_text()
-    assert 'pip install -q -e ".[dev]"' in ci and "python -m pytest" in ci
-    assert 'pip install -e ".[dev]" && python -m pytest' in text
+    assert 'pip install -q -e ".[dev,ray]"' in ci and "python -m pytest" in ci
+    assert 'pip install -e ".[dev,ray]" && python -m pytest' in text
 
 
 def test_readme_python_example_runs():

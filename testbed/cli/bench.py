@@ -22,6 +22,7 @@ EXAMPLES = """examples:
   testbed bench sim
   testbed bench sim --repeats 5 --sizes 50 200 1000 --json runs/bench_sim.json
   testbed bench predict --threads 1 --json runs/bench_predict.json
+  testbed bench generate --repeats 3 --json runs/bench_generate.json
 
 """
 
@@ -75,6 +76,20 @@ def register_actions(actions) -> None:
     bench_predict.add_arguments(predict)
     predict.set_defaults(action=bench_predict.run_from_args)
 
+    gen = actions.add_parser(
+        "generate",
+        help="windows/s of scene generation with 1 and 2 workers, local pool and Ray",
+        description=__import__("testbed.experiments.bench_generate", fromlist=["x"]).__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    gen.add_argument("--scenes", type=int, default=8, help="scenes per generation (default 8)")
+    gen.add_argument("--duration", type=float, default=60.0, help="simulated seconds per scene (default 60)")
+    gen.add_argument("--repeats", type=int, default=3, help="repeats, median reported (default 3)")
+    gen.add_argument("--no-ray", action="store_true", help="leave Ray out even when it is installed")
+    gen.add_argument("--json", type=Path, default=None, help="write results and machine info to this JSON file")
+    gen.add_argument("--no-progress", action="store_true", help="no progress bar")
+    gen.set_defaults(action=run_generate)
+
 
 def run(args) -> int:
     return args.action(args)
@@ -95,13 +110,40 @@ def run_sim(args) -> int:
         print(f"\ntarget full/raw <= 3 at N=200: {by[('full', 200)] / by[('raw', 200)]:.2f}")
     if by.get(("full", 1000)):
         print(f"target full < 10 ms/step at N=1000 (0.5 ped/m^2): {by[('full', 1000)]:.2f} ms")
-    if args.json is not None:
-        record = {"benchmark": "sim", "unit": "ms per 0.4 s step", "repeats": args.repeats, "steps": args.steps,
-                  "results": [r.__dict__ for r in results], "machine": machine_info(), "markdown": table}
-        try:
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps(record, indent=2) + "\n")
-        except OSError as err:
-            raise UserError(f"--json {args.json}: cannot write: {err}") from None
-        print(f"wrote {args.json}")
+    _write_json(args.json, {"benchmark": "sim", "unit": "ms per 0.4 s step", "repeats": args.repeats,
+                            "steps": args.steps, "results": [r.__dict__ for r in results], "machine": machine_info(),
+                            "markdown": table})
     return 0
+
+
+def _write_json(path: Path | None, record: dict) -> None:
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(record, indent=2) + "\n")
+    except OSError as err:
+        raise UserError(f"--json {path}: cannot write: {err}") from None
+    print(f"wrote {path}")
+
+
+def run_generate(args) -> int:
+    from testbed.experiments.bench_generate import as_records, format_markdown, run_bench
+    from testbed.experiments.bench_sim import machine_info
+
+    if args.scenes < 2 or args.repeats < 1 or not args.duration > 0:
+        raise UserError(f"--scenes must be >= 2, --repeats >= 1, --duration > 0 "
+                        f"(got {args.scenes}, {args.repeats}, {args.duration})")
+    results, notes = run_bench(args.scenes, args.duration, args.repeats, with_ray=False if args.no_ray else None,
+                               progress=not args.no_progress)
+    table = format_markdown(results)
+    print(table)
+    for key, value in notes.items():
+        print(f"{key}: {value}")
+    for r in results:
+        if r.workers == 2:
+            print(f"target: {r.backend} efficiency 1 -> 2 workers >= 0.8: {r.efficiency:.2f}")
+    _write_json(args.json, {"benchmark": "generate", "scenes": args.scenes, "duration_s": args.duration,
+                            "repeats": args.repeats, "results": as_records(results), "notes": notes,
+                            "machine": machine_info(), "markdown": table})
+    return 0 if notes["identical_manifests"] else 1

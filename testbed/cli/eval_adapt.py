@@ -4,16 +4,25 @@ Examples::
 
     testbed eval-adapt --out runs/adapt                          # 20 layouts, all methods
     testbed eval-adapt --layouts 4 --duration 120 --methods zero_shot,stes,pg_es_min --out runs/quick
+    testbed eval-adapt --backend ray --address auto --out runs/adapt   # layouts as tasks on a Ray cluster
+
+Each held-out layout is one job (``--backend local|ray|serial``): it loads the checkpoint, simulates
+the layout and scores every method (and the curves, on the first ``--curve-layouts``); every backend
+gives the same numbers. A layout that fails is listed at the end, the others are still summarised,
+and the command exits with status 1.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from testbed.errors import UserError
 
 
 def register(sub) -> None:
+    from testbed.parallel import add_backend_arguments
+
     p = sub.add_parser("eval-adapt", help="adaptation stress test on held-out procedural layouts",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
@@ -26,14 +35,15 @@ def register(sub) -> None:
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods (default: all)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (default 1: many small calls; 2 threads contend on a 2-core machine)")
+                   help="torch CPU threads per job (default 1: many small calls; more contend with the other workers)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_backend_arguments(p, default_workers_help="the CPUs of this machine; one layout per worker")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from testbed.experiments.adaptation import METHODS, AdaptationConfig, run_adaptation
-    from testbed.predict.trajicl.checkpoint import load_checkpoint
-    from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
+    from testbed.experiments.adaptation import METHODS, AdaptationConfig, markdown_summary, run_adaptation
+    from testbed.parallel import backend_options
 
     methods = METHODS if not args.methods else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     unknown = [m for m in methods if m not in METHODS]
@@ -41,15 +51,17 @@ def run(args) -> int:
         raise UserError(f"--methods: unknown {unknown}; known: {', '.join(METHODS)}")
     if args.layouts < 1 or args.query_stride < 1 or args.curve_layouts < 0 or not args.duration > 0:
         raise UserError("--layouts and --query-stride must be >= 1, --curve-layouts >= 0, --duration > 0")
-    import torch
-
-    torch.set_num_threads(max(1, args.threads))
-    model, _ = load_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT)
+    if args.threads < 1:
+        raise UserError(f"--threads must be >= 1, got {args.threads}")
     cfg = AdaptationConfig(layouts=args.layouts, duration_s=args.duration, query_stride=args.query_stride,
                            curve_layouts=args.curve_layouts, finetune_steps=args.finetune_steps, seed=args.seed)
-    payload = run_adaptation(model, cfg, args.out, methods)
-    from testbed.experiments.adaptation import markdown_summary
-
+    payload, report = run_adaptation(args.checkpoint, cfg, args.out, methods, progress=not args.no_progress,
+                                     threads=args.threads, **backend_options(args))
     print(markdown_summary(payload))
     print(f"wrote {args.out}/adaptation.json, adaptation.md, adaptation.png")
+    print(report.summary())
+    if report.failures:
+        print(f"testbed eval-adapt: {len(report.failures)} layout(s) failed; the outputs hold the "
+              f"{len(payload['layouts'])} that finished", file=sys.stderr)
+        return 1
     return 0

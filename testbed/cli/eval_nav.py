@@ -5,13 +5,19 @@ Examples::
     testbed eval-nav --out runs/nav                                   # defaults: 6 layouts x 3 densities x 100 seeds
     testbed eval-nav --seeds 10 --layouts plaza_pillars,obstacle_field \\
         --agents goal_seeker,social_force,mpc_cv,mpc_oracle --out runs/nav_small
+    testbed eval-nav --seeds 100 --backend ray --address auto          # episodes as tasks on a Ray cluster
     testbed eval-nav --bench                                          # closed-loop step timing, 50 people
+
+Episodes run as independent jobs (``--backend local|ray|serial``); every backend gives the same
+records. An episode that fails is listed at the end; the outputs hold the episodes that finished
+and the command exits with status 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from testbed.errors import UserError
 
@@ -19,6 +25,7 @@ EXAMPLES = """examples:
   testbed eval-nav --out runs/nav
   testbed eval-nav --seeds 10 --layouts plaza_pillars,obstacle_field --agents goal_seeker,social_force,mpc_cv,mpc_oracle
   testbed eval-nav --agents mpc_cv,mpc_trajicl,mpc_oracle --densities 1.0 --seeds 50 --workers 2
+  testbed eval-nav --seeds 100 --backend ray --address auto
   testbed eval-nav --bench --bench-steps 40
 
 """
@@ -30,6 +37,7 @@ def _csv(text: str) -> tuple[str, ...]:
 
 def register(sub) -> None:
     from testbed.experiments.eval_nav import DEFAULT_AGENTS, DEFAULT_DENSITIES, DEFAULT_LAYOUTS, VISIBILITY
+    from testbed.parallel import add_backend_arguments
 
     p = sub.add_parser("eval-nav", help="navigation-safety sweep of robot agents among the crowd (and --bench)",
                        description=__doc__.split("\n\n")[0] + " Each episode is seeded and reproducible; "
@@ -49,7 +57,6 @@ def register(sub) -> None:
                    help="seconds of the scene's history prefilled into the example pool (default 60; 0: empty)")
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
     p.add_argument("--time-limit", type=float, default=50.0, help="episode time limit [s] (default 50)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: os.cpu_count())")
     p.add_argument("--out", default="runs/eval_nav", help="output folder (default runs/eval_nav)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--bench", action="store_true",
@@ -57,11 +64,13 @@ def register(sub) -> None:
     p.add_argument("--bench-steps", type=int, default=40, help="steps timed by --bench (default 40)")
     p.add_argument("--bench-people", type=int, default=50, help="people observed in --bench (default 50)")
     p.add_argument("--json", default=None, help="--bench: also write the result to this JSON file")
+    add_backend_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from testbed.experiments import eval_nav
+    from testbed.parallel import backend_options
 
     if args.bench:
         return run_bench(args)
@@ -69,21 +78,26 @@ def run(args) -> int:
         densities = tuple(float(d) for d in args.densities)
     except ValueError:
         raise UserError(f"--densities: expected comma-separated numbers, got {','.join(args.densities)!r}") from None
-    if args.workers is not None and args.workers < 1:
-        raise UserError(f"--workers must be >= 1, got {args.workers}")
     cfg = eval_nav.EvalNavConfig(layouts=args.layouts, densities=densities, seeds=args.seeds, agents=args.agents,
                                  visibility=args.visibility, pool_warmup_s=args.pool_warmup,
-                                 checkpoint=args.checkpoint, time_limit=args.time_limit, workers=args.workers)
+                                 checkpoint=args.checkpoint, time_limit=args.time_limit)
     _check_checkpoint(cfg)
     _check_layouts(cfg)
-    records = eval_nav.run_sweep(cfg, progress=not args.no_progress)
-    summary = eval_nav.write_outputs(records, cfg, args.out)
-    print(eval_nav.markdown_table(summary["by_density"]))
-    print(f"\ntargets at density {eval_nav.MEDIUM_DENSITY:g}:")
-    for line in summary["targets"]:
-        print(f"  {line}")
-    print(f"\nwrote {args.out}/summary.md, summary.csv, episodes.csv, results.json, collision_rate.png, "
-          f"time_to_goal.png, prediction_error.png")
+    records, report = eval_nav.run_episodes(cfg, progress=not args.no_progress, **backend_options(args))
+    if records:
+        summary = eval_nav.write_outputs(records, cfg, args.out)
+        print(eval_nav.markdown_table(summary["by_density"]))
+        print(f"\ntargets at density {eval_nav.MEDIUM_DENSITY:g}:")
+        for line in summary["targets"]:
+            print(f"  {line}")
+        print(f"\nwrote {args.out}/summary.md, summary.csv, episodes.csv, results.json, collision_rate.png, "
+              f"time_to_goal.png, prediction_error.png")
+    print(report.summary())
+    if report.failures:
+        print(f"testbed eval-nav: {len(report.failures)} episode(s) failed; "
+              + (f"the outputs hold the {len(records)} that finished" if records else "nothing written"),
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -97,6 +111,9 @@ def _check_checkpoint(cfg) -> None:
         if not path.exists():
             raise UserError(f"the TrajICL agents need a checkpoint; {path} does not exist (pass --checkpoint PATH "
                             "or leave mpc_trajicl/mpc_trajicl_zs out of --agents)")
+        from testbed.predict.trajicl.checkpoint import read_checkpoint_header
+
+        read_checkpoint_header(path)  # a damaged file is one error here, not one per episode
 
 
 def _check_layouts(cfg) -> None:

@@ -12,6 +12,11 @@ the latest 20% are queries; :func:`~testbed.experiments.eval_prediction.evaluate
 and two curves for PG-ES: error against the share of the pool available (earliest windows first,
 as an online pool grows) and against the number of examples M. Results: a markdown table (mean
 over layouts), JSON with every layout's numbers, and PNG plots.
+
+Each layout is one job of :func:`testbed.parallel.run_jobs` (:func:`evaluate_layout`: it loads the
+checkpoint, simulates the layout and scores every method, plus the curves on the first
+``curve_layouts`` layouts), so the numbers are the same on every backend and a failed layout is
+listed in ``failed_layouts`` while the others are still summarised.
 """
 
 from __future__ import annotations
@@ -25,9 +30,11 @@ import numpy as np
 
 from testbed.data.simulated import simulate_tracks
 from testbed.data.windows import WindowSet, extract_windows, split_by_first_appearance
+from testbed.errors import UserError
 from testbed.experiments.eval_prediction import evaluate_tracks
+from testbed.parallel import Job, RunReport, run_jobs, torch_threads
 
-__all__ = ["AdaptationConfig", "run_adaptation", "METHODS", "markdown_summary"]
+__all__ = ["AdaptationConfig", "evaluate_layout", "run_adaptation", "METHODS", "markdown_summary"]
 
 METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max",
            "finetune_full", "finetune_head")
@@ -98,30 +105,37 @@ def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods) -> dict:
     return {name: build[name]() for name in methods}
 
 
-def run_adaptation(model, cfg: AdaptationConfig, out_dir: str | Path, methods=METHODS,
-                   pg_reduce_for_curves: str = "min_similarity", progress: bool = True) -> dict:
-    """Run the stress test; writes ``adaptation.json``, ``adaptation.md`` and plots into ``out_dir``."""
-    from tqdm import tqdm
+def _layout_name(family: str, seed: int) -> str:
+    return f"{family}_{seed}"
 
+
+def evaluate_layout(checkpoint: str, family: str, seed: int, cfg: AdaptationConfig, methods: tuple[str, ...],
+                    curves: bool, pg_reduce_for_curves: str = "min_similarity", threads: int = 1) -> dict:
+    """One held-out layout (a :func:`testbed.parallel.run_jobs` job): simulate it, score ``methods``
+    and, when ``curves``, the two PG-ES curves on it.
+
+    checkpoint: TrajICL checkpoint path, loaded here (in the worker). threads: torch CPU threads
+    for this job (the numbers are the same on every backend at the same ``threads``).
+    Returns ``{"rows", "pool_curve", "examples_curve"}`` (the payload's record lists for this layout),
+    ``tracks`` (count) and ``seconds``.
+    """
     from scenes.procedural import sample_scene
-    from scenes.splits import held_out_layouts
+    from testbed.predict.trajicl.checkpoint import load_checkpoint
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    name = _layout_name(family, seed)
     rows, pool_curve, m_curve = [], [], []
-    layouts = held_out_layouts(cfg.layouts)
-    for i, (family, seed) in enumerate(tqdm(layouts, desc="held-out layouts", disable=not progress)):
+    with torch_threads(threads):
+        model, _ = load_checkpoint(checkpoint)
         scene = sample_scene(family, seed)
-        t0 = time.perf_counter()
         tracks = simulate_tracks(scene, duration_s=cfg.duration_s, seed=cfg.seed + seed, warmup_s=cfg.warmup_s)
         pool, _ = split_by_first_appearance(extract_windows(tracks, scene=scene.name), 0.8)
-        name = f"{family}_{seed}"
         res = evaluate_tracks(tracks, _predictors(model, pool, cfg, methods), file=name,
                               query_stride=cfg.query_stride)
         for r in res:
             rows.append({"layout": name, "family": family, "method": r.predictor, "min_ade": r.min_ade,
                          "min_fde": r.min_fde, "queries": r.n_queries, "pool": r.n_pool, "seconds": r.seconds})
-        if i < cfg.curve_layouts:
+        if curves:
             fr = {f"pool_{f:g}": _EarliestPool(_trajicl(model, "pg_es", cfg.num_examples, cfg.seed,
                                                         pg_reduce_for_curves), f) for f in POOL_FRACTIONS}
             for r in evaluate_tracks(tracks, fr, file=name, query_stride=cfg.query_stride):
@@ -132,15 +146,59 @@ def run_adaptation(model, cfg: AdaptationConfig, out_dir: str | Path, methods=ME
             for r in evaluate_tracks(tracks, mc, file=name, query_stride=cfg.query_stride):
                 m_curve.append({"layout": name, "num_examples": int(r.predictor[2:]), "min_ade": r.min_ade,
                                 "min_fde": r.min_fde})
-        tqdm.write(f"{name}: {len(tracks.ids)} tracks, {time.perf_counter() - t0:.0f} s")
+    return {"rows": rows, "pool_curve": pool_curve, "examples_curve": m_curve, "tracks": len(tracks.ids),
+            "seconds": time.perf_counter() - t0}
+
+
+def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir: str | Path, methods=METHODS,
+                   pg_reduce_for_curves: str = "min_similarity", progress: bool = True, *, threads: int = 1,
+                   backend: str = "local", workers: int | None = None, address: str | None = None,
+                   retries: int = 2) -> tuple[dict, RunReport]:
+    """Run the stress test; writes ``adaptation.json``, ``adaptation.md`` and plots into ``out_dir``.
+
+    checkpoint: TrajICL checkpoint path (None: the shipped one), checked here and loaded by every job.
+    Each held-out layout is one job on ``backend`` (:func:`evaluate_layout`; the first
+    ``cfg.curve_layouts`` also measure the curves); threads: torch threads per job. Returns the
+    payload (as written to ``adaptation.json``: the layouts that finished, in layout order, and
+    ``failed_layouts``) and the run's report.
+    """
+    from tqdm import tqdm
+
+    from scenes.splits import held_out_layouts
+    from testbed.predict.trajicl.checkpoint import read_checkpoint_header
+    from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
+
+    checkpoint = str(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
+    read_checkpoint_header(checkpoint)  # a missing or damaged file is a UserError before any job starts
+    if threads < 1:
+        raise UserError(f"threads must be >= 1, got {threads}")
+    methods = tuple(methods)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    layouts = held_out_layouts(cfg.layouts)
+    jobs = [Job(_layout_name(family, seed), evaluate_layout,
+                (checkpoint, family, seed, cfg, methods, i < cfg.curve_layouts, pg_reduce_for_curves, threads))
+            for i, (family, seed) in enumerate(layouts)]
+
+    def log(name: str, result: dict) -> None:  # completion order: a log line, not a result
+        if progress:
+            tqdm.write(f"{name}: {result['tracks']} tracks, {result['seconds']:.0f} s")
+
+    report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
+                      progress="held-out layouts" if progress else None, on_result=log)
+    done = [x for x in layouts if _layout_name(*x) in report.results]
+    parts = list(report.results.values())  # job (= layout) order
+    rows = [r for p in parts for r in p["rows"]]
     summary = _summarise(rows)
-    payload = {"config": asdict(cfg), "layouts": [list(x) for x in layouts], "summary": summary,
-               "targets": _targets(summary), "per_layout": rows, "pool_curve": pool_curve,
-               "examples_curve": m_curve}
+    payload = {"config": asdict(cfg), "layouts": [list(x) for x in done], "summary": summary,
+               "targets": _targets(summary), "per_layout": rows,
+               "pool_curve": [r for p in parts for r in p["pool_curve"]],
+               "examples_curve": [r for p in parts for r in p["examples_curve"]],
+               "failed_layouts": [{"layout": f.key, "attempts": f.attempts, "error": f.error} for f in report.failures]}
     (out_dir / "adaptation.json").write_text(json.dumps(payload, indent=1))
     (out_dir / "adaptation.md").write_text(markdown_summary(payload))
     _plot(payload, out_dir)
-    return payload
+    return payload, report
 
 
 def _summarise(rows: list[dict]) -> dict:
@@ -177,7 +235,9 @@ def markdown_summary(payload: dict) -> str:
         rel = f"{100 * (v['min_fde'] / zs - 1):+.1f}%" if zs else ""
         lines.append(f"| {method} | {v['min_ade']:.3f} | {v['min_fde']:.3f} | {rel} |")
     n = len(payload["layouts"])
-    lines.append(f"\nMean over {n} held-out layouts; targets: " +
+    failed = payload.get("failed_layouts", [])
+    lines.append(f"\nMean over {n} held-out layouts" + (f" ({len(failed)} failed: "
+                 + ", ".join(f["layout"] for f in failed) + ")" if failed else "") + "; targets: " +
                  ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in payload["targets"].items()))
     for key, col in (("pool_curve", "fraction"), ("examples_curve", "num_examples")):
         pts = payload[key]

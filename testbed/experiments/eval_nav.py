@@ -2,7 +2,9 @@
 
 Sweep: every (layout, density, seed, agent) is one episode of :class:`testbed.env.CrowdNavEnv`,
 seeded (``reset(seed=seed)``, agent ``reset(seed)``) and independent of every other, so any single
-episode can be rerun exactly (:func:`run_episode`). Episodes run in a process pool.
+episode can be rerun exactly (:func:`run_episode`). Episodes are jobs of :func:`testbed.parallel.run_jobs`
+(local processes, Ray or serial; the same records on every backend, in job order); an episode that
+fails is reported at the end and the others go on (:func:`run_episodes`).
 
 - Fair comparison: the oracle needs the true future, which only exists when the crowd does not
   react to the robot (``privileged_future`` requires ``robot_visible=False``). With
@@ -26,9 +28,7 @@ import csv
 import dataclasses
 import json
 import math
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import UserError
+from testbed.parallel import Job, RunReport, run_jobs, torch_threads
 
 __all__ = [
     "DEFAULT_LAYOUTS",
@@ -46,6 +47,8 @@ __all__ = [
     "PrefilledPredictor",
     "make_episode_env",
     "run_episode",
+    "episode_jobs",
+    "run_episodes",
     "run_sweep",
     "summarise",
     "targets_check",
@@ -72,7 +75,8 @@ class EvalNavConfig:
     agents: names in :data:`agents.AGENTS`; visibility: one of :data:`VISIBILITY`;
     pool_warmup_s: seconds of prefilled pool history [s] (0: the pool starts empty);
     checkpoint: TrajICL checkpoint (None: the shipped one); time_limit [s]; n_max: people observed;
-    workers: processes (None: os.cpu_count()); env: other CrowdNavEnv overrides.
+    workers: default worker count of :func:`run_episodes` (None: the CPUs; an execution setting,
+    it does not change any result); env: other CrowdNavEnv overrides.
     """
 
     layouts: tuple[str, ...] = DEFAULT_LAYOUTS
@@ -234,44 +238,53 @@ def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: 
             "wall_s": time.perf_counter() - t0, "pool_prefill": int(prefill), "errors": errors}
 
 
-def _worker_init() -> None:
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
+def _episode_key(job: dict) -> str:
+    """``agent@visible/layout/density=1/seed=3``: names one episode in reports."""
+    return (f"{job['agent']}@{'visible' if job['visible'] else 'invisible'}/{job['layout']}/"
+            f"density={job['density']:g}/seed={job['seed']}")
 
 
-def _run_job(args: tuple[dict, dict]) -> dict:
-    job, common = args
-    return run_episode(job["layout"], job["density"], job["seed"], job["agent"], visible=job["visible"], **common)
+def _episode_job(job: dict, common: dict) -> dict:
+    """One episode of the sweep (a :func:`testbed.parallel.run_jobs` job): :func:`run_episode`'s record.
+
+    TrajICL runs on one torch thread, in any process (same numbers on every backend).
+    """
+    from agents import AGENTS
+
+    uses_torch = AGENTS[job["agent"]].predictor == "trajicl"
+    with torch_threads(1, import_torch=uses_torch):
+        return run_episode(job["layout"], job["density"], job["seed"], job["agent"], visible=job["visible"],
+                           **common)
 
 
-def run_sweep(cfg: EvalNavConfig, progress: bool = True) -> list[dict]:
-    """Every episode of ``cfg`` (process pool of ``cfg.workers``; 1: in this process), in job order."""
-    jobs = cfg.jobs()
+def episode_jobs(cfg: EvalNavConfig) -> list[Job]:
+    """The sweep's episodes as jobs, in :meth:`EvalNavConfig.jobs` order (key: agent@visibility/layout/density/seed)."""
     common = {"time_limit": cfg.time_limit, "n_max": cfg.n_max, "pool_warmup_s": cfg.pool_warmup_s,
               "checkpoint": cfg.checkpoint, "env_overrides": dict(cfg.env)}
-    workers = cfg.workers or os.cpu_count() or 1
-    from tqdm import tqdm
+    return [Job(_episode_key(j), _episode_job, (j, common)) for j in cfg.jobs()]
 
-    bar = tqdm(total=len(jobs), desc="eval-nav episodes", disable=not progress, unit="ep")
-    results: list[dict] = []
-    if workers <= 1:
-        for job in jobs:
-            results.append(_run_job((job, common)))
-            bar.update()
-    else:
-        import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init) as pool:
-            for rec in pool.map(_run_job, [(j, common) for j in jobs], chunksize=1):
-                results.append(rec)
-                bar.update()
-    bar.close()
-    return results
+def run_episodes(cfg: EvalNavConfig, *, progress: bool = True, backend: str = "local", workers: int | None = None,
+                 address: str | None = None, retries: int = 2) -> tuple[list[dict], RunReport]:
+    """Run every episode of ``cfg`` on ``backend`` (see :func:`testbed.parallel.run_jobs`).
+
+    workers: None takes ``cfg.workers`` (None: the CPUs). A failed episode does not stop the others.
+    Returns the records of the finished episodes in job order (never completion order) and the report
+    (``report.failures`` lists the episodes that did not finish).
+    """
+    report = run_jobs(episode_jobs(cfg), backend=backend, workers=workers if workers is not None else cfg.workers,
+                      address=address, retries=retries, progress="eval-nav episodes" if progress else None)
+    return list(report.results.values()), report
+
+
+def run_sweep(cfg: EvalNavConfig, progress: bool = True, **backend) -> list[dict]:
+    """Every episode of ``cfg``, in job order; UserError listing the failed ones if any did not finish.
+
+    backend: the keyword arguments of :func:`run_episodes` (backend, workers, address, retries).
+    """
+    records, report = run_episodes(cfg, progress=progress, **backend)
+    report.raise_for_failures("eval-nav")
+    return records
 
 
 # -- summaries ------------------------------------------------------------------------------------

@@ -7,6 +7,11 @@ Causality is not enforced in this offline protocol (pool windows may end after a
 Each predictor is reset, observes the pool, then predicts every query; a query at start step t0 is
 predicted together with everyone observed in its 9 past steps (so interaction-aware predictors see
 the neighbours), and minADE_K / minFDE_K [m] are averaged over the queries.
+
+Several files and predictors (:func:`evaluate_files`): each (file, predictor) pair is one job of
+:func:`testbed.parallel.run_jobs`; the job reads its file and builds its predictor from the spec
+string (:func:`build_predictor`) in the worker, so nothing holding a torch model is pickled. Results
+come back file-major, then in the order the predictors were given, on every backend.
 """
 
 from __future__ import annotations
@@ -21,10 +26,13 @@ import numpy as np
 from testbed import T_OBS, T_PRED
 from testbed.data.tracks import Tracks
 from testbed.data.windows import extract_windows, split_by_first_appearance
+from testbed.errors import UserError
 from testbed.metrics import min_ade, min_fde
+from testbed.parallel import Job, RunReport, run_jobs, torch_threads
 from testbed.predict.protocol import Predictor
 
-__all__ = ["PAPER_RESULTS", "FileResult", "evaluate_tracks", "paper_reference", "markdown_table",
+__all__ = ["PAPER_RESULTS", "TRAJICL_VARIANTS", "FileResult", "check_predictor_spec", "build_predictor",
+           "evaluate_tracks", "evaluate_file", "evaluate_files", "paper_reference", "markdown_table",
            "plot_results", "write_json"]
 
 PAPER_RESULTS = {
@@ -48,6 +56,63 @@ class FileResult:
     k: int
     seconds: float
     per_query_ade: list = field(default_factory=list, repr=False)
+
+
+TRAJICL_VARIANTS = {
+    "pg_es": {"selection": "pg_es", "pg_reduce": "min_similarity"},
+    "pg_es_max": {"selection": "pg_es", "pg_reduce": "max_similarity"},
+    "stes": {"selection": "stes"},
+    "random": {"selection": "random"},
+    "none": {"selection": "none"},
+}
+"""``trajicl@VARIANT``: how the examples are chosen (``none`` = zero-shot)."""
+SEEDED_BASELINES = ("cvm_s", "knn_stes", "mix")
+"""Registry names that take the run's ``seed``."""
+
+
+def check_predictor_spec(spec: str) -> None:
+    """UserError when ``spec`` (see :func:`build_predictor`) names no predictor that can run on files.
+
+    Checks names, the TrajICL variant and that a checkpoint file exists, without building anything.
+    """
+    from testbed.predict import PREDICTORS
+
+    name, _, arg = spec.partition(":")
+    if name.split("@")[0] == "trajicl":
+        variant = name.partition("@")[2] or "pg_es"
+        if variant not in TRAJICL_VARIANTS:
+            raise UserError(f"--predictors: unknown TrajICL variant {variant!r} in {spec!r}; "
+                            f"known: {', '.join(TRAJICL_VARIANTS)}")
+        if arg and not Path(arg).exists():
+            raise UserError(f"--predictors: checkpoint {arg} does not exist")
+        return
+    if arg:
+        raise UserError(f"--predictors: {name!r} takes no ':' argument (got {spec!r})")
+    if name == "oracle":
+        raise UserError("--predictors: the oracle needs a simulator and cannot run on files")
+    if name not in PREDICTORS:
+        raise UserError(f"--predictors: unknown predictor {name!r}; known: {', '.join(sorted(PREDICTORS))}")
+
+
+def build_predictor(spec: str, seed: int = 0) -> Predictor:
+    """A predictor from ``NAME`` (a :data:`testbed.predict.PREDICTORS` name) or
+    ``trajicl[@VARIANT][:CHECKPOINT]`` (default variant PG-ES, default checkpoint the shipped one).
+
+    seed: for the sampling predictors (:data:`SEEDED_BASELINES` and TrajICL's random selection).
+    Names added with ``register_predictor`` exist only in the process that added them (not in
+    spawned or Ray workers).
+    """
+    from testbed.predict import make_predictor
+
+    check_predictor_spec(spec)
+    name, _, arg = spec.partition(":")
+    if name.split("@")[0] == "trajicl":
+        variant = name.partition("@")[2] or "pg_es"
+        kwargs = {"checkpoint": arg} if arg else {}
+        return make_predictor("trajicl", seed=seed, **kwargs, **TRAJICL_VARIANTS[variant])
+    if name in SEEDED_BASELINES:
+        return make_predictor(name, seed=seed)
+    return make_predictor(name)
 
 
 def paper_reference(path: str | Path) -> str | None:
@@ -100,6 +165,47 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
                                   len(queries), len(pool), predictor.k, time.perf_counter() - t_start,
                                   [float(a) for a in ade]))
     return results
+
+
+def evaluate_file(file: str, spec: str, seed: int = 0, frac: float = 0.8, query_stride: int = 1) -> FileResult:
+    """One job of :func:`evaluate_files`: read ``file``, build predictor ``spec``, evaluate it there.
+
+    A TrajICL predictor runs on one torch thread (the same numbers on every backend).
+    """
+    from testbed.data.formats import read_tracks
+
+    with torch_threads(1, import_torch=spec.startswith("trajicl")):
+        predictor = build_predictor(spec, seed)
+        [result] = evaluate_tracks(read_tracks(file), {spec: predictor}, file=str(file), frac=frac,
+                                   query_stride=query_stride)
+    return result
+
+
+def evaluate_files(files, specs, *, seed: int = 0, frac: float = 0.8, query_stride: int = 1,
+                   progress: bool = True, backend: str = "local", workers: int | None = None,
+                   address: str | None = None, retries: int = 2) -> tuple[list[FileResult], RunReport]:
+    """Every predictor spec on every file, one job per (file, spec) pair on ``backend``.
+
+    files: tracks files (see :func:`testbed.data.formats.read_tracks`); specs: :func:`build_predictor`
+    strings (repeated files or specs are evaluated once). Bad specs and missing files raise a
+    UserError before any job starts. Returns the finished results file-major, then in ``specs``
+    order, and the run's report (``report.failures``: the pairs that did not finish).
+    """
+    files = list(dict.fromkeys(str(f) for f in files))
+    specs = list(dict.fromkeys(specs))
+    if not specs:
+        raise UserError("--predictors: no predictor named")
+    if not 0 < frac < 1:
+        raise UserError(f"--frac: {frac} must lie strictly between 0 and 1")
+    for spec in specs:
+        check_predictor_spec(spec)
+    for f in files:
+        if not Path(f).is_file():
+            raise UserError(f"{f}: file not found")
+    jobs = [Job(f"{f} {spec}", evaluate_file, (f, spec, seed, frac, query_stride)) for f in files for spec in specs]
+    report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
+                      progress="eval-pred (file, predictor) jobs" if progress else None)
+    return list(report.results.values()), report
 
 
 def markdown_table(results: list[FileResult]) -> str:
