@@ -241,8 +241,8 @@ def _exit_reason(process) -> str:
     return f"worker exited with code {code}"
 
 
-_PRELOAD = ["numpy", "scipy.ndimage", "scipy.sparse.csgraph", "shapely", "pymunk", "testbed.sim",
-            "testbed.data.formats", "testbed.data.windows", "scenes.procedural"]
+_PRELOAD = ["numpy", "scipy.ndimage", "scipy.sparse.csgraph", "scipy.spatial", "shapely", "pymunk", "testbed.sim",
+            "testbed.data.generate", "testbed.data.simulated", "scenes"]
 """Imported once by the fork server, so a new worker starts in milliseconds instead of a second."""
 
 

@@ -219,3 +219,26 @@ def test_parse_param_round_trips(family, name, low, span, as_range):
 def test_parse_param_rejects_malformed(text):
     with pytest.raises(UserError, match="--param"):
         parse_param(text)
+
+
+def test_generate_joins_a_running_ray_cluster(reference, tmp_path):
+    """The README's cluster recipe: `ray start --head`, then --backend ray --address HOST:PORT."""
+    pytest.importorskip("ray")
+    import shutil
+    import socket
+
+    ray_cli = shutil.which("ray") or str(Path(sys.executable).with_name("ray"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    started = subprocess.run([ray_cli, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
+                              "--disable-usage-stats"], capture_output=True, text=True, timeout=120)
+    assert started.returncode == 0, started.stderr
+    try:
+        out = tmp_path / "d"
+        assert main(["generate", str(out), "--scenes", "3", "--duration", "20", "--warmup", "4",
+                     "--param", "corridor.length=15", "--param", "corridor.width=3:4", "--backend", "ray",
+                     "--address", f"127.0.0.1:{port}", "--no-progress"]) == 0
+        assert _files(out) == _files(reference)
+    finally:
+        subprocess.run([ray_cli, "stop", "--force"], capture_output=True, timeout=120)

@@ -82,8 +82,8 @@ def register_actions(actions) -> None:
         description=__import__("testbed.experiments.bench_generate", fromlist=["x"]).__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    gen.add_argument("--scenes", type=int, default=8, help="scenes per generation (default 8)")
-    gen.add_argument("--duration", type=float, default=60.0, help="simulated seconds per scene (default 60)")
+    gen.add_argument("--scenes", type=int, default=16, help="scenes per generation (default 16)")
+    gen.add_argument("--duration", type=float, default=150.0, help="simulated seconds per scene (default 150, as generate)")
     gen.add_argument("--repeats", type=int, default=3, help="repeats, median reported (default 3)")
     gen.add_argument("--no-ray", action="store_true", help="leave Ray out even when it is installed")
     gen.add_argument("--json", type=Path, default=None, help="write results and machine info to this JSON file")

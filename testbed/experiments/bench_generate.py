@@ -11,7 +11,8 @@ against the first: they must be identical bytes.
 
 Scaling efficiency from 1 to 2 workers = (time with 1 / time with 2) / 2.
 
-Run: ``testbed bench generate [--scenes 8 --duration 60 --repeats 3] [--json PATH]``.
+Run: ``testbed bench generate [--scenes 16 --duration 150 --repeats 3] [--json PATH]`` (150 s is the
+``testbed generate`` default).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def _one_run(config, backend: str, workers: int) -> tuple[float, int, str]:
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def run_bench(scenes: int = 8, duration_s: float = 60.0, repeats: int = 3, workers: tuple[int, ...] = (1, 2),
+def run_bench(scenes: int = 16, duration_s: float = 150.0, repeats: int = 3, workers: tuple[int, ...] = (1, 2),
               with_ray: bool | None = None, progress: bool = True) -> tuple[list[GenBenchResult], dict]:
     """Time every (backend, workers); returns the results and notes (Ray start-up, identical bytes)."""
     from tqdm import tqdm
