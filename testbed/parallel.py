@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import importlib.util
 import multiprocessing as mp
 import os
 import pickle
@@ -44,7 +45,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 from testbed.errors import UserError
 
 __all__ = ["BACKENDS", "Job", "JobFailure", "RunReport", "run_jobs", "default_workers", "code_fingerprint",
-           "torch_threads", "add_backend_arguments", "backend_options"]
+           "torch_threads", "check_backend", "add_backend_arguments", "backend_options"]
 
 BACKENDS = ("local", "ray", "serial")
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -319,10 +320,8 @@ def _ray_task(fn: Callable, args: tuple) -> tuple[str, str, Any]:
 
 def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retries: int,
              settle: Callable[[int, str, Any], bool]) -> int:
-    try:
-        import ray
-    except ImportError:
-        raise UserError("--backend ray needs Ray: pip install 'crowd-testbed[ray]' (or pip install ray)") from None
+    import ray
+
     started = not ray.is_initialized()
     if started:
         try:
@@ -367,6 +366,20 @@ def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retr
 
 
 # -- the one entry point ----------------------------------------------------------------------------
+def check_backend(backend: str, *, workers: int | None = None, address: str | None = None, retries: int = 2) -> None:
+    """UserError for options :func:`run_jobs` would reject (call it before writing anything)."""
+    if backend not in BACKENDS:
+        raise UserError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if workers is not None and workers < 1:
+        raise UserError(f"workers must be >= 1, got {workers}")
+    if retries < 0:
+        raise UserError(f"retries must be >= 0, got {retries}")
+    if address and backend != "ray":
+        raise UserError(f"--address is for --backend ray (got --backend {backend})")
+    if backend == "ray" and importlib.util.find_spec("ray") is None:
+        raise UserError("--backend ray needs Ray: pip install ray (the package's [ray] extra)")
+
+
 def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None = None,
              address: str | None = None, retries: int = 2, progress: str | None = None,
              on_result: Callable[[str, Any], None] | None = None) -> RunReport:
@@ -379,18 +392,11 @@ def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None
     completion order (e.g. to write its file at once, so an interrupted run keeps it).
     """
     jobs = list(jobs)
-    if backend not in BACKENDS:
-        raise UserError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    if workers is not None and workers < 1:
-        raise UserError(f"workers must be >= 1, got {workers}")
-    if retries < 0:
-        raise UserError(f"retries must be >= 0, got {retries}")
+    check_backend(backend, workers=workers, address=address, retries=retries)
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         dup = next(k for k, n in collections.Counter(keys).items() if n > 1)
         raise UserError(f"job keys must be unique; {dup!r} appears more than once")
-    if address and backend != "ray":
-        raise UserError(f"--address is for --backend ray (got --backend {backend})")
     from tqdm import tqdm
 
     t0 = time.perf_counter()

@@ -242,3 +242,34 @@ def test_generate_joins_a_running_ray_cluster(reference, tmp_path):
         assert _files(out) == _files(reference)
     finally:
         subprocess.run([ray_cli, "stop", "--force"], capture_output=True, timeout=120)
+
+
+def test_resume_with_other_code_warns(reference, tmp_path, capsys):
+    out = tmp_path / "d"
+    cfg = GenerateConfig(**TINY)
+    generate_dataset(cfg, out, backend="serial", progress=False)
+    lines = (out / gen.PROGRESS).read_text().splitlines()
+    records = [json.loads(line) for line in lines[1:]]
+    records[0]["code"] = "0123456789abcdef"  # as if an older version had made the first shard
+    victim = records[-1]
+    (out / gen.PROGRESS).write_text("\n".join([lines[0]] + [json.dumps(r) for r in records[:-1]]) + "\n")
+    (out / victim["files"]["windows"]["path"]).unlink()
+    generate_dataset(cfg, out, backend="serial", progress=False)
+    assert "made by other testbed code (0123456789abcdef" in capsys.readouterr().err
+    assert Dataset(out).manifest["shards"][0]["code"] == "0123456789abcdef"
+
+
+@given(st.recursive(st.none() | st.booleans() | st.integers() | st.text(max_size=5),
+                    lambda children: st.lists(children, max_size=3) | st.dictionaries(st.text(max_size=6), children,
+                                                                                        max_size=4), max_leaves=12),
+       st.booleans())
+def test_dataset_reader_never_crashes_on_a_strange_manifest(tmp_path_factory, value, wrap):
+    folder = tmp_path_factory.mktemp("m")
+    if wrap:  # a manifest that passes the format check but holds junk shards
+        value = {"format": "testbed.dataset", "version": 1, "shards": value}
+    (folder / "manifest.json").write_text(json.dumps(value))
+    try:
+        data = Dataset(folder)
+    except UserError:
+        return
+    assert len(data) >= 1

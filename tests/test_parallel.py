@@ -138,3 +138,12 @@ def test_worker_that_cannot_start_is_a_clear_error(tmp_path):
 def test_report_counts_the_workers_started():
     report = run_jobs([Job("only", square, (3,))], workers=2)
     assert report.workers == 1 and report.results == {"only": 9}
+
+
+def test_ray_backend_without_ray_is_a_clear_error(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a))
+    with pytest.raises(UserError, match="needs Ray: pip install ray"):
+        run_jobs([Job("a", square, (1,))], backend="ray")

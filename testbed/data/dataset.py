@@ -11,7 +11,7 @@ Layout of a dataset folder (written by :mod:`testbed.data.generate`)::
 ``manifest.json`` holds ``format``/``version``, the generation ``config``, the ``generator``
 (testbed version, code fingerprint, pymunk/numpy versions, simulator parameters), the window
 geometry, ``shards`` (in plan order: name, family, seed, params, scene source spec, counts, and per
-file its path, size and SHA-256), ``totals``, ``complete`` and ``missing`` (planned shards not
+file its path, size and SHA-256; ``code``: the fingerprint of the code that made it), ``totals``, ``complete`` and ``missing`` (planned shards not
 written yet, or failed).
 
 :class:`Dataset` reads the manifest and yields one shard's windows at a time, so memory stays at
@@ -58,11 +58,19 @@ class ShardInfo:
     @staticmethod
     def from_record(record: dict, where: str) -> "ShardInfo":
         try:
-            return ShardInfo(str(record["name"]), str(record["family"]), int(record["seed"]), dict(record["params"]),
-                             str(record["source"]), int(record["windows"]), int(record["tracks"]),
-                             {k: dict(v) for k, v in record["files"].items()})
+            files = {str(k): {"path": str(v["path"]), "bytes": int(v["bytes"]), "sha256": str(v["sha256"])}
+                     for k, v in record["files"].items()}
+            info = ShardInfo(str(record["name"]), str(record["family"]), int(record["seed"]), dict(record["params"]),
+                             str(record["source"]), int(record["windows"]), int(record["tracks"]), files)
         except (KeyError, TypeError, ValueError, AttributeError) as err:
             raise UserError(f"{where}: malformed shard record ({type(err).__name__}: {err})") from None
+        for kind, entry in files.items():
+            rel = Path(entry["path"])
+            if rel.is_absolute() or ".." in rel.parts:
+                raise UserError(f"{where}: files.{kind}.path {entry['path']!r} must lie inside the dataset folder")
+        if "windows" not in files:
+            raise UserError(f"{where}: shard {info.name} has no windows file")
+        return info
 
 
 class Dataset:
@@ -83,8 +91,10 @@ class Dataset:
         if manifest.get("version") != DATASET_VERSION:
             raise UserError(f"{manifest_path}: version {manifest.get('version')} is not supported (expected {DATASET_VERSION})")
         self.manifest = manifest
-        self.shards = [ShardInfo.from_record(r, f"{manifest_path}: shards[{i}]")
-                       for i, r in enumerate(manifest.get("shards", []))]
+        records = manifest.get("shards", [])
+        if not isinstance(records, list):
+            raise UserError(f"{manifest_path}: shards must be a list, got {type(records).__name__}")
+        self.shards = [ShardInfo.from_record(r, f"{manifest_path}: shards[{i}]") for i, r in enumerate(records)]
         if not self.shards:
             raise UserError(f"{manifest_path}: the dataset has no finished shards")
 

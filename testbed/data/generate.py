@@ -17,6 +17,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -160,8 +161,11 @@ def make_shard(spec: dict) -> dict:
         files[f"{kind}/{name}{_EXTENSION[kind]}"] = text.encode()
     files[f"windows/{name}.npz"] = windows_bytes(windows, meta={"scene_source": scene.source, "seed": spec["seed"]})
     values = dict(parse_source_params(scene.source))
+    from testbed.parallel import code_fingerprint
+
     record = {"index": spec["index"], "name": name, "family": spec["family"], "seed": spec["seed"],
-              "params": values, "source": scene.source, "windows": len(windows), "tracks": int(tracks.num_tracks),
+              "params": values, "source": scene.source, "code": code_fingerprint(),
+              "windows": len(windows), "tracks": int(tracks.num_tracks),
               "files": {path.split("/")[0]: {"path": path, "bytes": len(data), "sha256": sha256_of(data)}
                         for path, data in files.items()}}
     return {"record": record, "files": files}
@@ -258,7 +262,7 @@ def _write_manifest(path: Path, config: GenerateConfig, specs: list[dict], done:
     failed = {f.key: f.error for f in failures}
     manifest = {
         "format": DATASET_FORMAT, "version": DATASET_VERSION, "config": config.to_dict(),
-        "generator": generator_info(),
+        "generator": generator_info(),  # of the run that wrote this manifest; shards[i].code: of each shard
         "windows": {"t_obs": T_OBS, "t_pred": T_PRED, "n_max": config.n_max, "dt": OBS_DT, "frame": "world"},
         "totals": {"shards": len(shards), "windows": sum(r["windows"] for r in shards),
                    "tracks": sum(r["tracks"] for r in shards)},
@@ -279,8 +283,9 @@ def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str =
     Writes ``manifest.json`` at the end, also when interrupted or when jobs failed.
     """
     from testbed.data.formats import write_bytes_atomic
-    from testbed.parallel import Job, run_jobs
+    from testbed.parallel import Job, check_backend, run_jobs
 
+    check_backend(backend, workers=workers, address=address, retries=retries)  # before anything is written
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserError(f"{path}: exists and is not a folder")
@@ -293,6 +298,12 @@ def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str =
     progress_path = path / PROGRESS
     if not progress_path.exists():
         write_bytes_atomic(progress_path, (json.dumps({"config": config_dict}) + "\n").encode())
+    from testbed.parallel import code_fingerprint
+
+    older = sorted({r.get("code") for r in done.values()} - {code_fingerprint()})
+    if older and todo:
+        print(f"warning: {path} holds shards made by other testbed code ({', '.join(map(str, older))}; now "
+              f"{code_fingerprint()}); each shard's manifest entry says which code made it", file=sys.stderr)
     result = GenerateResult(path, len(specs), len(specs) - len(todo), 0, 0, [])
 
     def store(_key: str, shard: dict) -> None:
