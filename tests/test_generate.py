@@ -273,3 +273,19 @@ def test_dataset_reader_never_crashes_on_a_strange_manifest(tmp_path_factory, va
     except UserError:
         return
     assert len(data) >= 1
+
+
+def test_config_file_with_flag_overrides(tmp_path, capsys):
+    config = tmp_path / "gen.toml"
+    config.write_text('scenes = 3\nfamilies = ["corridor", "junction"]\nduration_s = 20\nwarmup_s = 4\n'
+                      'exports = []\n\n[params.corridor]\nwidth = [3, 4]\n')
+    out = tmp_path / "d"
+    assert main(["generate", str(out), "--config", str(config), "--scenes", "2", "--param", "junction.arms=4",
+                 "--backend", "serial", "--no-progress"]) == 0
+    data = Dataset(out)
+    assert [s.family for s in data.shards] == ["corridor", "junction"]
+    assert 3 <= data.shards[0].params["width"] <= 4 and data.shards[1].params["arms"] == 4
+    assert data.manifest["config"]["duration_s"] == 20.0 and data.manifest["config"]["exports"] == []
+    config.write_text("scenes = 2\nduraton_s = 20\n")
+    assert main(["generate", str(tmp_path / "e"), "--config", str(config)]) == 2
+    assert "unknown field(s) duraton_s" in capsys.readouterr().err

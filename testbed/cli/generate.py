@@ -97,8 +97,10 @@ def config_from_args(args):
     fields.update({k: v for k, v in flags.items() if v is not None})
     if args.exports is not None:
         fields["exports"] = () if args.exports == ("none",) else args.exports
-    params = {f: dict(t) for f, t in fields.get("params", {}).items()} if isinstance(fields.get("params", {}), dict) \
-        else fields["params"]
+    params = fields.get("params", {})
+    if not isinstance(params, dict) or not all(isinstance(t, dict) for t in params.values()):
+        raise UserError(f"{args.config}: params must be tables [params.FAMILY] of NAME = value or [low, high]")
+    params = {f: dict(t) for f, t in params.items()}
     for text in args.param:
         family, name, value = parse_param(text)
         params.setdefault(family, {})[name] = value

@@ -78,6 +78,10 @@ class GenerateConfig:
                             f"start there); got first_seed={self.first_seed}, scenes={self.scenes}")
         for name in ("duration_s", "warmup_s"):
             value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise UserError(f"generate: {name} must be a number, got {value!r}")
+            value = float(value)
+            object.__setattr__(self, name, value)  # 20 and 20.0 are one setting (same manifest bytes)
             if not (math.isfinite(value) and value >= (0 if name == "warmup_s" else OBS_DT * (T_OBS + T_PRED))):
                 raise UserError(f"generate: {name}={value} is out of range (duration must cover one window, "
                                 f"{OBS_DT * (T_OBS + T_PRED):g} s; warm-up >= 0)")
