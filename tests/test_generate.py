@@ -289,3 +289,13 @@ def test_config_file_with_flag_overrides(tmp_path, capsys):
     config.write_text("scenes = 2\nduraton_s = 20\n")
     assert main(["generate", str(tmp_path / "e"), "--config", str(config)]) == 2
     assert "unknown field(s) duraton_s" in capsys.readouterr().err
+
+
+def test_a_dataset_grows_to_the_same_bytes_as_one_made_at_that_size(reference, tmp_path):
+    out = tmp_path / "d"
+    generate_dataset(GenerateConfig(**{**TINY, "scenes": 2}), out, backend="serial", progress=False)
+    result = generate_dataset(GenerateConfig(**TINY), out, backend="serial", progress=False)
+    assert (result.skipped, result.written) == (2, 1)
+    assert _files(out) == _files(reference)
+    with pytest.raises(UserError, match="plan of 3 scenes; ask for at least as many"):
+        generate_dataset(GenerateConfig(**{**TINY, "scenes": 2}), out, backend="serial", progress=False)

@@ -8,7 +8,8 @@ The plan is a pure function of the :class:`GenerateConfig`: scene ``i`` is famil
 :func:`make_shard` in a worker, which returns file bytes; only this process writes, each file
 through a temporary name and a rename, windows last, then a line in ``progress.jsonl``. A rerun
 skips every shard whose line and files are there, so an interrupted run resumes, and a half-written
-shard never counts. The dataset format is described in :mod:`testbed.data.dataset`.
+shard never counts. A rerun with more ``scenes`` (and otherwise the same settings) adds the new
+ones: scene ``i`` does not depend on the total, so the grown dataset equals one made at that size. The dataset format is described in :mod:`testbed.data.dataset`.
 """
 
 from __future__ import annotations
@@ -233,11 +234,14 @@ def _read_progress(path: Path, config: dict) -> dict[str, dict]:
         header = json.loads(lines[0])
     except (IndexError, json.JSONDecodeError):
         raise UserError(f"{progress}: first line is not the generator's header; use a new folder") from None
-    theirs = header.get("config", {})
-    if theirs != config:
-        diff = sorted(k for k in set(theirs) | set(config) if theirs.get(k) != config.get(k))
+    theirs = header.get("config", {}) if isinstance(header, dict) else {}
+    diff = sorted(k for k in set(theirs) | set(config) if k != "scenes" and theirs.get(k) != config.get(k))
+    if diff:
         changes = "; ".join(f"{k}: {theirs.get(k)!r} there, {config.get(k)!r} now" for k in diff)
         raise UserError(f"{path}: was generated with other settings ({changes}); use a new folder or the same settings")
+    if not isinstance(theirs.get("scenes"), int) or theirs["scenes"] > config["scenes"]:
+        raise UserError(f"{path}: holds a plan of {theirs.get('scenes')!r} scenes; ask for at least as many "
+                        f"(a plan only grows: scene i does not depend on the total), got {config['scenes']}")
     done = {}
     for line in lines[1:]:
         try:
@@ -245,6 +249,11 @@ def _read_progress(path: Path, config: dict) -> dict[str, dict]:
             done[record["name"]] = record
         except (json.JSONDecodeError, KeyError, TypeError):
             continue  # a line cut short by a crash: that shard is simply made again
+    if theirs["scenes"] != config["scenes"]:  # the plan grows: the log's header says so from now on
+        from testbed.data.formats import write_bytes_atomic
+
+        body = [json.dumps(r) for r in done.values()]
+        write_bytes_atomic(progress, ("\n".join([json.dumps({"config": config})] + body) + "\n").encode())
     return done
 
 

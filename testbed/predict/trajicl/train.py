@@ -571,7 +571,9 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
             running, n_running = 0.0, 0
         if done % config.checkpoint_every == 0 or done == end:
             if val is not None and len(val.rows) and (done % config.checkpoint_every == 0 or done == stage.steps):
-                val_scores = _evaluate(model, val.corpus, val.rows, val.examples, 256)
+                m = 0 if val.examples is None else val.examples.shape[1]
+                # about 256 windows per forward pass: with examples, 256 queries would take 1+ GB
+                val_scores = _evaluate(model, val.corpus, val.rows, val.examples, max(16, 256 // (1 + m)))
                 log.write(stage=stage_id, step=done, val_minade=f"{val_scores['minade']:.5f}",
                           val_minfde=f"{val_scores['minfde']:.5f}")
             _save_state(state_path, model, optimizer, stage_id, done, config)
