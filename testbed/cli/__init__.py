@@ -12,6 +12,11 @@ import sys
 COMMANDS = ["sim", "scenes", "calibrate", "realism", "bench", "generate", "train", "eval_pred", "eval_adapt", "view", "eval_nav", "demo"]
 
 
+def comma_list(text: str) -> tuple[str, ...]:
+    """An argparse ``type``: ``"a, b,,c"`` -> ``("a", "b", "c")``."""
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="testbed",

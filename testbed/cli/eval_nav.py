@@ -19,6 +19,7 @@ import argparse
 import json
 import sys
 
+from testbed.cli import comma_list
 from testbed.errors import UserError
 
 EXAMPLES = """examples:
@@ -31,10 +32,6 @@ EXAMPLES = """examples:
 """
 
 
-def _csv(text: str) -> tuple[str, ...]:
-    return tuple(t.strip() for t in text.split(",") if t.strip())
-
-
 def register(sub) -> None:
     from testbed.experiments.eval_nav import DEFAULT_AGENTS, DEFAULT_DENSITIES, DEFAULT_LAYOUTS, VISIBILITY
     from testbed.parallel import add_backend_arguments
@@ -43,12 +40,12 @@ def register(sub) -> None:
                        description=__doc__.split("\n\n")[0] + " Each episode is seeded and reproducible; "
                        "results go to --out as summary.md/.csv, episodes.csv, results.json and PNG plots.",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--layouts", type=_csv, default=DEFAULT_LAYOUTS,
+    p.add_argument("--layouts", type=comma_list, default=DEFAULT_LAYOUTS,
                    help="comma-separated scene specs (default: %s)" % ",".join(DEFAULT_LAYOUTS))
-    p.add_argument("--densities", type=_csv, default=tuple(str(d) for d in DEFAULT_DENSITIES),
+    p.add_argument("--densities", type=comma_list, default=tuple(str(d) for d in DEFAULT_DENSITIES),
                    help="comma-separated density multipliers (default 0.5,1.0,2.0; 1.0 is 'medium')")
     p.add_argument("--seeds", type=int, default=100, help="episodes per layout x density x agent (default 100)")
-    p.add_argument("--agents", type=_csv, default=DEFAULT_AGENTS, help="comma-separated agent names (default: %s)"
+    p.add_argument("--agents", type=comma_list, default=DEFAULT_AGENTS, help="comma-separated agent names (default: %s)"
                    % ",".join(DEFAULT_AGENTS))
     p.add_argument("--visibility", choices=VISIBILITY, default="auto",
                    help="robot visible to the crowd: auto = invisible for all when mpc_oracle runs (fair "

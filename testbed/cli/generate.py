@@ -19,11 +19,8 @@ import argparse
 import tomllib
 from pathlib import Path
 
+from testbed.cli import comma_list
 from testbed.errors import UserError
-
-
-def _csv(text: str) -> tuple[str, ...]:
-    return tuple(t.strip() for t in text.split(",") if t.strip())
 
 
 def register(sub) -> None:
@@ -35,7 +32,7 @@ def register(sub) -> None:
     p.add_argument("--config", help="TOML file with GenerateConfig fields (scenes, families, params.FAMILY.NAME, ...); "
                                     "flags given on the command line override it")
     p.add_argument("--scenes", type=int, help="number of scenes / shards")
-    p.add_argument("--families", type=_csv, help="comma-separated layout families (default: all)")
+    p.add_argument("--families", type=comma_list, help="comma-separated layout families (default: all)")
     p.add_argument("--first-seed", type=int, help="seed of the first scene (default 0)")
     p.add_argument("--split", choices=("train", "held_out"),
                    help="train (default): seeds below 1,000,000; held_out: the evaluation seeds from 1,000,000")
@@ -45,7 +42,7 @@ def register(sub) -> None:
     p.add_argument("--warmup", type=float, help="seconds simulated before recording (default 10)")
     p.add_argument("--stride", type=int, help="window start stride [steps] (default 2)")
     p.add_argument("--n-max", type=int, help="agents per window, primary included (default 16)")
-    p.add_argument("--exports", type=_csv, help="track exports: eth_ucy,trajnet (default both; 'none' for none)")
+    p.add_argument("--exports", type=comma_list, help="track exports: eth_ucy,trajnet (default both; 'none' for none)")
     p.add_argument("--verify", action="store_true", help="on resume, check SHA-256 of finished shards (not only sizes)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_backend_arguments(p)
