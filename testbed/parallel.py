@@ -12,15 +12,16 @@ thread each, so a job computes the same bytes whichever backend runs it::
 Backends (:data:`BACKENDS`):
 
 - ``local`` (default): a pool of ``workers`` processes (default: the CPUs this process may use),
-  forked from a fork server that has imported the simulator once. The pool watches every worker: when one dies (killed, out of memory, segfault) its job
-  is started again on a fresh worker.
+  forked from a fork server that has imported the simulator once. The pool watches every worker:
+  when one dies (killed, out of memory, segfault) its job is started again on a fresh worker.
 - ``ray``: tasks on a Ray cluster: an existing one at ``address`` (``"auto"``, ``"ray://host:10001"``,
   ``"host:6379"``), else a local Ray with ``workers`` CPUs. Needs the ``ray`` extra; every node must
   run the same testbed code (checked: each result carries a fingerprint of the code that made it).
 - ``serial``: one job after another in this process, torch on one thread (for debugging; a crash
   ends the run).
 
-Failures: a job whose worker dies, or which raises, is tried again up to ``retries`` more times,
+Failures: a job whose worker dies, which raises, or which runs past ``timeout_s``, is tried again
+up to ``retries`` more times,
 then reported in :attr:`RunReport.failures`; the other jobs go on. A :class:`~testbed.errors.UserError`
 (bad input) is deterministic and is reported at once, without retries.
 """
@@ -216,6 +217,7 @@ class _Worker:
         child.close()
         self.job: int | None = None
         self.ready = False  # set by the worker's first message; a worker dying before it did not start
+        self.started = 0.0  # time.monotonic() when the current job started
 
     def stop(self, force: bool = False) -> None:
         if not force and self.process.is_alive():
@@ -257,9 +259,10 @@ def _context():
     return mp.get_context("spawn")  # pragma: no cover - macOS/Windows
 
 
-def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, Any], bool]) -> int:
+def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, Any], bool],
+               timeout_s: float | None = None) -> int:
     """Run ``jobs``; ``settle(index, status, value)`` -> True when the job should run again.
-    Returns the number of workers started."""
+    A job running longer than ``timeout_s`` has its worker killed. Returns the number of workers started."""
     ctx = _context()
     queue = collections.deque(range(len(jobs)))
     pool = [_Worker(ctx) for _ in range(min(workers, len(jobs)))]
@@ -271,7 +274,7 @@ def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, An
                     job = jobs[index]
                     try:
                         w.conn.send((index, job.fn, job.args))
-                        w.job = index
+                        w.job, w.started = index, time.monotonic()
                     except OSError:  # the idle worker died: replace it, the job was not started
                         queue.appendleft(index)
                         w.stop(force=True)
@@ -281,9 +284,20 @@ def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, An
             busy = [w for w in pool if w.job is not None]
             if not busy:
                 continue
-            ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
+            limit = None
+            if timeout_s is not None:
+                limit = max(0.0, min(w.started for w in busy) + timeout_s - time.monotonic())
+            ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=limit))
             for i, w in enumerate(pool):
-                if w.job is None or not (w.conn in ready or w.process.sentinel in ready):
+                if w.job is None:
+                    continue
+                if not (w.conn in ready or w.process.sentinel in ready):
+                    if timeout_s is not None and time.monotonic() - w.started >= timeout_s:
+                        index, w.job = w.job, None
+                        w.stop(force=True)
+                        pool[i] = _Worker(ctx)
+                        if settle(index, "timeout", f"timed out after {timeout_s:g} s (worker killed)"):
+                            queue.appendleft(index)
                     continue
                 try:
                     message = w.conn.recv_bytes()
@@ -299,7 +313,7 @@ def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, An
                     pool[i] = _Worker(ctx)
                 else:
                     if message == _READY:
-                        w.ready = True
+                        w.ready, w.started = True, time.monotonic()  # the clock runs from the job's start
                         continue
                     index, w.job = w.job, None
                     got, status, value = pickle.loads(message)
@@ -319,7 +333,7 @@ def _ray_task(fn: Callable, args: tuple) -> tuple[str, str, Any]:
 
 
 def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retries: int,
-             settle: Callable[[int, str, Any], bool]) -> int:
+             settle: Callable[[int, str, Any], bool], timeout_s: float | None = None) -> int:
     import ray
 
     started = not ray.is_initialized()
@@ -340,13 +354,27 @@ def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retr
         mine = code_fingerprint()
         queue = collections.deque(range(len(jobs)))
         running: dict[Any, int] = {}
+        submitted: dict[Any, float] = {}
         while queue or running:
             while queue and len(running) < limit:
                 index = queue.popleft()
-                running[task.remote(jobs[index].fn, jobs[index].args)] = index
-            done, _ = ray.wait(list(running), num_returns=1)
+                ref = task.remote(jobs[index].fn, jobs[index].args)
+                running[ref], submitted[ref] = index, time.monotonic()
+            wait_s = None
+            if timeout_s is not None:
+                wait_s = max(0.0, min(submitted.values()) + timeout_s - time.monotonic())
+            done, _ = ray.wait(list(running), num_returns=1, timeout=wait_s)
+            if timeout_s is not None:
+                now = time.monotonic()
+                for ref in [r for r in running if r not in done and now - submitted[r] >= timeout_s]:
+                    ray.cancel(ref, force=True)
+                    index = running.pop(ref)
+                    submitted.pop(ref)
+                    if settle(index, "timeout", f"timed out after {timeout_s:g} s (task cancelled)"):
+                        queue.appendleft(index)
             for ref in done:
                 index = running.pop(ref)
+                submitted.pop(ref)
                 try:
                     theirs, status, value = ray.get(ref)
                     if theirs != mine:
@@ -366,8 +394,13 @@ def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retr
 
 
 # -- the one entry point ----------------------------------------------------------------------------
-def check_backend(backend: str, *, workers: int | None = None, address: str | None = None, retries: int = 2) -> None:
+def check_backend(backend: str, *, workers: int | None = None, address: str | None = None, retries: int = 2,
+                  timeout_s: float | None = None) -> None:
     """UserError for options :func:`run_jobs` would reject (call it before writing anything)."""
+    if timeout_s is not None and not timeout_s > 0:
+        raise UserError(f"job timeout must be > 0 s, got {timeout_s}")
+    if timeout_s is not None and backend == "serial":
+        raise UserError("a job timeout needs worker processes (--backend local or ray), not serial")
     if backend not in BACKENDS:
         raise UserError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if workers is not None and workers < 1:
@@ -381,18 +414,20 @@ def check_backend(backend: str, *, workers: int | None = None, address: str | No
 
 
 def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None = None,
-             address: str | None = None, retries: int = 2, progress: str | None = None,
-             on_result: Callable[[str, Any], None] | None = None) -> RunReport:
+             address: str | None = None, retries: int = 2, timeout_s: float | None = None,
+             progress: str | None = None, on_result: Callable[[str, Any], None] | None = None) -> RunReport:
     """Run every job on ``backend`` and collect what they return (see the module docstring).
 
     workers: processes (local) or concurrent tasks (ray; default: the cluster's CPUs).
-    retries: further attempts after a crash or an exception (not after a UserError).
+    retries: further attempts after a crash, a timeout or an exception (not after a UserError).
+    timeout_s: a job running longer than this [s] is stopped (its worker killed, its Ray task
+    cancelled) and counts as a failed attempt (None: no limit; not available on ``serial``).
     progress: a tqdm bar with this description (None: no bar).
     on_result: called in this process as ``on_result(key, value)`` as each job finishes, in
     completion order (e.g. to write its file at once, so an interrupted run keeps it).
     """
     jobs = list(jobs)
-    check_backend(backend, workers=workers, address=address, retries=retries)
+    check_backend(backend, workers=workers, address=address, retries=retries, timeout_s=timeout_s)
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         dup = next(k for k, n in collections.Counter(keys).items() if n > 1)
@@ -428,9 +463,9 @@ def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None
                 while settle(index, *_call_single_threaded(job.fn, job.args)):
                     pass
         elif backend == "local":
-            report.workers = _run_local(jobs, n_workers, settle)
+            report.workers = _run_local(jobs, n_workers, settle, timeout_s)
         else:
-            report.workers = _run_ray(jobs, workers, address, retries, settle)
+            report.workers = _run_ray(jobs, workers, address, retries, settle, timeout_s)
     finally:
         bar.close()
     report.results = {jobs[i].key: finished[i] for i in sorted(finished)}
@@ -451,8 +486,11 @@ def add_backend_arguments(parser, *, default_workers_help: str = "the CPUs of th
     g.add_argument("--address", default=None,
                    help="Ray cluster to join (e.g. auto, ray://head:10001); default: start a local Ray")
     g.add_argument("--retries", type=int, default=2, help="attempts after a crashed or failed job (default 2)")
+    g.add_argument("--job-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a job that runs longer than this and count it as failed (default: no limit)")
 
 
 def backend_options(args) -> dict:
     """The :func:`run_jobs` keyword arguments from parsed :func:`add_backend_arguments` options."""
-    return {"backend": args.backend, "workers": args.workers, "address": args.address, "retries": args.retries}
+    return {"backend": args.backend, "workers": args.workers, "address": args.address, "retries": args.retries,
+            "timeout_s": args.job_timeout}

@@ -42,6 +42,13 @@ def always_die(_: int) -> int:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+def sleep_then(seconds: float, value: int) -> int:
+    import time
+
+    time.sleep(seconds)
+    return value
+
+
 def flaky(marker: str) -> str:
     """Raise on the first call, succeed on the second (a transient error)."""
     path = Path(marker)
@@ -147,3 +154,28 @@ def test_ray_backend_without_ray_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a))
     with pytest.raises(UserError, match="needs Ray: pip install ray"):
         run_jobs([Job("a", square, (1,))], backend="ray")
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_a_job_past_its_timeout_is_stopped_and_reported(backend):
+    if backend == "ray":
+        pytest.importorskip("ray")
+        from ray import cloudpickle
+
+        cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    jobs = [Job("quick", square, (5,)), Job("hangs", sleep_then, (600.0, 1)), Job("also quick", square, (6,))]
+    import time
+
+    t0 = time.monotonic()
+    report = run_jobs(jobs, backend=backend, workers=2, retries=1, timeout_s=2.0)
+    assert report.results == {"quick": 25, "also quick": 36}
+    [failure] = report.failures
+    assert failure.key == "hangs" and failure.attempts == 2 and "timed out after 2 s" in failure.error
+    assert time.monotonic() - t0 < 60  # two attempts of 2 s, not 600 s
+
+
+def test_timeout_needs_workers():
+    with pytest.raises(UserError, match="not serial"):
+        run_jobs([Job("a", square, (1,))], backend="serial", timeout_s=1.0)
+    with pytest.raises(UserError, match="must be > 0"):
+        run_jobs([Job("a", square, (1,))], timeout_s=0.0)

@@ -122,7 +122,8 @@ def run(args) -> int:
           f"{result.written} written ({result.windows_written:,} windows)")
     if result.report is not None:
         rate = result.windows_written / result.report.seconds if result.report.seconds > 0 else float("nan")
-        print(result.report.summary() + f"; {rate:,.0f} windows/s")
+        print(result.report.summary())
+        print(f"throughput: {rate:,.0f} windows/s")
     if result.failures:
         print(f"{len(result.failures)} scene(s) failed; rerun the same command to retry them")
         return 1

@@ -11,8 +11,8 @@ Layout of a dataset folder (written by :mod:`testbed.data.generate`)::
 ``manifest.json`` holds ``format``/``version``, the generation ``config``, the ``generator``
 (testbed version, code fingerprint, pymunk/numpy versions, simulator parameters), the window
 geometry, ``shards`` (in plan order: name, family, seed, params, scene source spec, counts, and per
-file its path, size and SHA-256; ``code``: the fingerprint of the code that made it), ``totals``, ``complete`` and ``missing`` (planned shards not
-written yet, or failed).
+file its path, size and SHA-256; ``code``: the fingerprint of the code that made it), ``totals``,
+``complete`` and ``missing`` (planned shards not written yet, or failed).
 
 :class:`Dataset` reads the manifest and yields one shard's windows at a time, so memory stays at
 about one shard (:meth:`Dataset.iter_windows`) or ``buffer_shards`` shards (:meth:`Dataset.iter_batches`).

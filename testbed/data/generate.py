@@ -9,7 +9,8 @@ The plan is a pure function of the :class:`GenerateConfig`: scene ``i`` is famil
 through a temporary name and a rename, windows last, then a line in ``progress.jsonl``. A rerun
 skips every shard whose line and files are there, so an interrupted run resumes, and a half-written
 shard never counts. A rerun with more ``scenes`` (and otherwise the same settings) adds the new
-ones: scene ``i`` does not depend on the total, so the grown dataset equals one made at that size. The dataset format is described in :mod:`testbed.data.dataset`.
+ones: scene ``i`` does not depend on the total, so the grown dataset equals one made at that size.
+The dataset format is described in :mod:`testbed.data.dataset`.
 """
 
 from __future__ import annotations
@@ -288,17 +289,19 @@ def _write_manifest(path: Path, config: GenerateConfig, specs: list[dict], done:
 
 
 def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str = "local", workers: int | None = None,
-                     address: str | None = None, retries: int = 2, verify: bool = False,
+                     address: str | None = None, retries: int = 2, timeout_s: float | None = None,
+                     verify: bool = False,
                      progress: bool = True) -> GenerateResult:
     """Generate (or finish) the dataset of ``config`` in folder ``path``; see the module docstring.
 
     verify: on resume, also check the SHA-256 of finished shards (default: size only).
+    backend, workers, address, retries, timeout_s: see :func:`testbed.parallel.run_jobs`.
     Writes ``manifest.json`` at the end, also when interrupted or when jobs failed.
     """
     from testbed.data.formats import write_bytes_atomic
     from testbed.parallel import Job, check_backend, run_jobs
 
-    check_backend(backend, workers=workers, address=address, retries=retries)  # before anything is written
+    check_backend(backend, workers=workers, address=address, retries=retries, timeout_s=timeout_s)  # before writing
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserError(f"{path}: exists and is not a folder")
@@ -335,7 +338,7 @@ def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str =
     try:
         if todo:
             report = run_jobs([Job(s["name"], make_shard, (s,)) for s in todo], backend=backend, workers=workers,
-                              address=address, retries=retries, on_result=store,
+                              address=address, retries=retries, timeout_s=timeout_s, on_result=store,
                               progress="generating scenes" if progress else None)
             result.report = report
             result.failures = report.failures

@@ -153,7 +153,7 @@ def evaluate_layout(checkpoint: str, family: str, seed: int, cfg: AdaptationConf
 def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir: str | Path, methods=METHODS,
                    pg_reduce_for_curves: str = "min_similarity", progress: bool = True, *, threads: int = 1,
                    backend: str = "local", workers: int | None = None, address: str | None = None,
-                   retries: int = 2) -> tuple[dict, RunReport]:
+                   retries: int = 2, timeout_s: float | None = None) -> tuple[dict, RunReport]:
     """Run the stress test; writes ``adaptation.json``, ``adaptation.md`` and plots into ``out_dir``.
 
     checkpoint: TrajICL checkpoint path (None: the shipped one), checked here and loaded by every job.
@@ -185,6 +185,7 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
             tqdm.write(f"{name}: {result['tracks']} tracks, {result['seconds']:.0f} s")
 
     report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
+                      timeout_s=timeout_s,
                       progress="held-out layouts" if progress else None, on_result=log)
     done = [x for x in layouts if _layout_name(*x) in report.results]
     parts = list(report.results.values())  # job (= layout) order

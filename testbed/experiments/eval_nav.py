@@ -265,7 +265,8 @@ def episode_jobs(cfg: EvalNavConfig) -> list[Job]:
 
 
 def run_episodes(cfg: EvalNavConfig, *, progress: bool = True, backend: str = "local", workers: int | None = None,
-                 address: str | None = None, retries: int = 2) -> tuple[list[dict], RunReport]:
+                 address: str | None = None, retries: int = 2,
+                 timeout_s: float | None = None) -> tuple[list[dict], RunReport]:
     """Run every episode of ``cfg`` on ``backend`` (see :func:`testbed.parallel.run_jobs`).
 
     workers: None takes ``cfg.workers`` (None: the CPUs). A failed episode does not stop the others.
@@ -273,7 +274,8 @@ def run_episodes(cfg: EvalNavConfig, *, progress: bool = True, backend: str = "l
     (``report.failures`` lists the episodes that did not finish).
     """
     report = run_jobs(episode_jobs(cfg), backend=backend, workers=workers if workers is not None else cfg.workers,
-                      address=address, retries=retries, progress="eval-nav episodes" if progress else None)
+                      address=address, retries=retries, timeout_s=timeout_s,
+                      progress="eval-nav episodes" if progress else None)
     return list(report.results.values()), report
 
 

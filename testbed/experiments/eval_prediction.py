@@ -183,7 +183,8 @@ def evaluate_file(file: str, spec: str, seed: int = 0, frac: float = 0.8, query_
 
 def evaluate_files(files, specs, *, seed: int = 0, frac: float = 0.8, query_stride: int = 1,
                    progress: bool = True, backend: str = "local", workers: int | None = None,
-                   address: str | None = None, retries: int = 2) -> tuple[list[FileResult], RunReport]:
+                   address: str | None = None, retries: int = 2,
+                   timeout_s: float | None = None) -> tuple[list[FileResult], RunReport]:
     """Every predictor spec on every file, one job per (file, spec) pair on ``backend``.
 
     files: tracks files (see :func:`testbed.data.formats.read_tracks`); specs: :func:`build_predictor`
@@ -204,6 +205,7 @@ def evaluate_files(files, specs, *, seed: int = 0, frac: float = 0.8, query_stri
             raise UserError(f"{f}: file not found")
     jobs = [Job(f"{f} {spec}", evaluate_file, (f, spec, seed, frac, query_stride)) for f in files for spec in specs]
     report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
+                      timeout_s=timeout_s,
                       progress="eval-pred (file, predictor) jobs" if progress else None)
     return list(report.results.values()), report
 
