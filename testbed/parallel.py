@@ -16,7 +16,8 @@ Backends (:data:`BACKENDS`):
   when one dies (killed, out of memory, segfault) its job is started again on a fresh worker.
 - ``ray``: tasks on a Ray cluster: an existing one at ``address`` (``"auto"``, ``"ray://host:10001"``,
   ``"host:6379"``), else a local Ray with ``workers`` CPUs. Needs the ``ray`` extra; every node must
-  run the same testbed code (checked: each result carries a fingerprint of the code that made it).
+  run the same testbed code and library versions (checked: each result carries
+  :func:`runtime_identity` of the worker that made it).
 - ``serial``: one job after another in this process, torch on one thread (for debugging; a crash
   ends the run).
 
@@ -46,7 +47,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 from testbed.errors import UserError
 
 __all__ = ["BACKENDS", "Job", "JobFailure", "RunReport", "run_jobs", "default_workers", "code_fingerprint",
-           "torch_threads", "check_backend", "add_backend_arguments", "backend_options"]
+           "runtime_identity", "torch_threads", "check_backend", "add_backend_arguments", "backend_options"]
 
 BACKENDS = ("local", "ray", "serial")
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -123,6 +124,23 @@ def code_fingerprint() -> str:
                     digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
         _FINGERPRINT = digest.hexdigest()[:16]
     return _FINGERPRINT
+
+
+def runtime_identity() -> dict[str, str]:
+    """What decides a job's bytes besides its arguments: the code, Python, the numeric libraries,
+    zlib (compression) and the CPU architecture. Ray workers must match the driver's."""
+    import platform
+    import zlib
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"code": code_fingerprint(), "python": platform.python_version(), "machine": platform.machine(),
+           "zlib": zlib.ZLIB_RUNTIME_VERSION}
+    for package in ("numpy", "scipy", "shapely", "pymunk"):
+        try:
+            out[package] = version(package)
+        except PackageNotFoundError:  # pragma: no cover - all are dependencies
+            out[package] = "missing"
+    return out
 
 
 def _describe(err: BaseException) -> str:
@@ -329,7 +347,7 @@ def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, An
 # -- ray ------------------------------------------------------------------------------------------
 def _ray_task(fn: Callable, args: tuple) -> tuple[str, str, Any]:
     _single_threaded()
-    return (code_fingerprint(), *_call(fn, args))
+    return (runtime_identity(), *_call(fn, args))
 
 
 def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retries: int,
@@ -351,7 +369,7 @@ def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retr
         capacity = int(ray.cluster_resources().get("CPU", 1))
         limit = min(workers, capacity) if workers else capacity
         task = ray.remote(num_cpus=1, max_retries=retries)(_ray_task)
-        mine = code_fingerprint()
+        mine = runtime_identity()
         queue = collections.deque(range(len(jobs)))
         running: dict[Any, int] = {}
         submitted: dict[Any, float] = {}
@@ -378,8 +396,10 @@ def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retr
                 try:
                     theirs, status, value = ray.get(ref)
                     if theirs != mine:
-                        status, value = "user", (f"the Ray worker runs other testbed code (fingerprint {theirs}, "
-                                                 f"here {mine}); install the same version on every node")
+                        diff = ", ".join(f"{k} {theirs.get(k)} there, {mine.get(k)} here"
+                                         for k in sorted(set(theirs) | set(mine)) if theirs.get(k) != mine.get(k))
+                        status, value = "user", (f"the Ray worker differs from this machine ({diff}); results would "
+                                                 f"not be the same bytes; install the same versions on every node")
                 except ray.exceptions.RayError as err:  # the worker died more often than max_retries
                     lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
                     status, value = "crash", f"{type(err).__name__}: {lines[-1] if lines else ''}"

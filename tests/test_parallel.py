@@ -179,3 +179,16 @@ def test_timeout_needs_workers():
         run_jobs([Job("a", square, (1,))], backend="serial", timeout_s=1.0)
     with pytest.raises(UserError, match="must be > 0"):
         run_jobs([Job("a", square, (1,))], timeout_s=0.0)
+
+
+def test_ray_worker_with_other_library_versions_is_refused(monkeypatch):
+    pytest.importorskip("ray")
+    import testbed.parallel as parallel
+    from ray import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    real = parallel.runtime_identity()
+    monkeypatch.setattr(parallel, "runtime_identity", lambda: {**real, "numpy": "0.0.1"})  # the driver only
+    report = run_jobs([Job("a", square, (2,))], backend="ray", workers=1, retries=2)
+    [failure] = report.failures
+    assert failure.attempts == 1 and "numpy" in failure.error and "0.0.1 here" in failure.error

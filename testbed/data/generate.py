@@ -195,14 +195,11 @@ def parse_source_params(source: str) -> dict:
 
 def generator_info() -> dict:
     """Versions and simulator parameters that decide the bytes of a shard."""
-    import pymunk
-
     import testbed
-    from testbed.parallel import code_fingerprint
+    from testbed.parallel import runtime_identity
     from testbed.sim import SimConfig
 
-    return {"testbed": testbed.__version__, "code": code_fingerprint(), "pymunk": pymunk.version,
-            "numpy": np.__version__, "simulator": dataclasses.asdict(SimConfig())}
+    return {"testbed": testbed.__version__, **runtime_identity(), "simulator": dataclasses.asdict(SimConfig())}
 
 
 @dataclass
