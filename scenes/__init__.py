@@ -20,7 +20,8 @@ from urllib.parse import parse_qsl
 from testbed.errors import UserError
 from testbed.scene import Scene, SceneError, load_scene
 
-__all__ = ["SCENES_DIR", "PROCEDURAL_PREFIX", "list_scenes", "scene_path", "load_builtin", "resolve_scene"]
+__all__ = ["SCENES_DIR", "PROCEDURAL_PREFIX", "list_scenes", "scene_path", "load_builtin", "parse_procedural_spec",
+           "resolve_scene"]
 
 SCENES_DIR = Path(__file__).resolve().parent
 """Folder of the built-in scene files."""
@@ -55,6 +56,20 @@ def _parse_value(text: str) -> int | float | str:
     return text
 
 
+def parse_procedural_spec(spec: str) -> tuple[str, dict, int | None]:
+    """``procedural:FAMILY?k=v&...&seed=N`` -> (family, params with numbers as numbers, seed or None)."""
+    family, _, query = spec[len(PROCEDURAL_PREFIX):].partition("?")
+    try:
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
+    except ValueError:
+        raise UserError(f"{spec}: cannot parse parameters {query!r}; expected key=value&key=value") from None
+    params = {key: _parse_value(value) for key, value in pairs}
+    seed = params.pop("seed", None)
+    if seed is not None and not isinstance(seed, int):
+        raise SceneError(spec, "seed", f"expected an integer, got {seed!r}")
+    return family, params, seed
+
+
 def resolve_scene(spec: str, seed: int = 0) -> Scene:
     """The scene named by ``spec``: a built-in name, a ``.toml`` path or a procedural spec (see the
     module docstring). ``seed`` is used by procedural specs without their own ``seed``."""
@@ -65,19 +80,10 @@ def resolve_scene(spec: str, seed: int = 0) -> Scene:
     if spec.startswith(PROCEDURAL_PREFIX):
         from scenes.procedural import FAMILIES, sample_scene
 
-        family, _, query = spec[len(PROCEDURAL_PREFIX):].partition("?")
+        family, params, own_seed = parse_procedural_spec(spec)
         if family not in FAMILIES:
             raise UserError(f"{spec}: unknown procedural family {family!r}; families: {', '.join(FAMILIES)}")
-        try:
-            pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
-        except ValueError:
-            raise UserError(f"{spec}: cannot parse parameters {query!r}; expected key=value&key=value") from None
-        params = {key: _parse_value(value) for key, value in pairs}
-        if "seed" in params:
-            seed = params.pop("seed")
-            if not isinstance(seed, int):
-                raise SceneError(spec, "seed", f"expected an integer, got {seed!r}")
-        return sample_scene(family, seed, **params)
+        return sample_scene(family, seed if own_seed is None else own_seed, **params)
     if spec.endswith(".toml") or "/" in spec or "\\" in spec:
         return load_scene(spec)
     return load_builtin(spec)

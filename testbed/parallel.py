@@ -30,6 +30,7 @@ then reported in :attr:`RunReport.failures`; the other jobs go on. A :class:`~te
 from __future__ import annotations
 
 import collections
+import functools
 import hashlib
 import importlib.util
 import multiprocessing as mp
@@ -109,26 +110,26 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-_FINGERPRINT: str | None = None
-
-
+@functools.lru_cache(maxsize=1)
 def code_fingerprint() -> str:
     """SHA-256 (16 hex digits) over the source files of the testbed, scenes and agents packages."""
-    global _FINGERPRINT
-    if _FINGERPRINT is None:
-        root = Path(__file__).resolve().parent.parent
-        digest = hashlib.sha256()
-        for package in ("testbed", "scenes", "agents"):
-            for path in sorted((root / package).rglob("*")):
-                if path.suffix in (".py", ".toml") and path.is_file():
-                    digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
-        _FINGERPRINT = digest.hexdigest()[:16]
-    return _FINGERPRINT
+    root = Path(__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    for package in ("testbed", "scenes", "agents"):
+        for path in sorted((root / package).rglob("*")):
+            if path.suffix in (".py", ".toml") and path.is_file():
+                digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
 
 
 def runtime_identity() -> dict[str, str]:
     """What decides a job's bytes besides its arguments: the code, Python, the numeric libraries,
     zlib (compression) and the CPU architecture. Ray workers must match the driver's."""
+    return dict(_runtime_identity())
+
+
+@functools.lru_cache(maxsize=1)
+def _runtime_identity() -> dict[str, str]:
     import platform
     import zlib
     from importlib.metadata import PackageNotFoundError, version

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 from pathlib import Path
 
 from testbed.errors import UserError
@@ -117,14 +116,11 @@ def run_sim(args) -> int:
 
 
 def _write_json(path: Path | None, record: dict) -> None:
-    if path is None:
-        return
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(record, indent=2) + "\n")
-    except OSError as err:
-        raise UserError(f"--json {path}: cannot write: {err}") from None
-    print(f"wrote {path}")
+    from testbed.experiments import write_json_record
+
+    if path is not None:
+        write_json_record(path, record)
+        print(f"wrote {path}")
 
 
 def run_generate(args) -> int:

@@ -31,7 +31,7 @@ import numpy as np
 from testbed.data.windows import WindowSet
 from testbed.errors import UserError
 
-__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "MANIFEST", "Dataset", "ShardInfo", "sha256_of"]
+__all__ = ["DATASET_FORMAT", "DATASET_VERSION", "MANIFEST", "Dataset", "ShardInfo", "file_problem", "sha256_of"]
 
 DATASET_FORMAT = "testbed.dataset"
 DATASET_VERSION = 1
@@ -40,6 +40,19 @@ MANIFEST = "manifest.json"
 
 def sha256_of(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+def file_problem(folder: Path, entry: dict, *, checksum: bool = True) -> str | None:
+    """What is wrong with the file of a manifest ``entry`` (``path``, ``bytes``, ``sha256``) under
+    ``folder``, or None. Without ``checksum`` only its presence and size are checked."""
+    path = Path(folder) / entry["path"]
+    try:
+        size = path.stat().st_size
+    except OSError as err:
+        return f"{path}: cannot read ({err.strerror})"
+    if size != entry["bytes"] or (checksum and sha256_of(path.read_bytes()) != entry["sha256"]):
+        return f"{path}: checksum does not match the manifest (file changed or damaged)"
+    return None
 
 
 @dataclass(frozen=True)
@@ -122,7 +135,7 @@ class Dataset:
         info = self._shard(shard)
         path = self._file(info, "windows")
         if verify:
-            problem = self._check_file(info, "windows")
+            problem = file_problem(self.path, info.files["windows"])
             if problem:
                 raise UserError(problem)
         windows, _ = read_windows(path)
@@ -166,17 +179,6 @@ class Dataset:
             for b in range(0, len(perm), batch_size):
                 yield buffer.subset(perm[b:b + batch_size])
 
-    def _check_file(self, shard: ShardInfo, kind: str) -> str | None:
-        entry = shard.files[kind]
-        path = self.path / entry["path"]
-        try:
-            data = path.read_bytes()
-        except OSError as err:
-            return f"{path}: cannot read ({err.strerror})"
-        if len(data) != entry["bytes"] or sha256_of(data) != entry["sha256"]:
-            return f"{path}: checksum does not match the manifest (file changed or damaged)"
-        return None
-
     def verify(self) -> list[str]:
         """Problems found by checking every file's size and SHA-256 against the manifest (empty: all good)."""
-        return [p for s in self.shards for kind in s.files if (p := self._check_file(s, kind))]
+        return [p for s in self.shards for entry in s.files.values() if (p := file_problem(self.path, entry))]

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from testbed import OBS_DT, T_OBS, T_PRED
-from testbed.data.dataset import DATASET_FORMAT, DATASET_VERSION, MANIFEST, sha256_of
+from testbed.data.dataset import DATASET_FORMAT, DATASET_VERSION, MANIFEST, file_problem, sha256_of
 from testbed.errors import UserError
 
 __all__ = ["EXPORTS", "GenerateConfig", "GenerateResult", "plan_shards", "make_shard", "generate_dataset"]
@@ -151,6 +151,7 @@ def plan_shards(config: GenerateConfig) -> list[dict]:
 
 def make_shard(spec: dict) -> dict:
     """Simulate one planned scene; returns ``{"record": manifest entry, "files": {relpath: bytes}}``."""
+    from scenes import parse_procedural_spec
     from scenes.procedural import sample_scene
     from testbed.data.formats import eth_ucy_text, trajnet_text, windows_bytes
     from testbed.data.simulated import simulate_tracks
@@ -166,7 +167,7 @@ def make_shard(spec: dict) -> dict:
         text = eth_ucy_text(tracks) if kind == "eth_ucy" else trajnet_text(tracks)
         files[f"{kind}/{name}{_EXTENSION[kind]}"] = text.encode()
     files[f"windows/{name}.npz"] = windows_bytes(windows, meta={"scene_source": scene.source, "seed": spec["seed"]})
-    values = dict(parse_source_params(scene.source))
+    _, values, _ = parse_procedural_spec(scene.source)
     from testbed.parallel import code_fingerprint
 
     record = {"index": spec["index"], "name": name, "family": spec["family"], "seed": spec["seed"],
@@ -175,22 +176,6 @@ def make_shard(spec: dict) -> dict:
               "files": {path.split("/")[0]: {"path": path, "bytes": len(data), "sha256": sha256_of(data)}
                         for path, data in files.items()}}
     return {"record": record, "files": files}
-
-
-def parse_source_params(source: str) -> dict:
-    """Parameter values of a ``procedural:FAMILY?k=v&...`` spec (numbers as numbers, seed left out)."""
-    from urllib.parse import parse_qsl
-
-    out: dict[str, Any] = {}
-    for key, value in parse_qsl(source.split("?", 1)[1] if "?" in source else ""):
-        if key == "seed":
-            continue
-        try:
-            number = float(value)
-            out[key] = int(number) if number.is_integer() and "." not in value else number
-        except ValueError:
-            out[key] = value
-    return out
 
 
 def generator_info() -> dict:
@@ -219,14 +204,15 @@ class GenerateResult:
         return not self.failures and self.skipped + self.written == self.planned
 
 
-def _read_progress(path: Path, config: dict) -> dict[str, dict]:
-    """Finished shard records of an earlier run (name -> record); a torn last line is ignored."""
+def _read_progress(path: Path, config: dict) -> tuple[dict[str, dict], int | None]:
+    """Finished shard records of an earlier run (name -> record; a torn last line is ignored) and the
+    number of scenes its plan had (None: no earlier run)."""
     progress = path / PROGRESS
     if not progress.exists():
         if (path / MANIFEST).exists():
             raise UserError(f"{path}: has a {MANIFEST} but no {PROGRESS}; it was not made by this generator "
                             f"or was edited. Use a new folder.")
-        return {}
+        return {}, None
     lines = progress.read_text().splitlines()
     try:
         header = json.loads(lines[0])
@@ -247,22 +233,7 @@ def _read_progress(path: Path, config: dict) -> dict[str, dict]:
             done[record["name"]] = record
         except (json.JSONDecodeError, KeyError, TypeError):
             continue  # a line cut short by a crash: that shard is simply made again
-    if theirs["scenes"] != config["scenes"]:  # the plan grows: the log's header says so from now on
-        from testbed.data.formats import write_bytes_atomic
-
-        body = [json.dumps(r) for r in done.values()]
-        write_bytes_atomic(progress, ("\n".join([json.dumps({"config": config})] + body) + "\n").encode())
-    return done
-
-
-def _files_intact(path: Path, record: dict, verify: bool) -> bool:
-    for entry in record["files"].values():
-        f = path / entry["path"]
-        if not f.is_file() or f.stat().st_size != entry["bytes"]:
-            return False
-        if verify and sha256_of(f.read_bytes()) != entry["sha256"]:
-            return False
-    return True
+    return done, theirs["scenes"]
 
 
 def _write_manifest(path: Path, config: GenerateConfig, specs: list[dict], done: dict[str, dict],
@@ -305,12 +276,15 @@ def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str =
     path.mkdir(parents=True, exist_ok=True)
     config_dict = config.to_dict()
     specs = plan_shards(config)
-    done = _read_progress(path, config_dict)
-    done = {name: r for name, r in done.items() if _files_intact(path, r, verify)}
+    done, planned_before = _read_progress(path, config_dict)
+    done = {name: r for name, r in done.items()
+            if not any(file_problem(path, e, checksum=verify) for e in r["files"].values())}
     todo = [s for s in specs if s["name"] not in done]
     progress_path = path / PROGRESS
-    if not progress_path.exists():
-        write_bytes_atomic(progress_path, (json.dumps({"config": config_dict}) + "\n").encode())
+    if planned_before != config.scenes:
+        # a new log, or a plan that grows: the header names the settings from now on
+        lines = [json.dumps({"config": config_dict})] + [json.dumps(r) for r in done.values()]
+        write_bytes_atomic(progress_path, ("\n".join(lines) + "\n").encode())
     from testbed.parallel import code_fingerprint
 
     older = sorted({r.get("code") for r in done.values()} - {code_fingerprint()})

@@ -31,7 +31,6 @@ Run: ``python -m testbed.experiments.bench_predict [--pool-sizes 1000 10000 1000
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
@@ -206,12 +205,9 @@ def run_bench_predict(pool_sizes=POOL_SIZES, n_peds: int = 50, m: int = 8, repea
     finally:
         torch.set_num_threads(old_threads)
     if json_path is not None:
-        path = Path(json_path)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(record, indent=2) + "\n")
-        except OSError as err:
-            raise UserError(f"--json {path}: cannot write: {err}") from None
+        from testbed.experiments import write_json_record
+
+        write_json_record(json_path, record)
     return record
 
 
