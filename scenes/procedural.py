@@ -50,13 +50,55 @@ junction
     turning. arms 3-4, arm_width [m] 2.5-8, arm_length [m] 8-20, turn_share 0-1.
     Arrivals per arm 0.05 ped/(m s) x arm_width x density.
 
-Attractor regions (notice board, spot, kiosk) are sized from Little's law so that the people expected
+sidewalk
+    A sidewalk along a facade with ``shops`` entrances: people walk by both ways; ``shop_share`` of
+    the arrivals walk into or out of a shop (a door region on the facade, a source or a sink);
+    passers-by stop at shop windows between the doors with ``window_probability``; benches, bins and
+    trees along the curb. length [m] 25-60, width [m] 3-7, shops 2-6, shop_share 0.1-0.4,
+    window_probability 0.05-0.3, furniture (count) 0-6. Total arrival rate 0.1 ped/(m s) x width x
+    density. Behaviour: wall_preference sampled in [-0.2, 0.8] (facade walkers), speed_contrast in
+    [0, 0.3] (walkers and shoppers differ).
+forecourt
+    A building forecourt: a crowd streams out of the entrance in bursts (``burst_share`` of every
+    ``burst_period``, a lecture or show ending) towards the south, west and east edges, while others
+    walk in steadily; facade walls beside the door, planters on the forecourt. width [m] 18-40,
+    depth [m] 12-25, door_width [m] 2-6, burst_period [s] 60-180, burst_share 0.2-0.8, planters 0-6.
+    Mean rate 0.1 ped/(m s) x door width x density out, 0.6 of that in.
+plaza_groups
+    A busy square where groups stand and talk at ``clusters`` spots (attractors with long dwells)
+    while ``through_flows`` flows cut across; sometimes a fountain. size [m] 15-35, clusters 3-8,
+    talk_probability 0.15-0.5, talk_time [s] 30-120, through_flows 2-4. Total arrival rate
+    0.06 ped/(m s) x size x density. Behaviour: group_share sampled in [0.25, 0.6].
+transit_stop
+    A tram or bus stop on a sidewalk: passers-by walk along; ``boarding_share`` of the arrivals wait
+    on the platform (an attractor released every ``headway``: they board together through the
+    doors region at the curb) while alighting passengers stream from the doors for 12 s after each
+    arrival (a scheduled flow). length [m] 25-50, width [m] 4-8, headway [s] 60-240, boarding_share
+    0.2-0.6, platform_length [m] 8-18, shelter 0-1. Total arrival rate 0.1 ped/(m s) x width x density.
+gate_line
+    A line of ``gates`` ticket gates across a hall: people walk through one gate each (a waypoint),
+    stand ``check_time`` in it (an attractor) and walk on, queueing behind it when busy;
+    ``exit_gates`` serve the other direction. width [m] 12-30, depth [m] 12-22, gates 3-8,
+    gate_width [m] 0.7-1.0, check_time [s] 1-4, exit_gates 1-3. Arrivals per entry gate
+    0.5 / (check_time + 1.5) ped/s x density (about a third of its capacity), half that per exit gate.
+
+Behaviour, shared by every family (:data:`BEHAVIOUR_PARAMS`, drawn by :func:`sample_scene` from a
+generator of their own; the defaults are the simulator's original behaviour, the ranges follow):
+speed_mean [m/s] 0.85-1.65 and speed_std 0.1-0.3 of the preferred speed; speed_contrast 0-0.3 (flows
+alternately faster and slower); group_share 0-0.4 and group_formation (cluster, abreast or file),
+group_cohesion 0.5-2; linger_share 0-0.25 with linger_time_mean [s] 5-40; wander_radius [m] 0-1;
+hesitation_rate [1/s] 0-0.04; side_preference -1 (keep left) to +1 (keep right); wall_preference
+-0.6 to 0.8; corner_cutting 0-1 (see :class:`testbed.scene.Behaviour`). Families override some
+ranges (noted above). Any of them can be fixed in a spec, e.g. ``procedural:corridor?linger_share=0.2``.
+
+Attractor regions (notice board, spot, kiosk, windows, talk spots, platform) are sized from Little's law so that the people expected
 to stand there average at most 0.5 ped/m^2 at density 1.5; the layout does not depend on density.
 """
 
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, Callable
 from urllib.parse import urlencode
@@ -78,6 +120,12 @@ __all__ = [
     "obstacle_field",
     "crossing",
     "junction",
+    "sidewalk",
+    "forecourt",
+    "plaza_groups",
+    "transit_stop",
+    "gate_line",
+    "BEHAVIOUR_PARAMS",
 ]
 
 MIN_GAP = 1.4
@@ -109,10 +157,12 @@ class Param:
     integer: bool = False
     limits: tuple[float, float] | None = None
     choices: tuple[str, ...] = ()
+    draw_choice: bool = False
+    """Categorical parameters are drawn uniformly among ``choices`` when this is set."""
 
     def sample(self, rng: np.random.Generator) -> Any:
         if self.choices:
-            return self.default
+            return self.choices[int(rng.integers(len(self.choices)))] if self.draw_choice else self.default
         if self.integer:
             return int(rng.integers(int(self.low), int(self.high) + 1))
         return round(float(rng.uniform(self.low, self.high)), 3)
@@ -140,6 +190,49 @@ class Param:
 
 _DENSITY = Param(1.0, 0.5, 1.5, "multiplier of all arrival rates", limits=(0.0, 5.0))
 
+BEHAVIOUR_PARAMS: dict[str, Param] = {
+    "speed_mean": Param(1.34, 0.85, 1.65, "mean preferred speed [m/s]", limits=(0.5, 2.0)),
+    "speed_std": Param(0.26, 0.1, 0.3, "spread of preferred speeds [m/s]", limits=(0.0, 0.6)),
+    "speed_contrast": Param(0.0, 0.0, 0.3, "flows alternately this much faster / slower (commuters, "
+                            "visitors): speed_scale 1 +- contrast", limits=(0.0, 0.6)),
+    "group_share": Param(0.1, 0.0, 0.4, "share of arrivals that are groups", limits=(0.0, 1.0)),
+    "group_formation": Param("cluster", doc="how groups walk", choices=("cluster", "abreast", "file"),
+                             draw_choice=True),
+    "group_cohesion": Param(1.0, 0.5, 2.0, "multiplier of the group cohesion gain", limits=(0.0, 5.0)),
+    "linger_share": Param(0.0, 0.0, 0.25, "share of arrivals that stop once on their way"),
+    "linger_time_mean": Param(20.0, 5.0, 40.0, "mean linger stop [s]", limits=(1.0, 600.0)),
+    "wander_radius": Param(0.0, 0.0, 1.0, "standing people drift within this radius [m]", limits=(0.0, 3.0)),
+    "hesitation_rate": Param(0.0, 0.0, 0.04, "brief stop-and-go pauses per second of walking [1/s]",
+                             limits=(0.0, 0.2)),
+    "side_preference": Param(1.0, -1.0, 1.0, "+1 keep right, -1 keep left, 0 mixed"),
+    "wall_preference": Param(0.0, -0.6, 0.8, "> 0 walk along walls, < 0 keep to the centre",
+                             limits=(-1.0, 1.0)),
+    "corner_cutting": Param(0.0, 0.0, 1.0, "0 routes keep off walls, 1 desire lines cut corners"),
+}
+"""How people behave, shared by every family (see :class:`testbed.scene.Behaviour`); the defaults
+are the simulator's original behaviour. :func:`sample_scene` draws them from a generator of their
+own (seeded by the scene's seed), so a family's layout for a seed does not depend on them. A family
+may give other defaults or ranges for some of them (its ``behaviour`` overrides)."""
+
+_BEHAVIOUR_TABLE = ("group_formation", "group_cohesion", "linger_share", "linger_time_mean", "wander_radius",
+                    "hesitation_rate", "side_preference", "wall_preference", "corner_cutting")
+"""Behaviour parameters that go into the scene's ``[behaviour]`` table as they are."""
+
+
+def _apply_behaviour(data: dict, values: dict) -> None:
+    """Write the behaviour parameters in ``values`` into the TOML-shaped scene ``data``."""
+    behaviour = {k: values[k] for k in _BEHAVIOUR_TABLE}
+    behaviour["linger_time_std"] = _r(values["linger_time_mean"] / 2)
+    data["behaviour"] = {**behaviour, **data.get("behaviour", {})}
+    ped = data.setdefault("pedestrians", {})
+    ped.setdefault("speed_mean", values["speed_mean"])
+    ped.setdefault("speed_std", values["speed_std"])
+    ped.setdefault("speed_min", min(0.5, values["speed_mean"]))
+    for k, flow in enumerate(data.get("flows", [])):
+        flow.setdefault("group_share", values["group_share"])
+        if values["speed_contrast"] > 0:
+            flow.setdefault("speed_scale", _r(1.0 + values["speed_contrast"] * (1 if k % 2 == 0 else -1)))
+
 
 @dataclass(frozen=True)
 class Family:
@@ -149,6 +242,13 @@ class Family:
     build: Callable[..., dict]
     params: dict[str, Param] = field(default_factory=dict)
     doc: str = ""
+    behaviour: dict[str, Param] = field(default_factory=dict)
+    """The behaviour parameters (:data:`BEHAVIOUR_PARAMS` with this family's overrides)."""
+
+    @property
+    def all_params(self) -> dict[str, Param]:
+        """Layout then behaviour parameters."""
+        return {**self.params, **self.behaviour}
 
     def __call__(self, rng_or_seed: np.random.Generator | int = 0, **params) -> Scene:
         """The scene with ``params`` (defaults for the rest). With an integer seed it equals
@@ -161,19 +261,21 @@ class Family:
 
     def resolve(self, params: dict) -> dict:
         """Defaults filled in and every value checked; unknown names raise SceneError."""
+        known = self.all_params
         for name in params:
-            if name not in self.params:
+            if name not in known:
                 raise SceneError(
                     f"procedural:{self.name}", name,
-                    f"unknown parameter; valid: {', '.join(self.params)}",
+                    f"unknown parameter; valid: {', '.join(known)}",
                 )
-        return {n: p.check(self.name, n, params.get(n, p.default)) for n, p in self.params.items()}
+        return {n: p.check(self.name, n, params.get(n, p.default)) for n, p in known.items()}
 
     def _make(self, rng: np.random.Generator, values: dict, seed: int | None) -> Scene:
         spec = f"procedural:{self.name}?" + urlencode({**values, **({} if seed is None else {"seed": seed})})
-        data = self.build(rng, **values)
+        data = self.build(rng, **{n: values[n] for n in self.params})
+        _apply_behaviour(data, values)
         data.setdefault("name", f"{self.name}" + ("" if seed is None else f"_{seed}"))
-        data.setdefault("description", f"procedural {self.name}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
+        data.setdefault("description", f"procedural {self.name}: " + ", ".join(f"{k}={values[k]}" for k in self.params))
         return parse_scene(data, source=spec)
 
 
@@ -181,9 +283,10 @@ FAMILIES: dict[str, Family] = {}
 """Family name -> :class:`Family`."""
 
 
-def _family(params: dict[str, Param]):
+def _family(params: dict[str, Param], behaviour: dict[str, Param] | None = None):
     def register(build: Callable[..., dict]) -> Family:
-        fam = Family(build.__name__, build, {**params, "density": _DENSITY}, (build.__doc__ or "").strip())
+        fam = Family(build.__name__, build, {**params, "density": _DENSITY}, (build.__doc__ or "").strip(),
+                     {**BEHAVIOUR_PARAMS, **(behaviour or {})})
         FAMILIES[fam.name] = fam
         return fam
 
@@ -193,8 +296,10 @@ def _family(params: dict[str, Param]):
 def sample_scene(family: str, seed: int, **overrides) -> Scene:
     """A scene of ``family`` with every parameter not in ``overrides`` drawn from its range.
 
-    One ``np.random.default_rng(seed)`` draws the parameters (in the family's parameter order) and
-    then the layout, so ``(family, seed, overrides)`` names exactly one scene.
+    One ``np.random.default_rng(seed)`` draws the layout parameters (in the family's parameter
+    order) and then the layout; a second generator, ``default_rng([seed, 1, crc32(family)])``, draws the behaviour
+    parameters. So ``(family, seed, overrides)`` names exactly one scene, and the layout of a seed
+    is the same whatever its behaviour.
     """
     if family not in FAMILIES:
         raise SceneError("procedural", "family", f"unknown family {family!r}; known: {', '.join(FAMILIES)}")
@@ -204,6 +309,8 @@ def sample_scene(family: str, seed: int, **overrides) -> Scene:
     fam.resolve(overrides)  # reject unknown names before drawing
     rng = np.random.default_rng(seed)
     drawn = {name: p.sample(rng) for name, p in fam.params.items()}  # always draw all: stable streams
+    rng_behaviour = np.random.default_rng([seed, 1, zlib.crc32(family.encode())])
+    drawn.update({name: p.sample(rng_behaviour) for name, p in fam.behaviour.items()})
     values = fam.resolve({**drawn, **overrides})
     return fam._make(rng, values, seed)
 
@@ -231,8 +338,11 @@ def _bounds(xmax: float, ymax: float) -> dict:
     return {"xmin": 0.0, "ymin": 0.0, "xmax": _r(xmax), "ymax": _r(ymax)}
 
 
-def _flow(name, source, sink, rate, group_share=0.1, waypoints=()) -> dict:
-    out = {"name": name, "source": source, "sink": sink, "rate": _r(rate), "group_share": group_share}
+def _flow(name, source, sink, rate, group_share=None, waypoints=(), **extra) -> dict:
+    """A flow table; ``group_share`` None takes the scene's sampled behaviour value."""
+    out = {"name": name, "source": source, "sink": sink, "rate": _r(rate), **extra}
+    if group_share is not None:
+        out["group_share"] = group_share
     if waypoints:
         out["waypoints"] = list(waypoints)
     return out
@@ -273,7 +383,7 @@ def _max_population(area: float, total_rate: float) -> int:
     "bidirectional_share": Param(0.5, 0.0, 0.5, "fraction of arrivals walking westbound", limits=(0.0, 1.0)),
     "side_obstacles": Param(0, 0, 6, "boxes against the side walls (count)", integer=True, limits=(0, 20)),
     "stop_probability": Param(0.05, 0.0, 0.1, "chance a passer-by stops at the notice board", limits=(0.0, 1.0)),
-})
+}, {"group_share": Param(0.15, 0.0, 0.4, "share of arrivals that are groups", limits=(0.0, 1.0))})
 def corridor(rng, *, length, width, bidirectional_share, side_obstacles, stop_probability, density) -> dict:
     """A straight corridor along x, walked both ways."""
     nominal = 0.12 * width  # [ped/s] at density 1: about 0.1 ped/m^2 at walking speed
@@ -300,9 +410,9 @@ def corridor(rng, *, length, width, bidirectional_share, side_obstacles, stop_pr
         "west": _rect(_EDGE / 2 + 0.1, width / 2, _EDGE, width - 0.6),
         "east": _rect(length - _EDGE / 2 - 0.1, width / 2, _EDGE, width - 0.6),
     }
-    flows = [_flow("eastbound", "west", "east", total * (1 - bidirectional_share), 0.15)]
+    flows = [_flow("eastbound", "west", "east", total * (1 - bidirectional_share))]
     if bidirectional_share > 0:
-        flows.append(_flow("westbound", "east", "west", total * bidirectional_share, 0.15))
+        flows.append(_flow("westbound", "east", "west", total * bidirectional_share))
     attractors = []
     if stop_probability > 0:  # people stand in front of a notice board on the north wall
         regions["notice_board"] = _rect(board_x, width - 0.5, board_len, 0.8)
@@ -326,7 +436,7 @@ def corridor(rng, *, length, width, bidirectional_share, side_obstacles, stop_pr
     "door_width": Param(1.0, 0.8, 1.6, "clear width of each door [m]", limits=(0.7, 10.0)),
     "door_count": Param(1, 1, 3, "doors in the wall", integer=True, limits=(1, 10)),
     "initial_density": Param(0.5, 0.0, 1.0, "people in the room at t=0 [ped/m^2]", limits=(0.0, 2.0)),
-})
+}, {"group_share": Param(0.0, 0.0, 0.2, "share of arrivals that are groups", limits=(0.0, 1.0))})
 def bottleneck(rng, *, room_width, room_depth, door_width, door_count, initial_density, density) -> dict:
     """A room emptying through doors in its east wall into a hall."""
     spacing = room_width / (door_count + 1)
@@ -353,7 +463,7 @@ def bottleneck(rng, *, room_width, room_depth, door_width, door_count, initial_d
             "room": _rect((room_depth - 1.0) / 2, room_width / 2, room_depth - 2.0, room_width - 1.0),
             "exit": _rect(room_depth + hall - _EDGE / 2 - 0.1, room_width / 2, _EDGE, room_width - 1.0),
         },
-        "flows": [_flow("evacuation", "room", "exit", rate, 0.0)],
+        "flows": [_flow("evacuation", "room", "exit", rate)],
         "sim": {"max_population": max(_max_population(room_area, rate), initial + 20), "initial_population": initial},
     }
 
@@ -455,7 +565,7 @@ def _edge_region(size: float, angle: float, length: float = 4.0) -> tuple[dict, 
     "pillar_grid": Param(0, 0, 5, "pillars per side of a square grid (0 = none)", integer=True, limits=(0, 20)),
     "pillar_radius": Param(0.4, 0.2, 0.6, "pillar radius [m]", limits=(0.1, 2.0)),
     "stop_probability": Param(0.08, 0.0, 0.15, "chance a passer-by stops at the kiosk", limits=(0.0, 1.0)),
-})
+}, {"group_share": Param(0.15, 0.0, 0.4, "share of arrivals that are groups", limits=(0.0, 1.0))})
 def crossing(rng, *, size, flow_count, pillar_grid, pillar_radius, stop_probability, density) -> dict:
     """A square plaza crossed by flows whose axes are spread over 180 degrees."""
     regions, flows = {}, []
@@ -469,7 +579,7 @@ def crossing(rng, *, size, flow_count, pillar_grid, pillar_radius, stop_probabil
         src, _ = _edge_region(size, angle + math.pi)
         dst, _ = _edge_region(size, angle + rng.uniform(-0.4, 0.4))
         regions[f"in_{k}"], regions[f"out_{k}"] = src, dst
-        flows.append(_flow(f"flow_{k}", f"in_{k}", f"out_{k}", rate, 0.15))
+        flows.append(_flow(f"flow_{k}", f"in_{k}", f"out_{k}", rate))
     region_geoms = [_geometry(r).buffer(1.5) for r in regions.values()]
     kiosk = (size * rng.uniform(0.25, 0.75), size * rng.uniform(0.25, 0.75))
     kiosk_radius = math.sqrt(_standing_area(nominal, stop_probability, 20.0, 1.2**2 * math.pi) / math.pi)
@@ -538,7 +648,7 @@ def junction(rng, *, arms, arm_width, arm_length, turn_share, density) -> dict:
         for b in targets:
             share = straight_share if b == opposite else turn_share_here / len(turns)
             if share > 0:
-                flows.append(_flow(f"{a}_to_{b}", a, b, per_arm * share, 0.1))
+                flows.append(_flow(f"{a}_to_{b}", a, b, per_arm * share))
     total = per_arm * len(present)
     area = side * w * 2 - w * w
     return {
@@ -547,4 +657,295 @@ def junction(rng, *, arms, arm_width, arm_length, turn_share, density) -> dict:
         "regions": regions,
         "flows": flows,
         "sim": {"max_population": _max_population(area, total), "initial_population": int(0.05 * area)},
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Places where people are recorded: street fronts, forecourts, plazas, stops, gate lines
+
+
+@_family({
+    "length": Param(40.0, 25.0, 60.0, "sidewalk length [m]", limits=(12.0, 200.0)),
+    "width": Param(4.5, 3.0, 7.0, "sidewalk width, facade to curb [m]", limits=(2.5, 20.0)),
+    "shops": Param(4, 2, 6, "shop entrances along the facade", integer=True, limits=(1, 20)),
+    "shop_share": Param(0.25, 0.1, 0.4, "share of passers-by who enter or leave a shop", limits=(0.0, 1.0)),
+    "window_probability": Param(0.15, 0.05, 0.3, "chance a passer-by stops at a shop window",
+                                limits=(0.0, 1.0)),
+    "furniture": Param(3, 0, 6, "benches, bins and trees along the curb (count)", integer=True,
+                       limits=(0, 30)),
+}, {"wall_preference": Param(0.3, -0.2, 0.8, "> 0 walk along walls, < 0 keep to the centre", limits=(-1.0, 1.0)),
+    "speed_contrast": Param(0.15, 0.0, 0.3, "walkers faster, shoppers slower: speed_scale 1 +- contrast",
+                            limits=(0.0, 0.6))})
+def sidewalk(rng, *, length, width, shops, shop_share, window_probability, furniture, density) -> dict:
+    """A sidewalk along shop fronts: people walk by, enter and leave shops, stop at windows.
+
+    The street scenes of public recordings."""
+    nominal = 0.1 * width  # [ped/s] along the sidewalk at density 1
+    total = density * nominal
+    # Facade along the north edge: shop doors are regions on it, shop windows between the doors.
+    spacing = (length - 2 * _EDGE - 4.0) / shops
+    doors = [_EDGE + 2.0 + spacing * (k + 0.5) + rng.uniform(-0.2, 0.2) * spacing for k in range(shops)]
+    regions = {
+        "west": _rect(_EDGE / 2 + 0.1, width / 2, _EDGE, width - 0.6),
+        "east": _rect(length - _EDGE / 2 - 0.1, width / 2, _EDGE, width - 0.6),
+    }
+    flows = [_flow("walk_east", "west", "east", total * (1 - shop_share) / 2),
+             _flow("walk_west", "east", "west", total * (1 - shop_share) / 2)]
+    per_shop = total * shop_share / (2 * shops)
+    attractors = []
+    window_len = min(spacing - 2.0, 4.0)
+    for k, x in enumerate(doors):
+        regions[f"shop_{k}"] = _rect(x, width - 0.45, 1.6, 0.7)
+        end = "west" if k % 2 else "east"
+        flows.append(_flow(f"enter_{k}", "west" if end == "east" else "east", f"shop_{k}", per_shop))
+        flows.append(_flow(f"leave_{k}", f"shop_{k}", end, per_shop))
+        if window_probability > 0 and window_len > 0.8:
+            wx = x + spacing / 2
+            if wx + window_len / 2 < length - _EDGE - 0.5:
+                depth = min(1.0, max(0.6, _standing_area(nominal, window_probability / shops, 10.0, 0.6) / window_len))
+                regions[f"window_{k}"] = _rect(wx, width - depth / 2 - 0.15, window_len, depth)
+                attractors.append({"name": f"window_{k}", "region": f"window_{k}",
+                                   "probability": _r(window_probability / max(1, shops // 2)),
+                                   "dwell_mean": 10.0, "dwell_std": 5.0,
+                                   "flows": ["walk_east", "walk_west"]})
+    obstacles = []
+    taken = []
+    for _ in range(furniture):
+        for _attempt in range(30):
+            x = rng.uniform(_EDGE + 2.0, length - _EDGE - 2.0)
+            if any(abs(x - t) < 2.5 for t in taken):
+                continue
+            taken.append(x)
+            if rng.random() < 0.5:
+                obstacles.append(_circle(x, 0.45, rng.uniform(0.25, 0.4)))  # a tree or bin
+            else:
+                obstacles.append(_rect(x, 0.4, rng.uniform(1.2, 2.0), 0.5))  # a bench
+            break
+    return {
+        "bounds": _bounds(length, width),
+        "obstacles": obstacles,
+        "regions": regions,
+        "flows": flows,
+        "attractors": attractors,
+        "sim": {"max_population": _max_population(length * width, total), "initial_population": int(0.04 * length * width)},
+    }
+
+
+@_family({
+    "width": Param(28.0, 18.0, 40.0, "forecourt extent along the building [m]", limits=(10.0, 200.0)),
+    "depth": Param(18.0, 12.0, 25.0, "forecourt depth from the building [m]", limits=(8.0, 200.0)),
+    "door_width": Param(3.0, 2.0, 6.0, "building entrance width [m]", limits=(1.0, 20.0)),
+    "burst_period": Param(120.0, 60.0, 180.0, "time between crowds leaving the building [s]",
+                          limits=(20.0, 3600.0)),
+    "burst_share": Param(0.5, 0.2, 0.8, "fraction of a period during which the crowd streams out",
+                         limits=(0.05, 1.0)),
+    "planters": Param(2, 0, 6, "planters or pillars on the forecourt (count)", integer=True, limits=(0, 30)),
+})
+def forecourt(rng, *, width, depth, door_width, burst_period, burst_share, planters, density) -> dict:
+    """A building forecourt: crowds stream out of the entrance in bursts, others walk in.
+
+    A lecture or a show ending; people go to and come from the forecourt's edges."""
+    door_x = width * rng.uniform(0.35, 0.65)
+    nominal = 0.1 * door_width  # [ped/s] in each direction at density 1
+    total = density * nominal
+    regions = {
+        "door": _rect(door_x, depth - _EDGE / 2 - 0.1, door_width, _EDGE),
+        "south": _rect(width / 2, _EDGE / 2 + 0.1, width * 0.5, _EDGE),
+        "west": _rect(_EDGE / 2 + 0.1, depth * 0.4, _EDGE, depth * 0.4),
+        "east": _rect(width - _EDGE / 2 - 0.1, depth * 0.4, _EDGE, depth * 0.4),
+    }
+    # The facade: walls either side of the door along the north edge, 1.5 m deep steps in front.
+    obstacles = []
+    if door_x - door_width / 2 > 0.5:
+        obstacles.append(_rect((door_x - door_width / 2) / 2, depth - 0.5, door_x - door_width / 2, 1.0))
+    if width - door_x - door_width / 2 > 0.5:
+        obstacles.append(_rect((width + door_x + door_width / 2) / 2, depth - 0.5, width - door_x - door_width / 2, 1.0))
+    open_s = _r(burst_period * burst_share)
+    flows = []
+    shares = {"south": 0.5, "west": 0.25, "east": 0.25}
+    for edge, share in shares.items():
+        flows.append(_flow(f"out_{edge}", "door", edge, total * share,
+                           schedule_period=_r(burst_period), schedule_open=open_s))
+        flows.append(_flow(f"in_{edge}", edge, "door", total * share * 0.6))
+    keep_free = [_geometry(r).buffer(MIN_GAP) for r in regions.values()]
+    placed = []
+    for _ in range(planters * 30):
+        if len(placed) >= planters:
+            break
+        centre = (rng.uniform(3.0, width - 3.0), rng.uniform(3.0, depth - 4.0))
+        shape = _circle(*centre, rng.uniform(0.4, 1.0)) if rng.random() < 0.5 else \
+            _rect(*centre, rng.uniform(1.0, 3.0), rng.uniform(1.0, 2.0))
+        geom = _geometry(shape)
+        if any(geom.distance(g) < MIN_GAP for g in placed + keep_free):
+            continue
+        obstacles.append(shape)
+        placed.append(geom)
+    return {
+        "bounds": _bounds(width, depth),
+        "obstacles": obstacles,
+        "regions": regions,
+        "flows": flows,
+        "sim": {"max_population": _max_population(width * depth, 2 * total / max(burst_share, 0.05)),
+                "initial_population": int(0.02 * width * depth)},
+    }
+
+
+@_family({
+    "size": Param(25.0, 15.0, 35.0, "plaza side [m]", limits=(10.0, 200.0)),
+    "clusters": Param(5, 3, 8, "spots where groups stand and talk", integer=True, limits=(1, 30)),
+    "talk_probability": Param(0.3, 0.15, 0.5, "chance an arrival joins a conversation spot", limits=(0.0, 1.0)),
+    "talk_time": Param(60.0, 30.0, 120.0, "mean time groups stand and talk [s]", limits=(1.0, 1800.0)),
+    "through_flows": Param(3, 2, 4, "flows cutting across the plaza", integer=True, limits=(1, 12)),
+}, {"group_share": Param(0.4, 0.25, 0.6, "share of arrivals that are groups", limits=(0.0, 1.0)),
+    "linger_share": Param(0.05, 0.0, 0.2, "share of arrivals that stop once on their way")})
+def plaza_groups(rng, *, size, clusters, talk_probability, talk_time, through_flows, density) -> dict:
+    """A busy square where groups stand and talk in clusters while others cut through."""
+    regions, flows = {}, []
+    theta0 = rng.uniform(0, 2 * math.pi)
+    nominal = 0.06 * size  # [ped/s] in all at density 1
+    rate = density * nominal / through_flows
+    for k in range(through_flows):
+        angle = theta0 + math.pi * (k + rng.uniform(-0.25, 0.25)) / through_flows + math.pi * float(rng.random() < 0.5)
+        src, _ = _edge_region(size, angle + math.pi)
+        dst, _ = _edge_region(size, angle + rng.uniform(-0.4, 0.4))
+        regions[f"in_{k}"], regions[f"out_{k}"] = src, dst
+        flows.append(_flow(f"flow_{k}", f"in_{k}", f"out_{k}", rate))
+    keep_free = [_geometry(r).buffer(1.5) for r in regions.values()]
+    spot_radius = math.sqrt(_standing_area(nominal / clusters, talk_probability, talk_time, 1.5**2 * math.pi)
+                            / math.pi)
+    spot_radius = min(spot_radius, size / 8)
+    attractors, placed = [], []
+    for _ in range(clusters * 40):
+        if len(placed) == clusters:
+            break
+        c = (rng.uniform(spot_radius + 2, size - spot_radius - 2), rng.uniform(spot_radius + 2, size - spot_radius - 2))
+        geom = shapely.Point(c).buffer(spot_radius)
+        if any(geom.distance(g) < 1.5 for g in placed + keep_free):
+            continue
+        name = f"spot_{len(placed)}"
+        regions[name] = _circle(c[0], c[1], spot_radius)
+        attractors.append({"name": name, "region": name, "probability": _r(talk_probability / clusters * 2),
+                           "dwell_mean": _r(talk_time), "dwell_std": _r(talk_time / 3)})
+        placed.append(geom)
+    obstacles = []
+    if rng.random() < 0.5:  # a fountain or monument in a free place
+        for _ in range(30):
+            c = (rng.uniform(0.3, 0.7) * size, rng.uniform(0.3, 0.7) * size)
+            radius = rng.uniform(1.0, 2.5)
+            geom = shapely.Point(c).buffer(radius)
+            if not any(geom.distance(g) < MIN_GAP for g in placed + keep_free):
+                obstacles.append(_circle(c[0], c[1], radius))
+                break
+    return {
+        "bounds": _bounds(size, size),
+        "obstacles": obstacles,
+        "regions": regions,
+        "flows": flows,
+        "attractors": attractors,
+        "sim": {"max_population": _max_population(size * size, nominal * density * 3), "initial_population": int(0.03 * size * size)},
+    }
+
+
+@_family({
+    "length": Param(35.0, 25.0, 50.0, "sidewalk length [m]", limits=(15.0, 200.0)),
+    "width": Param(5.0, 4.0, 8.0, "sidewalk width, facade to curb [m]", limits=(3.0, 20.0)),
+    "headway": Param(120.0, 60.0, 240.0, "time between trams or buses [s]", limits=(20.0, 3600.0)),
+    "boarding_share": Param(0.4, 0.2, 0.6, "share of arrivals who wait for the tram", limits=(0.0, 1.0)),
+    "platform_length": Param(12.0, 8.0, 18.0, "length of the stop along the curb [m]", limits=(3.0, 100.0)),
+    "shelter": Param(1, 0, 1, "a shelter on the platform (0 or 1)", integer=True),
+})
+def transit_stop(rng, *, length, width, headway, boarding_share, platform_length, shelter, density) -> dict:
+    """A tram or bus stop: people wait, then board together; alighting passengers stream off.
+
+    Passers-by walk along the sidewalk meanwhile."""
+    platform_length = min(platform_length, length - 2 * _EDGE - 4.0)
+    nominal = 0.1 * width
+    total = density * nominal
+    cx = length / 2
+    regions = {
+        "west": _rect(_EDGE / 2 + 0.1, width / 2 + 0.5, _EDGE, width - 1.6),
+        "east": _rect(length - _EDGE / 2 - 0.1, width / 2 + 0.5, _EDGE, width - 1.6),
+        "doors": _rect(cx, 0.35, platform_length, 0.5),
+    }
+    waiting = total * boarding_share
+    depth = min(width - 2.5, max(1.5, _standing_area(nominal, boarding_share, headway / 2 + 5.0, 1.5)
+                                 / platform_length))
+    regions["platform"] = _rect(cx, 0.6 + depth / 2 + 0.2, platform_length, depth)
+    obstacles = []
+    if shelter:
+        obstacles.append(_rect(cx + platform_length / 2 + 1.8, 0.9, 2.0, 0.8))
+    offset = _r(rng.uniform(10.0, headway))
+    flows = [
+        _flow("walk_east", "west", "east", total * (1 - boarding_share) / 2),
+        _flow("walk_west", "east", "west", total * (1 - boarding_share) / 2),
+        _flow("board_from_west", "west", "doors", waiting / 2),
+        _flow("board_from_east", "east", "doors", waiting / 2),
+        _flow("alight_west", "doors", "west", waiting / 2, schedule_period=_r(headway), schedule_open=12.0,
+              schedule_offset=offset),
+        _flow("alight_east", "doors", "east", waiting / 2, schedule_period=_r(headway), schedule_open=12.0,
+              schedule_offset=offset),
+    ]
+    attractors = [{"name": "platform", "region": "platform", "probability": 1.0, "dwell_mean": 3.0,
+                   "dwell_std": 1.0, "flows": ["board_from_west", "board_from_east"],
+                   "release_period": _r(headway), "release_offset": offset}]
+    return {
+        "bounds": _bounds(length, width),
+        "obstacles": obstacles,
+        "regions": regions,
+        "flows": flows,
+        "attractors": attractors,
+        "sim": {"max_population": _max_population(length * width, total * 3), "initial_population": int(0.03 * length * width)},
+    }
+
+
+@_family({
+    "width": Param(20.0, 12.0, 30.0, "hall width along the gate line [m]", limits=(6.0, 200.0)),
+    "depth": Param(16.0, 12.0, 22.0, "hall depth across the gate line [m]", limits=(8.0, 200.0)),
+    "gates": Param(5, 3, 8, "gates in the line", integer=True, limits=(1, 40)),
+    "gate_width": Param(0.8, 0.7, 1.0, "clear width of a gate [m]", limits=(0.6, 3.0)),
+    "check_time": Param(2.0, 1.0, 4.0, "mean time to pass a gate (ticket check) [s]", limits=(0.0, 60.0)),
+    "exit_gates": Param(1, 1, 3, "gates used in the other direction", integer=True, limits=(0, 40)),
+})
+def gate_line(rng, *, width, depth, gates, gate_width, check_time, exit_gates, density) -> dict:
+    """A line of ticket gates across a hall: people queue, stop briefly in a gate, walk on.
+
+    A station or stadium entrance; a few gates serve the other direction."""
+    wall, y = 0.3, depth / 2
+    spacing = (width - 4.0) / gates
+    if spacing < gate_width + 0.4:
+        raise SceneError("procedural:gate_line", "gates", f"{gates} gates of {gate_width:g} m do not fit a "
+                         f"{width:g} m hall (keep 0.4 m between)")
+    exit_gates = min(exit_gates, gates - 1)
+    centres = [2.0 + spacing * (k + 0.5) for k in range(gates)]
+    obstacles, x = [], 0.0
+    for c in centres:
+        lo = c - gate_width / 2
+        obstacles.append(_rect((x + lo) / 2, y, lo - x, wall))
+        x = c + gate_width / 2
+    obstacles.append(_rect((x + width) / 2, y, width - x, wall))
+    regions = {
+        "south": _rect(width / 2, _EDGE / 2 + 0.1, width * 0.6, _EDGE),
+        "north": _rect(width / 2, depth - _EDGE / 2 - 0.1, width * 0.6, _EDGE),
+    }
+    per_gate = density * 0.5 / (check_time + 1.5)  # [ped/s] per gate: about 1/3 of its capacity at density 1
+    exits = set(int(i) for i in rng.choice(gates, exit_gates, replace=False)) if exit_gates else set()
+    total = per_gate * (gates - len(exits) + 0.5 * len(exits))
+    flows, attractors = [], []
+    for k, c in enumerate(centres):
+        regions[f"gate_{k}"] = _rect(c, y, gate_width - 0.1, wall + 0.5)
+        inbound = k not in exits
+        src, dst = ("south", "north") if inbound else ("north", "south")
+        share = per_gate if inbound else 0.5 * per_gate
+        flows.append(_flow(f"via_gate_{k}", src, dst, share, waypoints=[f"gate_{k}"]))
+        if check_time > 0:
+            attractors.append({"name": f"check_{k}", "region": f"gate_{k}", "probability": 1.0,
+                               "dwell_mean": _r(check_time), "dwell_std": _r(check_time / 3),
+                               "flows": [f"via_gate_{k}"]})
+    return {
+        "bounds": _bounds(width, depth),
+        "obstacles": obstacles,
+        "regions": regions,
+        "flows": flows,
+        "attractors": attractors,
+        "sim": {"max_population": _max_population(width * depth, total), "initial_population": int(0.02 * width * depth)},
     }

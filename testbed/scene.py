@@ -32,6 +32,9 @@ __all__ = [
     "Attractor",
     "PedestrianParams",
     "DomainShift",
+    "Behaviour",
+    "BEHAVIOUR_LIMITS",
+    "GROUP_FORMATIONS",
     "SimSettings",
     "Scene",
     "SceneError",
@@ -183,6 +186,11 @@ class Flow:
     waypoints: region names visited in order between source and sink.
     group_share: probability that an arrival is a small group instead of one person.
     group_size: (min, max) people in a group, inclusive.
+    speed_scale: multiplies this flow's preferred speeds (commuters > 1, strolling visitors < 1).
+    schedule_period, schedule_open, schedule_offset [s]: with a period > 0, people arrive only
+        during the first ``schedule_open`` seconds of every period (starting at ``schedule_offset``),
+        in bursts at ``rate * period / open`` (the mean rate stays ``rate``): a tram's doors, a
+        lecture ending. Period 0 (default): a steady Poisson process.
     """
 
     name: str
@@ -192,6 +200,24 @@ class Flow:
     waypoints: tuple[str, ...] = ()
     group_share: float = 0.0
     group_size: tuple[int, int] = (2, 3)
+    speed_scale: float = 1.0
+    schedule_period: float = 0.0
+    schedule_open: float = 0.0
+    schedule_offset: float = 0.0
+
+    def arrival_time(self, open_time: float) -> float:
+        """Scene time [s] of the arrival at ``open_time`` [s] of accumulated open time (the
+        Poisson process runs on open time; the identity when there is no schedule)."""
+        if self.schedule_period <= 0:
+            return open_time
+        cycles = math.floor(open_time / self.schedule_open)
+        return self.schedule_offset + cycles * self.schedule_period + (open_time - cycles * self.schedule_open)
+
+    def open_rate(self) -> float:
+        """Arrival rate [ped/s] while the schedule is open (``rate`` without a schedule)."""
+        if self.schedule_period <= 0:
+            return self.rate
+        return self.rate * self.schedule_period / self.schedule_open
 
 
 @dataclass(frozen=True)
@@ -201,6 +227,9 @@ class Attractor:
     region: name of the region where they stand.
     probability: chance that a pedestrian of one of ``flows`` (all flows when empty) stops here.
     dwell_mean, dwell_std: pause duration [s], normal, clipped at 0.
+    release_period, release_offset [s]: with a period > 0, people who have stood their dwell
+        still wait for the next release time ``offset + k * period`` (a tram arriving, a gate
+        opening), so they leave together. Period 0 (default): each leaves after their dwell.
     """
 
     name: str
@@ -209,6 +238,8 @@ class Attractor:
     dwell_mean: float = 5.0
     dwell_std: float = 2.0
     flows: tuple[str, ...] = ()
+    release_period: float = 0.0
+    release_offset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -247,6 +278,64 @@ class DomainShift:
         return dict(self.flow_mix).get(flow_name, 1.0)
 
 
+GROUP_FORMATIONS = ("cluster", "abreast", "file")
+"""How group members arrange themselves: around their centroid, side by side across their walking
+direction, or one behind the other."""
+
+
+@dataclass(frozen=True)
+class Behaviour:
+    """How the people of a scene behave, beyond their bodies and speeds (the ``[behaviour]`` table).
+
+    Every default reproduces the simulator's original behaviour; ranges are validated on load.
+
+    linger_share: share of arrivals [0, 1] that stop once on their way, at a uniform moment of the
+        first leg's expected walking time, and stand there (window-shopping, a phone call).
+    linger_time_mean, linger_time_std: duration of such a stop [s], normal clipped at 1 s
+        (mean 1-600, std 0-300).
+    wander_radius: people standing (lingering or at an attractor) drift between spots within this
+        radius [m] of where they stopped, a new spot every about 4 s (0-3; 0: stand still).
+    hesitation_rate: rate [1/s] at which a walking person pauses briefly, stop-and-go (0-0.2).
+    hesitation_time: mean of that pause [s], exponential (0.2-20).
+    side_preference: which side people pass others on, in [-1, 1]: +1 all keep right, -1 all
+        keep left, 0 each person's side drawn at random (the share keeping right is (1 + s) / 2).
+    wall_preference: in [-1, 1]: > 0 people drift towards the nearest wall or obstacle within 2 m
+        (walking along facades), < 0 they keep away from them (centre seeking); the drift is
+        ``|wall_preference| * WALL_DRIFT`` [m/s^2].
+    corner_cutting: in [0, 1]: 0 routes keep clear of walls and pass through the middle of doors
+        (the routing cost); 1 desire lines cut corners as close as bodies allow (no wall cost).
+    group_formation: one of :data:`GROUP_FORMATIONS`.
+    group_cohesion: multiplier [0, 5] of the group cohesion gain (0: members drift apart).
+    """
+
+    linger_share: float = 0.0
+    linger_time_mean: float = 20.0
+    linger_time_std: float = 10.0
+    wander_radius: float = 0.0
+    hesitation_rate: float = 0.0
+    hesitation_time: float = 2.0
+    side_preference: float = 1.0
+    wall_preference: float = 0.0
+    corner_cutting: float = 0.0
+    group_formation: str = "cluster"
+    group_cohesion: float = 1.0
+
+
+BEHAVIOUR_LIMITS: dict[str, tuple[float, float]] = {
+    "linger_share": (0.0, 1.0),
+    "linger_time_mean": (1.0, 600.0),
+    "linger_time_std": (0.0, 300.0),
+    "wander_radius": (0.0, 3.0),
+    "hesitation_rate": (0.0, 0.2),
+    "hesitation_time": (0.2, 20.0),
+    "side_preference": (-1.0, 1.0),
+    "wall_preference": (-1.0, 1.0),
+    "corner_cutting": (0.0, 1.0),
+    "group_cohesion": (0.0, 5.0),
+}
+"""Accepted [low, high] of each numeric :class:`Behaviour` field (units as documented there)."""
+
+
 @dataclass(frozen=True)
 class SimSettings:
     """Per-scene simulator settings.
@@ -271,6 +360,7 @@ class Scene:
     attractors: tuple[Attractor, ...] = ()
     pedestrians: PedestrianParams = field(default_factory=PedestrianParams)
     domain: DomainShift = field(default_factory=DomainShift)
+    behaviour: Behaviour = field(default_factory=Behaviour)
     sim: SimSettings = field(default_factory=SimSettings)
     description: str = ""
     source: str | None = None

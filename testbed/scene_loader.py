@@ -33,6 +33,11 @@ Top level:
     waypoints    [region names], optional: visited in order between source and sink
     group_share  probability in [0, 1] that an arrival is a group, default 0
     group_size   [min, max] people per group (integers, 1 <= min <= max), default [2, 3]
+    speed_scale  multiplier (0.2-3) of this flow's preferred speeds, default 1
+    schedule_period, schedule_open, schedule_offset   [s], optional: arrivals only during the
+                 first ``schedule_open`` s of every ``schedule_period`` s from ``schedule_offset``
+                 (bursts; the mean rate stays ``rate``); period 0 (default) is a steady stream;
+                 0 < open <= period when a period is given
 
 ``[[attractors]]`` places where some passers-by stop for a while:
 
@@ -41,6 +46,8 @@ Top level:
     probability  chance in [0, 1] that a passer-by of ``flows`` stops, required
     dwell_mean   pause [s], default 5.0;  dwell_std [s], default 2.0
     flows        [flow names], optional; empty or absent means every flow
+    release_period, release_offset   [s], optional: who has stood their dwell waits for the next
+                 time ``offset + k * period`` and leaves then (boarding a tram); period 0: no wait
 
 ``[pedestrians]`` (optional) per-person parameter distributions (see
 :class:`testbed.scene.PedestrianParams`): ``speed_mean``, ``speed_std``, ``speed_min``,
@@ -49,6 +56,13 @@ Top level:
 
 ``[domain]`` (optional) shift knobs for adaptation tests: ``speed_scale`` (> 0),
 ``flow_mix = {flowname = multiplier}`` (>= 0), ``sensor_noise`` [m] (>= 0).
+
+``[behaviour]`` (optional) how people behave (see :class:`testbed.scene.Behaviour`; defaults
+reproduce the original simulator): ``linger_share`` [0, 1], ``linger_time_mean`` [s] 1-600,
+``linger_time_std`` [s] 0-300, ``wander_radius`` [m] 0-3, ``hesitation_rate`` [1/s] 0-0.2,
+``hesitation_time`` [s] 0.2-20, ``side_preference`` [-1, 1] (+1 keep right, -1 keep left, 0 mixed),
+``wall_preference`` [-1, 1] (> 0 along walls, < 0 centre seeking), ``corner_cutting`` [0, 1],
+``group_formation`` ("cluster", "abreast" or "file"), ``group_cohesion`` 0-5.
 
 ``[sim]`` (optional): ``max_population`` (int >= 1), ``initial_population`` (int, 0 to max).
 
@@ -170,7 +184,10 @@ import numpy as np
 import shapely
 
 from testbed.scene import (
+    BEHAVIOUR_LIMITS,
+    GROUP_FORMATIONS,
     Attractor,
+    Behaviour,
     Bounds,
     Circle,
     DomainShift,
@@ -213,12 +230,14 @@ _OBSTACLE_FIELDS = {
 _REGION_FIELDS = {k: _OBSTACLE_FIELDS[k] for k in ("rectangle", "circle")}
 _TOP_REQUIRED = ("name", "bounds")
 _TOP_OPTIONAL = (
-    "description", "obstacles", "regions", "flows", "attractors", "pedestrians", "domain", "sim",
+    "description", "obstacles", "regions", "flows", "attractors", "pedestrians", "domain", "behaviour",
+    "sim",
 )
 _FLOW_REQUIRED = ("name", "source", "sink", "rate")
-_FLOW_OPTIONAL = ("waypoints", "group_share", "group_size")
+_FLOW_OPTIONAL = ("waypoints", "group_share", "group_size", "speed_scale", "schedule_period", "schedule_open",
+                  "schedule_offset")
 _ATTRACTOR_REQUIRED = ("name", "region", "probability")
-_ATTRACTOR_OPTIONAL = ("dwell_mean", "dwell_std", "flows")
+_ATTRACTOR_OPTIONAL = ("dwell_mean", "dwell_std", "flows", "release_period", "release_offset")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -445,7 +464,19 @@ class _SceneParser:
             waypoints=self.names(t.get("waypoints", []), _join(path, "waypoints")),
             group_share=self.number(t.get("group_share", 0.0), _join(path, "group_share"), ge=0.0, le=1.0),
             group_size=group_size,
+            speed_scale=self.number(t.get("speed_scale", 1.0), _join(path, "speed_scale"), ge=0.2, le=3.0),
+            **self.schedule(t, path),
         )
+
+    def schedule(self, t: dict, path: str) -> dict:
+        period = self.number(t.get("schedule_period", 0.0), _join(path, "schedule_period"), ge=0.0, le=86_400.0)
+        open_ = self.number(t.get("schedule_open", 0.0), _join(path, "schedule_open"), ge=0.0)
+        offset = self.number(t.get("schedule_offset", 0.0), _join(path, "schedule_offset"), ge=0.0, le=86_400.0)
+        if period > 0 and not 0 < open_ <= period:
+            self.fail(_join(path, "schedule_open"), f"must lie in (0, schedule_period = {_fmt(period)}], got {_fmt(open_)}")
+        if period == 0 and (open_ or offset):
+            self.fail(_join(path, "schedule_period"), "must be > 0 when schedule_open or schedule_offset is given")
+        return {"schedule_period": period, "schedule_open": open_ if period > 0 else 0.0, "schedule_offset": offset}
 
     def attractor(self, value: Any, path: str) -> Attractor:
         t = self.table(value, path, _ATTRACTOR_REQUIRED, _ATTRACTOR_OPTIONAL)
@@ -456,7 +487,25 @@ class _SceneParser:
             dwell_mean=self.number(t.get("dwell_mean", 5.0), _join(path, "dwell_mean"), ge=0.0),
             dwell_std=self.number(t.get("dwell_std", 2.0), _join(path, "dwell_std"), ge=0.0),
             flows=self.names(t.get("flows", []), _join(path, "flows")),
+            release_period=self.number(t.get("release_period", 0.0), _join(path, "release_period"), ge=0.0,
+                                       le=86_400.0),
+            release_offset=self.number(t.get("release_offset", 0.0), _join(path, "release_offset"), ge=0.0,
+                                       le=86_400.0),
         )
+
+    def behaviour(self, value: Any) -> Behaviour:
+        names = [f.name for f in dataclasses.fields(Behaviour)]
+        t = self.table(value, "behaviour", (), names)
+        defaults = Behaviour()
+        kw = {}
+        for key, (lo, hi) in BEHAVIOUR_LIMITS.items():
+            kw[key] = self.number(t.get(key, getattr(defaults, key)), f"behaviour.{key}", ge=lo, le=hi)
+        formation = t.get("group_formation", defaults.group_formation)
+        if formation not in GROUP_FORMATIONS:
+            close = difflib.get_close_matches(str(formation), GROUP_FORMATIONS, n=1, cutoff=0.6)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            self.fail("behaviour.group_formation", f"must be one of {', '.join(GROUP_FORMATIONS)}, got {formation!r}{hint}")
+        return Behaviour(group_formation=formation, **kw)
 
     def pedestrians(self, value: Any) -> PedestrianParams:
         names = [f.name for f in dataclasses.fields(PedestrianParams)]
@@ -545,6 +594,7 @@ class _SceneParser:
             attractors=attractors,
             pedestrians=self.pedestrians(t.get("pedestrians", {})),
             domain=self.domain(t.get("domain", {})),
+            behaviour=self.behaviour(t.get("behaviour", {})),
             sim=self.sim(t.get("sim", {})),
             source=self.source,
         )
@@ -785,7 +835,9 @@ def scene_to_dict(scene: Scene) -> dict:
             {
                 "name": f.name, "source": f.source, "sink": f.sink, "rate": f.rate,
                 "waypoints": list(f.waypoints), "group_share": f.group_share,
-                "group_size": list(f.group_size),
+                "group_size": list(f.group_size), "speed_scale": f.speed_scale,
+                **({"schedule_period": f.schedule_period, "schedule_open": f.schedule_open,
+                    "schedule_offset": f.schedule_offset} if f.schedule_period > 0 else {}),
             }
             for f in scene.flows
         ]
@@ -794,6 +846,8 @@ def scene_to_dict(scene: Scene) -> dict:
             {
                 "name": a.name, "region": a.region, "probability": a.probability,
                 "dwell_mean": a.dwell_mean, "dwell_std": a.dwell_std, "flows": list(a.flows),
+                **({"release_period": a.release_period, "release_offset": a.release_offset}
+                   if a.release_period > 0 else {}),
             }
             for a in scene.attractors
         ]
@@ -803,5 +857,6 @@ def scene_to_dict(scene: Scene) -> dict:
         "flow_mix": dict(scene.domain.flow_mix),
         "sensor_noise": scene.domain.sensor_noise,
     }
+    out["behaviour"] = dataclasses.asdict(scene.behaviour)
     out["sim"] = dataclasses.asdict(scene.sim)
     return out

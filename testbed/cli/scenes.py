@@ -11,9 +11,10 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
-from testbed.scene import Circle, Polygon, Rectangle, Scene, SceneError, Wall, load_scene
+from testbed.scene import Behaviour, Circle, Polygon, Rectangle, Scene, SceneError, Wall, load_scene
 
 EXAMPLES = """examples:
   testbed scenes list
@@ -51,7 +52,8 @@ def run(args) -> int:
 
 def run_list(args) -> int:
     from scenes import list_scenes, load_builtin
-    from scenes.procedural import FAMILIES
+    from scenes.procedural import BEHAVIOUR_PARAMS, FAMILIES
+    from scenes.splits import HELD_OUT_FAMILIES
 
     names = list_scenes()
     width = max(map(len, names), default=0)
@@ -61,8 +63,10 @@ def run_list(args) -> int:
     print("procedural families (procedural:FAMILY?key=value&seed=N):")
     width = max(map(len, FAMILIES), default=0)
     for name, family in FAMILIES.items():
-        print(f"  {name:<{width}}  {family.doc.splitlines()[0] if family.doc else ''}")
+        held = " [held out: no shipped checkpoint is trained on it]" if name in HELD_OUT_FAMILIES else ""
+        print(f"  {name:<{width}}  {family.doc.splitlines()[0] if family.doc else ''}{held}")
         print(f"  {'':<{width}}    params: {', '.join(family.params)}")
+    print(f"behaviour params of every family: {', '.join(BEHAVIOUR_PARAMS)}")
     return 0
 
 
@@ -105,19 +109,29 @@ def summarise(scene: Scene) -> str:
         groups = f", groups {f.group_share:.0%} of {f.group_size[0]}-{f.group_size[1]}" if f.group_share else ""
         mix = scene.domain.rate_multiplier(f.name)
         shifted = f" (x{mix:g} by domain.flow_mix)" if mix != 1.0 else ""
-        lines.append(f"    {f.name}: {route}, {f.rate:.2f} /s{shifted}{groups}")
+        speed = f", speed x{f.speed_scale:g}" if f.speed_scale != 1.0 else ""
+        sched = (f", in bursts of {f.schedule_open:g} s every {f.schedule_period:g} s from {f.schedule_offset:g} s"
+                 if f.schedule_period > 0 else "")
+        lines.append(f"    {f.name}: {route}, {f.rate:.2f} /s{shifted}{groups}{speed}{sched}")
     if scene.attractors:
         lines.append(f"  attractors: {len(scene.attractors)}")
         for a in scene.attractors:
             who = ", ".join(a.flows) if a.flows else "all flows"
             lines.append(
                 f"    {a.name}: at {a.region}, p={a.probability:g} ({who}), dwell {a.dwell_mean:g} +- {a.dwell_std:g} s"
+                + (f", released every {a.release_period:g} s from {a.release_offset:g} s" if a.release_period > 0 else "")
             )
     p = scene.pedestrians
     lines.append(
         f"  pedestrians: speed {p.speed_mean:g} +- {p.speed_std:g} m/s in [{p.speed_min:g}, {p.speed_max:g}], "
         f"radius [{p.radius_min:g}, {p.radius_max:g}] m"
     )
+    b = scene.behaviour
+    changed = [f"{f.name} {getattr(b, f.name):g}" if not isinstance(getattr(b, f.name), str)
+               else f"{f.name} {getattr(b, f.name)}"
+               for f in dataclasses.fields(b) if getattr(b, f.name) != getattr(Behaviour(), f.name)]
+    if changed:
+        lines.append("  behaviour: " + ", ".join(changed))
     d = scene.domain
     if d.speed_scale != 1.0 or d.flow_mix or d.sensor_noise:
         lines.append(f"  domain: speed_scale {d.speed_scale:g}, sensor_noise {d.sensor_noise:g} m, flow_mix {dict(d.flow_mix)}")

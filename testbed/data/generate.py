@@ -41,7 +41,8 @@ _EXTENSION = {"windows": ".npz", "eth_ucy": ".txt", "trajnet": ".ndjson"}
 class GenerateConfig:
     """What to generate.
 
-    families: layout families (default: all of :data:`scenes.procedural.FAMILIES`, sorted).
+    families: layout families (default: the training families :data:`scenes.splits.TRAINING_FAMILIES`;
+        the held-out families only when named).
     scenes: number of scenes (= shards). first_seed: seed of scene 0 within the split.
     split: "train" (seeds first_seed + i, below the held-out base) or "held_out" (from the base).
     params: family -> parameter -> fixed value or ``[low, high]`` (uniform; integers inclusive).
@@ -63,9 +64,9 @@ class GenerateConfig:
 
     def __post_init__(self) -> None:
         from scenes.procedural import FAMILIES
-        from scenes.splits import HELD_OUT_SEED_BASE
+        from scenes.splits import HELD_OUT_SEED_BASE, TRAINING_FAMILIES
 
-        families = tuple(self.families) or tuple(sorted(FAMILIES))
+        families = tuple(self.families) or TRAINING_FAMILIES
         object.__setattr__(self, "families", families)
         object.__setattr__(self, "exports", tuple(self.exports))
         unknown = [f for f in families if f not in FAMILIES]
@@ -103,9 +104,9 @@ class GenerateConfig:
                                 f"(families: {', '.join(self.families)})")
             for name, value in (table or {}).items():
                 where = f"params.{fam}.{name}"
-                if name not in families[fam].params:
-                    raise UserError(f"generate: {where}: unknown parameter; valid: {', '.join(families[fam].params)}")
-                param = families[fam].params[name]
+                if name not in families[fam].all_params:
+                    raise UserError(f"generate: {where}: unknown parameter; valid: {', '.join(families[fam].all_params)}")
+                param = families[fam].all_params[name]
                 values = value if isinstance(value, (list, tuple)) else [value]
                 if isinstance(value, (list, tuple)) and (len(value) != 2 or param.choices or value[0] > value[1]):
                     raise UserError(f"generate: {where}: a range is [low, high] with low <= high on a numeric "
@@ -139,7 +140,7 @@ def plan_shards(config: GenerateConfig) -> list[dict]:
         overrides = {}
         for name, value in sorted(config.params.get(family, {}).items()):
             if isinstance(value, (list, tuple)):
-                p = FAMILIES[family].params[name]
+                p = FAMILIES[family].all_params[name]
                 value = (int(rng.integers(int(value[0]), int(value[1]) + 1)) if p.integer
                          else round(float(rng.uniform(value[0], value[1])), 3))
             overrides[name] = value

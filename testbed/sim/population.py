@@ -2,11 +2,12 @@
 
 Randomised quantities (all from the simulator's seeded generators):
 
-- arrivals of flow f: Poisson process of rate ``flow.rate * domain.rate_multiplier(f)`` [1/s];
+- arrivals of flow f: Poisson process of rate ``flow.rate * domain.rate_multiplier(f)`` [1/s]
+  (with a schedule, run on the flow's open time at the open rate, see :meth:`Flow.arrival_time`);
   an arrival is a group with probability ``group_share``, of size ~ U{group_size} (inclusive),
   otherwise one person;
 - preferred speed [m/s] ~ N(speed_mean, speed_std) clipped to [speed_min, speed_max], times
-  ``domain.speed_scale`` (one draw per group, shared by its members);
+  ``domain.speed_scale`` and the flow's ``speed_scale`` (one draw per group, shared by its members);
 - radius [m] ~ U(radius_min, radius_max); relaxation time [s] ~ N(mean, std) clipped to [0.2, 2.0];
 - attractors: each attractor that applies to the flow is visited with its probability, inserted
   into the route where it adds the least geodesic detour; dwell [s] ~ N(mean, std) clipped at 0;
@@ -49,7 +50,12 @@ class AgentTable:
     ids, flow, group ``(N,)`` int (group -1: alone); radius, speed (preferred) [m], [m/s];
     tau [s]; route_region, route_kind, route_dwell ``(N, L)`` (region index, STOP_* kind, dwell [s],
     padded with -1 / STOP_SINK / 0); leg ``(N,)`` index of the current route entry; standing ``(N,)``
-    bool; dwell_left ``(N,)`` [s]; stand_point ``(N, 2)`` [m] where a standing person stands.
+    bool; dwell_left ``(N,)`` [s]; stand_point ``(N, 2)`` [m] where a standing (or paused) person
+    stands. Behaviour state (see :class:`testbed.scene.Behaviour`, set by the simulator): side ``(N,)``
+    +1 passes others on the right, -1 on the left; pause_left ``(N,)`` [s] of a lingering or
+    hesitation stop (0: walking); anchor ``(N, 2)`` [m] where the current stop began (people
+    wander around it); linger_at ``(N,)`` [s] scene time of the person's linger stop (inf: none);
+    linger_time ``(N,)`` [s] its duration.
     """
 
     route_len: int
@@ -66,15 +72,32 @@ class AgentTable:
     route_region: np.ndarray = None
     route_kind: np.ndarray = None
     route_dwell: np.ndarray = None
+    side: np.ndarray = None
+    pause_left: np.ndarray = None
+    anchor: np.ndarray = None
+    linger_at: np.ndarray = None
+    linger_time: np.ndarray = None
 
     def __post_init__(self) -> None:
         if self.route_region is None:
             self.route_region = np.zeros((0, self.route_len), np.int64)
             self.route_kind = np.zeros((0, self.route_len), np.int64)
             self.route_dwell = np.zeros((0, self.route_len))
+        k = len(self.ids)
+        if self.side is None:
+            self.side = np.ones(k)
+        if self.pause_left is None:
+            self.pause_left = np.zeros(k)
+        if self.anchor is None:
+            self.anchor = np.zeros((k, 2))
+        if self.linger_at is None:
+            self.linger_at = np.full(k, np.inf)
+        if self.linger_time is None:
+            self.linger_time = np.zeros(k)
 
     _FIELDS = ("ids", "flow", "group", "radius", "speed", "tau", "leg", "standing", "dwell_left", "stand_point",
-               "route_region", "route_kind", "route_dwell")
+               "route_region", "route_kind", "route_dwell", "side", "pause_left", "anchor", "linger_at",
+               "linger_time")
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -137,7 +160,11 @@ class Spawner:
         self._check_reachable()
         self.route_len = max([len(f.waypoints) + 1 for f in self.flows] + [1]) + len(scene.attractors)
         self.rates = np.array([max(0.0, f.rate) * scene.domain.rate_multiplier(f.name) for f in self.flows])
-        self._next_arrival = np.array([self._interarrival(r) for r in self.rates])
+        """Mean arrival rate of each flow [1/s]."""
+        self._open_rates = np.array([r * (f.open_rate() / f.rate if f.rate > 0 else 1.0)
+                                     for r, f in zip(self.rates, self.flows)])
+        self._next_arrival = np.array([self._interarrival(r) for r in self._open_rates])
+        """Open time [s] of each flow's next arrival (scene time for flows without a schedule)."""
         self.queue: deque[Arrival] = deque()
         self.max_queue = max_queue
         self.rejected = 0
@@ -180,14 +207,14 @@ class Spawner:
     def arrivals_until(self, t: float) -> None:
         """Queue every arrival with time <= ``t`` [s], in time order."""
         new = []
-        for f_i, rate in enumerate(self.rates):
+        for f_i, rate in enumerate(self._open_rates):
             flow = self.flows[f_i]
-            while self._next_arrival[f_i] <= t:
+            while (when := flow.arrival_time(float(self._next_arrival[f_i]))) <= t:
                 size = 1
                 if flow.group_share > 0 and self.rng.random() < flow.group_share:
                     lo, hi = flow.group_size
                     size = int(self.rng.integers(lo, hi + 1))
-                new.append(Arrival(float(self._next_arrival[f_i]), f_i, size))
+                new.append(Arrival(when, f_i, size))
                 self._next_arrival[f_i] += self._interarrival(rate)
         new.sort(key=lambda a: (a.time, a.flow))
         room = self.max_queue - len(self.queue)
@@ -335,7 +362,7 @@ class Spawner:
                 self._next_group += 1
             else:
                 group = np.full(1, -1)
-            speed = np.full(arr.size, self._speeds(1)[0])
+            speed = np.full(arr.size, self._speeds(1)[0] * flow.speed_scale)
             table = self._new_table(np.full(arr.size, arr.flow), speed, group, ok_pos)
             placed_tables.append(table)
             placed_pos.append(ok_pos)
@@ -382,7 +409,9 @@ class Spawner:
             return None, np.zeros((0, 2))
         k = len(positions)
         pos = np.array(positions)
-        table = self._new_table(np.array(flows), self._speeds(k), np.full(k, -1), pos, np.array(legs))
+        flows = np.array(flows)
+        scale = np.array([f.speed_scale for f in self.flows])[flows]
+        table = self._new_table(flows, self._speeds(k) * scale, np.full(k, -1), pos, np.array(legs))
         return table, pos
 
     def _route_paths(self, f_i: int, samples: int = 4):

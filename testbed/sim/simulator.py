@@ -6,8 +6,9 @@ routing directions once, then ``substeps`` times: update the interaction forces 
 (:func:`~testbed.sim.steering.wall_guard`), write the forces (one batch call), step the physics,
 read all pedestrians' positions and velocities (one batch call) and project anyone the contact
 solver left inside an obstacle back onto its surface (so no body is ever recorded inside one).
-Then: advance itineraries (waypoint reached, attractor dwell, despawn at the sink), queue Poisson
-arrivals, spawn where free, record.
+Then: advance itineraries (waypoint reached, attractor dwell, despawn at the sink), the scene's
+behaviour (lingering and hesitation stops, wandering while standing, see
+:class:`~testbed.scene.Behaviour`), queue Poisson arrivals, spawn where free, record.
 
 Example::
 
@@ -26,21 +27,26 @@ import numpy as np
 
 from testbed import OBS_DT
 from testbed.data.tracks import Tracks
-from testbed.scene import Circle, Scene
+from testbed.scene import Behaviour, Circle, Scene
 from testbed.sim.obstacle_field import ObstacleField
 from testbed.sim.population import STOP_DWELL, STOP_PASS, STOP_SINK, AgentTable, Spawner
 from testbed.sim.recorder import TrackRecorder
 from testbed.sim.robot import RobotBody
 from testbed.sim.routing import RoutingParams, route_map, sample_directions
-from testbed.sim.steering import (Agents, NeighbourList, SocialForceParams, clip_norm, interaction_force,
-                                  wall_guard)
+from testbed.sim.steering import (WALL_PREFERENCE_RANGE, Agents, NeighbourList, SocialForceParams, clip_norm,
+                                  interaction_force, wall_guard)
 from testbed.sim.world import PhysicsParams, PhysicsWorld
 
 __all__ = ["SimConfig", "SimState", "Simulator"]
 
 _ARRIVE_TIME = 1.0  # [s]: standing people approach their spot at distance / this, capped by v0
+_STAND_TOLERANCE = 0.15  # [m]: standing people closer than this to their spot do not step towards it
 _PUSH_MARGIN = 0.001  # [m]: discs pushed out of an obstacle end this far outside its surface
 _PUSH_PASSES = 2  # projections per substep (the second for discs pushed from one face into another)
+_OVERLAP_TOL = 0.01  # [m]: after an observation step's last substep, no two bodies overlap more than this
+_SEPARATE_PASSES = 2  # pairwise separations per observation step (a body in several contacts moves again)
+_WANDER_INTERVAL = 4.0  # [s]: mean time between a wandering person's new spots
+_LINGER_WINDOW = (0.15, 0.85)  # a linger stop starts at this fraction (uniform) of the first leg's walk
 
 
 @dataclass(frozen=True)
@@ -118,7 +124,8 @@ class SimState:
     time [s]; ids ``(N,)`` int64 stable ids; positions ``(N, 2)`` [m]; velocities ``(N, 2)`` [m/s];
     radii ``(N,)`` [m]; goals ``(N, 2)`` [m] centre of the region each person heads to now;
     flow ``(N,)`` int index into ``scene.flows``; standing ``(N,)`` bool (pausing at an attractor);
-    preferred_speed ``(N,)`` [m/s]; group ``(N,)`` int (-1 alone); robot_position ``(2,)`` [m] or None.
+    preferred_speed ``(N,)`` [m/s]; group ``(N,)`` int (-1 alone); robot_position ``(2,)`` [m] or None;
+    paused ``(N,)`` bool (a lingering or hesitation stop, see :class:`~testbed.scene.Behaviour`).
     """
 
     time: float
@@ -133,6 +140,7 @@ class SimState:
     group: np.ndarray
     robot_position: np.ndarray | None = None
     robot_velocity: np.ndarray | None = None
+    paused: np.ndarray | None = None
 
 
 @dataclass
@@ -201,11 +209,21 @@ class Simulator:
         self.seed = int(seed)
         self.config = config or SimConfig()
         cfg = self.config
-        seeds = np.random.SeedSequence(self.seed).spawn(3)
+        seeds = np.random.SeedSequence(self.seed).spawn(4)
         self._rng_spawn = np.random.default_rng(seeds[0])
         self._rng_noise = np.random.default_rng(seeds[1])
         self._rng_stand = np.random.default_rng(seeds[2])
-        self.routes = route_map(scene, cfg.routing)
+        self._rng_behaviour = np.random.default_rng(seeds[3])  # drawn only for non-default behaviour
+        beh = scene.behaviour
+        self.behaviour: Behaviour = beh
+        self.social = dataclasses.replace(
+            cfg.social, group_strength=cfg.social.group_strength * beh.group_cohesion,
+            wall_preference=beh.wall_preference, group_formation=beh.group_formation)
+        """The steering parameters in force: ``config.social`` with the scene's behaviour applied."""
+        routing = cfg.routing
+        if beh.corner_cutting > 0:
+            routing = dataclasses.replace(routing, wall_cost=routing.wall_cost * (1.0 - beh.corner_cutting))
+        self.routes = route_map(scene, routing)
         self.obstacles = ObstacleField(scene, cfg.wall_resolution)
         self.world = PhysicsWorld(scene, cfg.physics)
         self.spawner = Spawner(scene, self.routes, self.obstacles, self._rng_spawn, cfg.max_queue)
@@ -217,6 +235,9 @@ class Simulator:
         self._stack_of_region[targets] = np.arange(len(targets))
         self._region_centers = np.array([r.center for r in scene.regions], float).reshape(-1, 2)
         self._region_shapes = _RegionShapes(scene.regions)
+        self._release = np.zeros((max(len(scene.regions), 1), 2))  # (period, offset) [s] per region
+        for att in reversed(scene.attractors):  # the first attractor of a region decides
+            self._release[self.spawner._region_index[att.region]] = (att.release_period, att.release_offset)
         self.agents = AgentTable(self.spawner.route_len)
         self.robot: RobotBody | None = None
         self._neighbours: NeighbourList | None = None  # last step's list (its scratch is reused)
@@ -257,6 +278,8 @@ class Simulator:
             if plan is not None:
                 before, wall_before = pos, wall
                 pos, vel = self.world.read_state()
+                if k + 1 == cfg.substeps:
+                    self._separate_people(plan, pos, vel)
                 if k + 1 < cfg.substeps:  # the next substep's wall force needs everyone near
                     wall = self._wall_clearance(plan, pos)
                 else:  # only the check: clearance drops by at most the distance moved
@@ -293,7 +316,7 @@ class Simulator:
         return SimState(
             time=self.time, ids=a.ids.copy(), positions=pos, velocities=vel, radii=a.radius.copy(),
             goals=goals, flow=a.flow.copy(), standing=a.standing.copy(), preferred_speed=a.speed.copy(),
-            group=a.group.copy(),
+            group=a.group.copy(), paused=a.pause_left > 0,
             robot_position=None if self.robot is None else self.robot.position,
             robot_velocity=None if self.robot is None else self.robot.velocity,
         )
@@ -363,19 +386,20 @@ class Simulator:
         region = self._stack_of_region[a.target_region()]
         direction = sample_directions(self.routes.grid, self._dir_stack, region, pos)
         speed = a.speed.copy()
-        if a.standing.any():  # standing: walk to the stand point and slow down on it ("arrive")
-            st = a.standing.nonzero()[0]
+        still = a.standing | (a.pause_left > 0)
+        if still.any():  # standing or paused: walk to the stand point and slow down on it ("arrive")
+            st = still.nonzero()[0]
             to = a.stand_point[st] - pos[st]
             dist = np.sqrt(to[:, 0] * to[:, 0] + to[:, 1] * to[:, 1])
             direction[st] = to / np.maximum(dist, 1e-9)[:, None]
-            speed[st] = np.minimum(a.speed[st], dist / _ARRIVE_TIME) * (dist > 0.05)
+            speed[st] = np.minimum(a.speed[st], dist / _ARRIVE_TIME) * (dist > _STAND_TOLERANCE)
         d_wall, n_wall = self.obstacles.clearance(pos)
-        far = d_wall >= cfg.social.wall_cutoff + cfg.physics_reach
+        far = d_wall >= max(self.social.wall_cutoff, self._wall_reach) + cfg.physics_reach
         d_wall[far] = np.inf  # beyond reach: no wall force this step (as in later substeps)
         n_wall[far] = 0.0
         workspace = self._neighbours.workspace if self._neighbours is not None else None
-        neighbours = NeighbourList(xa, ra, len(pos), cfg.social.cutoff + cfg.neighbour_margin, a.group,
-                                   workspace=workspace)
+        neighbours = NeighbourList(xa, ra, len(pos), self.social.cutoff + cfg.neighbour_margin, a.group,
+                                   workspace=workspace, sides=self._sides())
         self._neighbours = neighbours
         return _StepPlan(
             others=others,
@@ -428,11 +452,44 @@ class Simulator:
                 break
         self.world.move(moved, pos[moved], vel[moved])
 
+    def _separate_people(self, plan: "_StepPlan", pos: np.ndarray, vel: np.ndarray) -> None:
+        """Push apart pedestrian pairs that overlap by more than ``_OVERLAP_TOL`` [m], each side by
+        half the excess along the line between centres (``pos`` ``(N, 2)`` updated in place).
+
+        Contacts between two discs are found only once they overlap, so a head-on pair closing at
+        2.5 m/s overlaps up to about 25 cm within a 0.1 s substep before the solver reacts; bodies
+        are not that soft. This position correction (as in position-based crowd models) bounds
+        the overlap of what is recorded without smaller substeps."""
+        nl = plan.neighbours
+        if not len(nl.ped_i):
+            return
+        i, j = nl.ped_i, nl.ped_j
+        moved = np.zeros(len(pos), bool)
+        for _ in range(_SEPARATE_PASSES):
+            d = pos[i] - pos[j]
+            dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+            excess = nl.radius_sum - _OVERLAP_TOL - dist
+            hit = (excess > 0).nonzero()[0]
+            if not hit.size:
+                break
+            push = (0.5 * excess[hit] / np.maximum(dist[hit], 1e-9))[:, None] * d[hit]
+            push[dist[hit] < 1e-9] = (0.5 * excess[hit][dist[hit] < 1e-9])[:, None] * np.array([1.0, 0.0])
+            n = len(pos)
+            shift = np.stack([np.bincount(i[hit], push[:, 0], minlength=n) - np.bincount(j[hit], push[:, 0], minlength=n),
+                              np.bincount(i[hit], push[:, 1], minlength=n) - np.bincount(j[hit], push[:, 1], minlength=n)],
+                             axis=1)
+            pos += shift
+            moved[i[hit]] = True
+            moved[j[hit]] = True
+        slots = moved.nonzero()[0]
+        if slots.size:
+            self.world.move(slots, pos[slots], vel[slots])
+
     def _update_interactions(self, plan: "_StepPlan", pos: np.ndarray, vel: np.ndarray, wall) -> None:
         """Recompute the interaction accelerations at ``pos``, ``vel``."""
         agents = plan.agents
         agents.positions, agents.velocities = pos, vel
-        plan.interaction = interaction_force(agents, self.config.social, *wall, self._rng_noise,
+        plan.interaction = interaction_force(agents, self.social, *wall, self._rng_noise,
                                              *plan.others, pairs=plan.neighbours)
 
     def _steering(self, plan: "_StepPlan", vel: np.ndarray, dt: float, wall) -> np.ndarray:
@@ -442,7 +499,7 @@ class Simulator:
         acc = plan.goal_velocity - vel
         acc *= plan.inverse_tau
         acc += plan.interaction
-        acc = clip_norm(acc, self.config.social.max_accel)
+        acc = clip_norm(acc, self.social.max_accel)
         near = plan.near
         if near.size:
             d_wall, n_wall = wall
@@ -466,17 +523,97 @@ class Simulator:
         # Arriving at an attractor: start standing.
         start = inside & (kind == STOP_DWELL) & ~a.standing & ~done
         a.standing[start] = True
-        a.dwell_left[start] = a.route_dwell[rows[start], a.leg[start]]
+        a.dwell_left[start] = self._dwell_until_release(region[start], a.route_dwell[rows[start], a.leg[start]])
         for i in np.flatnonzero(start):  # a spot in the region, uniform (few start per step)
             a.stand_point[i] = self.scene.regions[region[i]].sample(self._rng_stand, 1)[0]
+            a.anchor[i] = a.stand_point[i]
+        a.pause_left[start] = 0.0
         # Passing a waypoint.
         a.leg[inside & (kind == STOP_PASS)] += 1
+        self._advance_behaviour(pos)
         # Leaving at the sink.
         gone = (inside & (kind == STOP_SINK)).nonzero()[0]
         if gone.size:
             keep = self.world.remove(gone)
             a.compact(keep)
             self.arrived += int(gone.size)
+
+    @property
+    def _wall_reach(self) -> float:
+        """Distance [m] from obstacles within which people need their wall clearance."""
+        return WALL_PREFERENCE_RANGE if self.social.wall_preference != 0.0 else 0.0
+
+    def _sides(self) -> np.ndarray | None:
+        """Each person's passing side ``(N,)``, or None when everyone keeps right."""
+        a = self.agents
+        return None if self.behaviour.side_preference == 1.0 else a.side
+
+    def _dwell_until_release(self, region: np.ndarray, dwell: np.ndarray) -> np.ndarray:
+        """Stand time [s] of people starting ``dwell`` [s] at attractor regions ``region`` now: with
+        a release schedule, until the first release time after the dwell."""
+        period, offset = self._release[region, 0], self._release[region, 1]
+        timed = period > 0
+        if not timed.any():
+            return dwell
+        end = self.time + dwell[timed]
+        k = np.ceil(np.maximum(end - offset[timed], 0.0) / period[timed])
+        out = dwell.copy()
+        out[timed] = offset[timed] + k * period[timed] - self.time
+        return out
+
+    def _advance_behaviour(self, pos: np.ndarray) -> None:
+        """Lingering and hesitation stops, and wandering while standing (no draws at the defaults)."""
+        beh, a, dt = self.behaviour, self.agents, self.config.obs_dt
+        rng = self._rng_behaviour
+        paused = a.pause_left > 0
+        a.pause_left[paused] = np.maximum(a.pause_left[paused] - dt, 0.0)
+        walking = ~a.standing & ~(a.pause_left > 0) & ~paused
+        stop = walking & (a.linger_at <= self.time)
+        if stop.any():
+            a.pause_left[stop] = a.linger_time[stop]
+            a.linger_at[stop] = np.inf
+        if beh.hesitation_rate > 0:
+            cand = (walking & ~stop).nonzero()[0]
+            hes = cand[rng.random(cand.size) < -math.expm1(-beh.hesitation_rate * dt)]
+            if hes.size:
+                a.pause_left[hes] = rng.exponential(beh.hesitation_time, hes.size)
+                stop[hes] = True
+        if stop.any():
+            a.stand_point[stop] = pos[stop]
+            a.anchor[stop] = pos[stop]
+        if beh.wander_radius > 0:
+            still = ((a.standing | (a.pause_left > 0)) & ~stop).nonzero()[0]
+            move = still[rng.random(still.size) < dt / _WANDER_INTERVAL]
+            if move.size:
+                r = beh.wander_radius * np.sqrt(rng.random(move.size))
+                ang = rng.uniform(0.0, 2 * np.pi, move.size)
+                spot = a.anchor[move] + np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
+                clear, _ = self.obstacles.clearance(spot)
+                ok = clear > a.radius[move] + 0.05
+                a.stand_point[move[ok]] = spot[ok]
+
+    def _new_behaviour(self, table: AgentTable, positions: np.ndarray) -> None:
+        """Draw the behaviour state of new people (side, linger stop); groups share theirs."""
+        beh, rng, k = self.behaviour, self._rng_behaviour, len(table)
+        lead = np.arange(k)
+        if (table.group >= 0).any():  # every member takes the first member's draws
+            _, first, inverse = np.unique(table.group, return_index=True, return_inverse=True)
+            lead = np.where(table.group >= 0, first[inverse], lead)
+        if beh.side_preference != 1.0:
+            right = rng.random(k) < (1.0 + beh.side_preference) / 2.0
+            table.side = np.where(right, 1.0, -1.0)[lead]
+        if beh.linger_share > 0:
+            lingers = (rng.random(k) < beh.linger_share)[lead]
+            duration = np.maximum(rng.normal(beh.linger_time_mean, beh.linger_time_std, k), 1.0)[lead]
+            frac = rng.uniform(*_LINGER_WINDOW, k)[lead]
+            walk = np.zeros(k)
+            target = table.target_region()
+            for r in np.unique(target[lingers]):
+                rows = (target == r) & lingers
+                walk[rows] = self.routes.field(self.scene.regions[r]).distance_at(positions[rows])
+            walk /= np.maximum(table.speed, 0.1)
+            table.linger_at = np.where(lingers, self.time + frac * walk, np.inf)
+            table.linger_time = duration
 
     def _spawn(self) -> None:
         if not self.spawner.queue:
@@ -491,6 +628,7 @@ class Simulator:
             self._add(table, new_pos)
 
     def _add(self, table: AgentTable, positions: np.ndarray) -> None:
+        self._new_behaviour(table, positions)
         region = table.target_region()
         direction = sample_directions(self.routes.grid, self._dir_stack, self._stack_of_region[region], positions)
         velocities = direction * table.speed[:, None]

@@ -13,11 +13,16 @@ Helbing, Farkas & Vicsek 2000, Nature 407, 487), all per unit mass [m/s^2]:
   within ``B_w`` of a wall, the part of the pedestrian and evasion terms pointing into it is dropped
   (a modelling choice of ours: people brace against being pushed into walls);
 - group cohesion (Moussaid et al. 2010, PLoS ONE 5, e10047, simplified): attraction ``k_g (c - x)``
-  to the group's centroid c once farther than ``group_spread`` from it;
-- evasion: oncoming pairs each get a sideways push to their right, ``evasion`` times their repulsion
-  (and so does a pedestrian with the robot ahead)
-  (a keep-right convention, in the spirit of the "pass on the right" bias observed by Moussaid et
-  al. 2009, Proc. R. Soc. B 276, 2755);
+  to the group's centroid c once farther than ``group_spread`` from it ("cluster"); or, with the
+  formations "abreast" / "file", ``k_g`` times the offset to the member's slot in a line across
+  (abreast) or along (file) the group's walking direction, slots ``FORMATION_SPACING`` apart,
+  ordered by where the members are now (the walking-abreast and V/file shapes of Moussaid 2010);
+- evasion: oncoming pairs each get a sideways push to their side, ``evasion`` times their repulsion
+  (and so does a pedestrian with the robot ahead): to the right for people with side +1 (the
+  default, in the spirit of the "pass on the right" bias observed by Moussaid et al. 2009,
+  Proc. R. Soc. B 276, 2755), to the left for side -1;
+- wall preference: within 2 m of an obstacle, a drift of ``wall_preference * WALL_DRIFT`` towards it
+  (stopping ``WALL_GAP`` from its surface) or, when negative, away from it (centre seeking);
 - a small Gaussian fluctuation that breaks symmetric deadlocks (Helbing's "fluctuation term").
 
 Left out: the body compression and sliding-friction forces of the 2000 model (the pymunk contact
@@ -36,8 +41,18 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
-__all__ = ["SocialForceParams", "Agents", "social_force", "interaction_force", "goal_force", "clip_norm",
+__all__ = ["SocialForceParams", "WALL_DRIFT", "WALL_GAP", "WALL_PREFERENCE_RANGE", "FORMATION_SPACING", "Agents", "social_force", "interaction_force", "goal_force", "clip_norm",
            "neighbour_pairs", "NeighbourList", "wall_guard"]
+
+
+WALL_DRIFT = 0.6
+"""Drift [m/s^2] towards (or away from) the nearest obstacle at ``wall_preference`` = +-1."""
+WALL_GAP = 0.25
+"""Gap [m] between body and wall surface that wall-huggers keep (no drift closer than this)."""
+WALL_PREFERENCE_RANGE = 2.0
+"""Wall preference acts within this distance [m] of an obstacle surface (centre distance)."""
+FORMATION_SPACING = 0.75
+"""Distance [m] between neighbouring slots of a group walking abreast or in file."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +76,9 @@ class SocialForceParams:
         earlier to what approaches them (0: circular, distance-only repulsion).
     max_accel: the total steering acceleration is clipped to this norm [m/s^2]; keeps the explicit
         integration at 0.1 s substeps stable (contacts are the physics engine's job, not this one's).
+    wall_preference: in [-1, 1], drift towards (> 0) or away from (< 0) obstacles; set per scene
+        from :class:`testbed.scene.Behaviour` by the simulator.
+    group_formation: "cluster", "abreast" or "file" (see the module docstring); per scene.
 
     The defaults are calibrated with ``testbed calibrate`` for radii U(0.2, 0.3) m: the corridor's
     speed-density relation within about 12 % of Weidmann's up to 2.5 ped/m^2, about 1.55 ped/(m s)
@@ -84,6 +102,8 @@ class SocialForceParams:
     evasion: float = 1.5
     anticipation: float = 0.5
     max_accel: float = 8.0
+    wall_preference: float = 0.0
+    group_formation: str = "cluster"
 
     def __post_init__(self) -> None:
         for name in ("ped_range", "wall_range", "cutoff", "wall_cutoff", "max_accel"):
@@ -94,6 +114,11 @@ class SocialForceParams:
                 raise ValueError(f"SocialForceParams.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.anisotropy <= 1.0:
             raise ValueError(f"SocialForceParams.anisotropy must be in [0, 1], got {self.anisotropy}")
+        if not -1.0 <= self.wall_preference <= 1.0:
+            raise ValueError(f"SocialForceParams.wall_preference must be in [-1, 1], got {self.wall_preference}")
+        if self.group_formation not in ("cluster", "abreast", "file"):
+            raise ValueError(f"SocialForceParams.group_formation must be cluster, abreast or file, "
+                             f"got {self.group_formation!r}")
 
 
 @dataclass
@@ -102,7 +127,8 @@ class Agents:
 
     positions, velocities: ``(N, 2)`` [m], [m/s]; radii ``(N,)`` [m]; direction ``(N, 2)`` unit
     routing direction; speed ``(N,)`` preferred speed now [m/s] (0 while standing);
-    tau ``(N,)`` relaxation time [s]; group ``(N,)`` int, -1 for people walking alone.
+    tau ``(N,)`` relaxation time [s]; group ``(N,)`` int, -1 for people walking alone;
+    side ``(N,)`` +1 / -1 the side each passes others on, or None (everyone +1).
     """
 
     positions: np.ndarray
@@ -112,6 +138,7 @@ class Agents:
     speed: np.ndarray
     tau: np.ndarray
     group: np.ndarray
+    side: np.ndarray | None = None
 
 
 def neighbour_pairs(positions: np.ndarray, radius: float) -> np.ndarray:
@@ -152,7 +179,8 @@ class NeighbourList:
     positions ``(n + m, 2)`` [m], radii ``(n + m,)`` [m]: the ``n`` pedestrians first, then ``m``
     other discs (a visible robot). radius [m]: pairs closer than this (centre distance) are kept;
     use the steering ``cutoff`` plus a margin larger than how much closer two people get within
-    the reuse. groups ``(n,)`` int (-1 alone) or None. pairs ``(K, 2)`` (i < j): use these instead
+    the reuse. groups ``(n,)`` int (-1 alone) or None. sides ``(n,)`` +1 / -1 per pedestrian, or
+    None (everyone keeps right). pairs ``(K, 2)`` (i < j): use these instead
     of searching. workspace: scratch from an earlier list to reuse (:attr:`workspace`).
 
     ped_i, ped_j ``(P,)``: pedestrian pairs, i < j < n. other_i ``(Q,)`` pedestrian, other_j ``(Q,)``
@@ -161,7 +189,7 @@ class NeighbourList:
 
     def __init__(self, positions: np.ndarray, radii: np.ndarray, n: int, radius: float,
                  groups: np.ndarray | None = None, pairs: np.ndarray | None = None,
-                 workspace: "_Workspace | None" = None):
+                 workspace: "_Workspace | None" = None, sides: np.ndarray | None = None):
         positions = np.asarray(positions, float).reshape(-1, 2)
         radii = np.asarray(radii, float).reshape(-1)
         self.n = int(n)
@@ -180,6 +208,10 @@ class NeighbourList:
         self.pair_index = np.concatenate([self.ped_i, self.ped_j])
         """``(2P,)``: ped_i then ped_j, for summing per-pair values over both sides at once."""
         self.radius_sum = radii[self.ped_i] + radii[self.ped_j]
+        self.sides = None if sides is None else np.asarray(sides, float).reshape(-1)
+        """``(n,)`` side of each pedestrian, or None (all +1)."""
+        self.pair_sides = None if self.sides is None else self.sides[self.pair_index].reshape(2, -1)
+        """``(2, P)``: the side of pair side i, then of side j."""
         self._scaled_radius_sum: dict[float, np.ndarray] = {}
         self.workspace = workspace if workspace is not None else _Workspace()
         self.group_members = np.zeros(0, np.intp)
@@ -286,6 +318,8 @@ def _pedestrian_pairs(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: 
         side *= ahead > 0.0
         side *= mag
         side *= -p.evasion * p.ped_strength
+        if nl.pair_sides is not None:  # people who keep left step the other way
+            side = side * nl.pair_sides
         push = np.multiply(g[5], side, out=w[2:4])  # right of the heading: (h_y, -h_x)
         force[0] += push
         push = np.multiply(g[4], side, out=w[2:4])
@@ -323,6 +357,8 @@ def _other_pairs(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: np.nd
     f = (mag * (lam + 0.5 * (1 - lam) * (1 + cos_i)))[:, None] * unit
     if p.evasion > 0:
         side = p.evasion * mag * np.maximum(cos_i, 0.0) ** 2
+        if nl.sides is not None:
+            side *= nl.sides[i]
         f[:, 0] += side * hi[:, 1]
         f[:, 1] -= side * hi[:, 0]
     n = nl.n
@@ -366,7 +402,7 @@ def interaction_force(
     if not isinstance(nl, NeighbourList):
         xa = x if not m else np.concatenate([x, others_positions])
         ra = r if not m else np.concatenate([r, others_radii])
-        nl = NeighbourList(xa, ra, n, p.cutoff, agents.group, pairs=pairs)
+        nl = NeighbourList(xa, ra, n, p.cutoff, agents.group, pairs=pairs, sides=agents.side)
     if nl.n != n or nl.m != m:
         raise ValueError(f"interaction_force: the neighbour list is for {nl.n} pedestrians and {nl.m} "
                          f"others, got {n} and {m}")
@@ -391,21 +427,71 @@ def interaction_force(
         mag_w = p.wall_strength * np.exp(np.minimum(r[near] - wall_distance[near], 0.0) * (1.0 / p.wall_range))
         acc[near] += mag_w[:, None] * wall_normal[near]
 
+    if p.wall_preference != 0.0:
+        acc += _wall_preference(p.wall_preference, r, wall_distance, wall_normal)
+
     if p.group_strength > 0 and nl.group_members.size:
         members, index, size = nl.group_members, nl.group_index, nl.group_size
         xg = x[members]
         centre = np.stack([np.bincount(index, xg[:, 0]), np.bincount(index, xg[:, 1])], axis=1)
         centre /= size[:, None]
-        to_c = centre[index] - xg
-        dist_c = _row_norm(to_c)
-        pull = (nl.group_member_size > 1) & (dist_c > p.group_spread)
-        if pull.any():
-            scale = p.group_strength * (dist_c[pull] - p.group_spread) / np.maximum(dist_c[pull], 1e-9)
-            acc[members[pull]] += scale[:, None] * to_c[pull]
+        if p.group_formation == "cluster":
+            to_c = centre[index] - xg
+            dist_c = _row_norm(to_c)
+            pull = (nl.group_member_size > 1) & (dist_c > p.group_spread)
+            if pull.any():
+                scale = p.group_strength * (dist_c[pull] - p.group_spread) / np.maximum(dist_c[pull], 1e-9)
+                acc[members[pull]] += scale[:, None] * to_c[pull]
+        else:
+            acc[members] += _formation_pull(p, xg, agents.direction[members], centre, index, size,
+                                            nl.group_member_size)
 
     if p.noise > 0:
         acc += rng.normal(0.0, p.noise, size=acc.shape)
     return acc
+
+
+def _wall_preference(preference: float, r: np.ndarray, wall_distance: np.ndarray,
+                     wall_normal: np.ndarray) -> np.ndarray:
+    """Drift ``(N, 2)`` [m/s^2] towards the nearest obstacle (preference > 0, stopping ``WALL_GAP``
+    from it) or away from it (< 0, fading out at ``WALL_PREFERENCE_RANGE``)."""
+    out = np.zeros((len(r), 2))
+    near = (wall_distance < WALL_PREFERENCE_RANGE).nonzero()[0]
+    if not near.size:
+        return out
+    d = wall_distance[near]
+    if preference > 0:
+        mag = -preference * WALL_DRIFT * (d - r[near] > WALL_GAP)
+    else:
+        mag = -preference * WALL_DRIFT * (1.0 - d / WALL_PREFERENCE_RANGE)
+    out[near] = mag[:, None] * wall_normal[near]
+    return out
+
+
+def _formation_pull(p: SocialForceParams, xg: np.ndarray, direction: np.ndarray, centre: np.ndarray,
+                    index: np.ndarray, size: np.ndarray, member_size: np.ndarray) -> np.ndarray:
+    """Pull ``(G, 2)`` [m/s^2] of each group member (positions ``xg`` ``(G, 2)``, routing directions
+    ``(G, 2)``, group ``index`` ``(G,)`` into ``centre`` ``(C, 2)``) towards its slot in a line across
+    ("abreast") or along ("file") the group's mean walking direction, slots ``FORMATION_SPACING``
+    apart around the centroid, members keeping their current order along the line."""
+    heading = np.stack([np.bincount(index, direction[:, 0]), np.bincount(index, direction[:, 1])], axis=1)
+    norm = _row_norm(heading)
+    heading = np.where(norm[:, None] > 1e-9, heading / np.maximum(norm, 1e-9)[:, None], np.array([1.0, 0.0]))
+    axis = heading if p.group_formation == "file" else np.stack([-heading[:, 1], heading[:, 0]], axis=1)
+    rel = xg - centre[index]
+    along = _row_dot(rel, axis[index])
+    order = np.lexsort((along, index))  # by group, then by position along the line
+    start = np.concatenate([[0], np.cumsum(size)[:-1]])
+    rank = np.empty(len(xg))
+    rank[order] = np.arange(len(xg)) - start[index[order]]
+    slot = (rank - (member_size - 1) / 2.0) * FORMATION_SPACING
+    target = centre[index] + slot[:, None] * axis[index]
+    to_t = target - xg
+    dist = _row_norm(to_t)
+    deadband = 0.15
+    scale = p.group_strength * np.maximum(dist - deadband, 0.0) / np.maximum(dist, 1e-9)
+    scale *= member_size > 1
+    return scale[:, None] * to_t
 
 
 def goal_force(agents: Agents) -> np.ndarray:
