@@ -8,9 +8,18 @@ Example::
 
 Without ``--data`` the layouts are first generated into ``OUT/data`` (a ``testbed generate``
 dataset without exports, on the parallel backend; finished layouts are skipped). With ``--data``
-an existing dataset is used; its last ``--val-layouts`` shards are the validation scenes. Training
-resumes from the state in OUT, so an interrupted run continues where it stopped. Generated
+an existing dataset is used; its last ``--val-layouts`` shards are the validation scenes. Generated
 training layouts never use the held-out evaluation seeds.
+
+Checkpoints as it goes: the training state (model, optimiser, step, RNG) is saved every
+``--checkpoint-every`` steps and on Ctrl-C / SIGTERM (the step in progress is finished first;
+exit status 130 / 143). ``testbed train --out OUT --resume`` continues that run exactly where it
+stopped, with the settings and data saved in OUT (only ``--threads`` may change; results match bit
+for bit at the same number of threads). Running again on an OUT that holds a run also continues
+it, if the settings are the same.
+
+    testbed train --data runs/data --out runs/medium --preset medium --threads 1
+    testbed train --out runs/medium --resume --threads 1                   # after an interruption
 """
 
 from __future__ import annotations
@@ -29,10 +38,10 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     p.add_argument("--out", default="runs/train", help="output folder (checkpoints, log, data cache)")
     p.add_argument("--config", help="TOML file with a TrainConfig (fields of testbed.predict.trajicl.train)")
-    p.add_argument("--preset", help="model preset (cpu, paper, tiny); overrides the config's model")
+    p.add_argument("--preset", help="model preset (paper, medium, cpu, tiny); overrides the config's model")
     p.add_argument("--data", help="a dataset folder made by `testbed generate` (default: generate --layouts into OUT/data)")
     p.add_argument("--layouts", type=int, default=100, help="number of procedural training layouts (without --data)")
-    p.add_argument("--val-layouts", type=int, default=4, help="of those, held out for validation")
+    p.add_argument("--val-layouts", type=int, default=None, help="of those, held out for validation (default 4)")
     p.add_argument("--duration", type=float, default=150.0, help="simulated seconds per layout")
     p.add_argument("--stride", type=int, default=2, help="window start stride [steps]")
     p.add_argument("--steps", type=int, nargs=2, metavar=("STAGE1", "STAGE2"), help="optimiser steps per stage")
@@ -40,7 +49,11 @@ def register(sub) -> None:
                    help="stage 2 trains only RCPE, the in-context predictor and the heads (examples encoded once)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: on a shared 2-core machine 2 threads ran 10x slower)")
-    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                   help="save the training state every N steps (default: the config's, 500)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in OUT where it stopped, with the settings and data saved there")
     p.add_argument("--stream-shards", type=int, default=None, metavar="K",
                    help="hold only K scenes (shards) in memory at a time instead of the whole dataset")
     add_backend_arguments(p, default_workers_help="the CPUs of this machine; used to generate the layouts")
@@ -62,10 +75,41 @@ def training_dataset(args):
     return Dataset(Path(args.out) / "data")
 
 
+_FIXED_ON_RESUME = ("config", "preset", "data", "val_layouts", "steps", "seed", "stream_shards", "checkpoint_every")
+
+
+def _resume(args):
+    """(config, dataset) of the run saved in ``--out``; the options that would change it are errors."""
+    from testbed.data.dataset import Dataset
+    from testbed.predict.trajicl.train import load_run_config
+
+    given = [f"--{k.replace('_', '-')}" for k in _FIXED_ON_RESUME if getattr(args, k) not in (None, False)]
+    if args.freeze_encoder:
+        given.append("--freeze-encoder")
+    if given:
+        raise UserError(f"--resume continues {args.out} with its saved settings; drop {', '.join(given)}")
+    config = load_run_config(args.out)
+    layouts = Path(args.out) / "layouts.json"
+    try:
+        data = json.loads(layouts.read_text())["dataset"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        raise UserError(f"{layouts}: missing or damaged; cannot tell which dataset the run used") from None
+    if not Path(data).is_dir():
+        raise UserError(f"{layouts}: the run's dataset {data} is not there any more")
+    if args.threads is not None:
+        config = dataclasses.replace(config, threads=args.threads)
+    return config, Dataset(data)
+
+
 def run(args) -> int:
     from testbed.predict.trajicl.config import preset
     from testbed.predict.trajicl.train import TrainConfig, load_train_config, train
 
+    if args.resume:
+        config, dataset = _resume(args)
+        return _report(train(config, dataset, args.out), args.out)
+    args.val_layouts = 4 if args.val_layouts is None else args.val_layouts
+    args.seed = 0 if args.seed is None else args.seed
     if not args.data and (args.layouts < 2 or not 0 <= args.val_layouts < args.layouts):
         raise UserError(f"--layouts must be >= 2 and --val-layouts in [0, layouts), got {args.layouts}, {args.val_layouts}")
     if not args.duration > 0 or args.stride < 1:
@@ -78,6 +122,8 @@ def run(args) -> int:
         changes["threads"] = args.threads
     if args.stream_shards is not None:
         changes["stream_shards"] = args.stream_shards
+    if args.checkpoint_every is not None:
+        changes["checkpoint_every"] = args.checkpoint_every
     stage2 = config.stage2
     if args.steps:
         changes["stage1"] = dataclasses.replace(config.stage1, steps=args.steps[0])
@@ -94,9 +140,17 @@ def run(args) -> int:
     layouts = [[s.family, s.seed] for s in dataset.shards]
     n_train = len(layouts) - args.val_layouts
     out.mkdir(parents=True, exist_ok=True)
-    (out / "layouts.json").write_text(json.dumps({"dataset": str(dataset.path), "train": layouts[:n_train],
+    (out / "layouts.json").write_text(json.dumps({"dataset": str(Path(dataset.path).resolve()), "train": layouts[:n_train],
                                                   "validation": layouts[n_train:]}, indent=1))
-    result = train(config, dataset, out)
+    return _report(train(config, dataset, out), out)
+
+
+def _report(result, out) -> int:
+    if not result.complete:
+        state = sorted(Path(out).glob("state_stage*.safetensors"))
+        print(f"{result.interrupted or 'stopped'}: training state saved ({', '.join(p.name for p in state)}); "
+              f"continue with: testbed train --out {out} --resume")
+        return {"SIGINT": 130, "SIGTERM": 143}.get(result.interrupted, 0)
     print(f"checkpoint: {result.checkpoint}")
     for stage, loss in sorted(result.final_loss.items()):
         print(f"stage {stage}: final training loss {loss:.3f} m")

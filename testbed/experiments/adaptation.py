@@ -2,7 +2,8 @@
 
 Per held-out procedural layout (:func:`scenes.splits.held_out_layouts`): simulate it, then apply
 the TrajICL protocol (identities by first appearance; windows of the earliest 80% form the pool,
-the latest 20% are queries; :func:`~testbed.experiments.eval_prediction.evaluate_tracks`) to
+the latest 20% are queries; examples are causal and hold no neighbour's future:
+:func:`~testbed.experiments.eval_prediction.evaluate_tracks`) to
 
     cv, cvm_s, knn_stes, mix               training-free baselines
     zero_shot                              TrajICL without examples
@@ -60,17 +61,22 @@ class AdaptationConfig:
 
 
 class _EarliestPool:
-    """A predictor that observes only the earliest ``fraction`` of the pool windows it is given."""
+    """A predictor that observes only the earliest-ending ``fraction`` of ``pool`` (the windows that
+    ended by the step at which that share had ended), as an online pool grows; the evaluation hands
+    windows over causally, so each query sees those of them that ended by its present."""
 
-    def __init__(self, inner, fraction: float):
+    def __init__(self, inner, fraction: float, pool: WindowSet):
         self.inner, self.fraction, self.k = inner, fraction, inner.k
+        n = max(1, int(round(fraction * len(pool))))
+        self.cutoff = int(np.sort(pool.end_step)[n - 1]) if len(pool) else -1
 
     def reset(self) -> None:
         self.inner.reset()
 
     def observe(self, windows: WindowSet) -> None:
-        n = max(1, int(round(self.fraction * len(windows))))
-        self.inner.observe(windows.subset(np.argsort(windows.end_step, kind="stable")[:n]))
+        keep = windows.end_step <= self.cutoff
+        if keep.any():
+            self.inner.observe(windows.subset(keep))
 
     def predict(self, past, mask):
         return self.inner.predict(past, mask)
@@ -137,7 +143,7 @@ def evaluate_layout(checkpoint: str, family: str, seed: int, cfg: AdaptationConf
                          "min_fde": r.min_fde, "queries": r.n_queries, "pool": r.n_pool, "seconds": r.seconds})
         if curves:
             fr = {f"pool_{f:g}": _EarliestPool(_trajicl(model, "pg_es", cfg.num_examples, cfg.seed,
-                                                        pg_reduce_for_curves), f) for f in POOL_FRACTIONS}
+                                                        pg_reduce_for_curves), f, pool) for f in POOL_FRACTIONS}
             for r in evaluate_tracks(tracks, fr, file=name, query_stride=cfg.query_stride):
                 pool_curve.append({"layout": name, "fraction": float(r.predictor[5:]), "min_ade": r.min_ade,
                                    "min_fde": r.min_fde})

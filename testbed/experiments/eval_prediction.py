@@ -3,10 +3,13 @@
 Per file (one scene): windows of 9 observed + 12 future steps (primary present at all 21 steps);
 identities sorted by first appearance, the windows of the earliest 80% form the example pool, those
 of the latest 20% are the queries (:func:`~testbed.data.windows.split_by_first_appearance`).
-Causality is not enforced in this offline protocol (pool windows may end after a query's present).
-Each predictor is reset, observes the pool, then predicts every query; a query at start step t0 is
-predicted together with everyone observed in its 9 past steps (so interaction-aware predictors see
-the neighbours), and minADE_K / minFDE_K [m] are averaged over the queries.
+Causal: each predictor is reset, then the query start steps are visited in order and, before the
+queries whose present (last observed step) is t, the predictor observes the pool windows that ended
+by t; so no example holds a frame later than the query's present (and, as examples are masked to
+the agents' pasts plus the primary's future, none holds a neighbour's future either). A query at
+start step t0 is predicted together with everyone observed in its 9 past steps (so
+interaction-aware predictors see the neighbours), and minADE_K / minFDE_K [m] are averaged over the
+queries.
 
 Several files and predictors (:func:`evaluate_files`): each (file, predictor) pair is one job of
 :func:`testbed.parallel.run_jobs`; the job reads its file and builds its predictor from the spec
@@ -138,11 +141,13 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
         queries = queries.subset(np.isin(queries.t0, np.unique(queries.t0)[::query_stride]))
     col_of = {int(i): c for c, i in enumerate(tracks.ids)}
     starts = np.unique(queries.t0)
+    by_end = np.argsort(pool.end_step, kind="stable")
+    ends = pool.end_step[by_end]
     results = []
     for name, predictor in predictors.items():
         t_start = time.perf_counter()
         predictor.reset()
-        predictor.observe(pool)
+        seen = 0
         pred = np.zeros((len(queries), predictor.k, t_pred, 2))
         it = starts
         if progress:
@@ -150,6 +155,10 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
 
             it = tqdm(starts, desc=f"{Path(file).name} {name}", leave=False)
         for t0 in it:
+            ready = int(np.searchsorted(ends, t0 + t_obs - 1, side="right"))  # ended by the present
+            if ready > seen:
+                predictor.observe(pool.subset(by_end[seen:ready]))
+                seen = ready
             rows = np.nonzero(queries.t0 == t0)[0]
             seg_mask = tracks.mask[t0 : t0 + t_obs]
             present = np.nonzero(seg_mask.any(0))[0]

@@ -22,6 +22,7 @@ import numpy as np
 
 from testbed import T_OBS, T_PRED
 from testbed.data.windows import N_MAX, WindowSet
+from testbed.predict.examples import mask_neighbour_futures
 
 __all__ = ["ExamplePool", "ExampleArrays", "EVICTIONS"]
 
@@ -34,7 +35,8 @@ class ExampleArrays:
 
     ex_traj: ``S + (N, T, 2)`` float32 [m], each example centred on its own primary's last observed
         position; 0 where masked or invalid.
-    ex_mask: ``S + (N, T)`` bool.
+    ex_mask: ``S + (N, T)`` bool; neighbours' future steps are always False (an example is the
+        agents' pasts plus its primary's future, as TrajICL defines it).
     origin: ``S + (2,)`` float64 [m] the primary's last observed world position.
     valid: ``S`` bool, False where the index was -1.
     """
@@ -246,7 +248,7 @@ class ExamplePool:
                                  np.zeros(idx.shape + (self.n_agents, T), bool),
                                  np.zeros(idx.shape + (2,)), valid)
         traj = self._traj[safe]
-        mask = self._mask[safe] & valid[..., None, None]
+        mask = mask_neighbour_futures(self._mask[safe] & valid[..., None, None], self.t_obs)
         origin = traj[..., 0, self.t_obs - 1, :].astype(np.float64)
         centred = np.where(mask[..., None], traj - origin[..., None, None, :], 0.0).astype(np.float32)
         return ExampleArrays(centred, mask, np.where(valid[..., None], origin, 0.0), valid)

@@ -1,5 +1,10 @@
 """Model input: the TrajICLBatch tensors, and their collation (with augmentation) from window rows.
 
+Examples (the paper's definition): the past of every agent of the example window plus the future of
+its PRIMARY agent only; neighbours' future tokens are masked (:func:`mask_neighbour_futures`), so an
+example never carries what the neighbours did after the example's present (which could be the
+query person's own future).
+
 Frames: windows come in the WORLD frame [m]; a query is centred on its primary's last observed
 position (step T_OBS-1), each example on ITS OWN primary's last observed position, and ``ex_rel`` is
 the example primary's last observed position minus the target's. Examples are ordered least similar
@@ -25,8 +30,10 @@ import torch
 
 from testbed import T_OBS
 from testbed.errors import UserError
+from testbed.predict.examples import mask_neighbour_futures
 
-__all__ = ["TrajICLBatch", "AugmentConfig", "collate_windows", "drop_least_similar"]
+__all__ = ["TrajICLBatch", "AugmentConfig", "collate_windows", "drop_least_similar", "mask_neighbour_futures"]
+
 
 
 @dataclass
@@ -179,7 +186,8 @@ def collate_windows(traj: np.ndarray, mask: np.ndarray, query_rows: np.ndarray,
     q_mask = mask[query_rows, :n_keep].copy()  # (B, N, T)
     ex_valid = example_rows >= 0  # (B, M)
     e_traj = traj[np.maximum(example_rows, 0), :n_keep].astype(np.float32)  # (B, M, N, T, 2)
-    e_mask = mask[np.maximum(example_rows, 0), :n_keep] & ex_valid[:, :, None, None]  # (B, M, N, T)
+    e_mask = mask_neighbour_futures(mask[np.maximum(example_rows, 0), :n_keep] & ex_valid[:, :, None, None],
+                                    t_obs)  # (B, M, N, T), neighbours' futures masked
     target_world = q_traj[:, 0, t_obs:].copy()  # (B, T_PRED, 2), clean
 
     past, past_mask = q_traj[:, :, :t_obs], q_mask[:, :, :t_obs]

@@ -5,7 +5,11 @@ Presets:
 - ``paper``: the authors' release (d=128, 4 heads, FFN 1024, 6 temporal + 3 social + 3 in-context
   layers, post-norm), about 4.2 M parameters.
 - ``cpu``: small enough to train on a 2-core CPU in about an hour (d=64, FFN 256, 2 + 1 + 2 layers,
-  pre-norm, at most 8 agents per window, coordinates scaled by 4 m).
+  pre-norm, at most 8 agents per window, coordinates scaled by 4 m), 256,712 parameters.
+- ``medium``: between the two, for several CPU hours on diverse scenes (d=96, 4 heads, FFN 384,
+  3 temporal + 2 social + 4 in-context layers, pre-norm, no dropout, RCPE hidden 48, 16 agents per
+  window as in the paper, coordinates scaled by 4 m), 1,018,264 parameters. The extra in-context
+  layers are where the examples are read; 16 agents keep the paper's social context.
 - ``tiny``: for tests (d=32, 1 + 1 + 1 layers).
 """
 
@@ -124,6 +128,9 @@ PRESETS: dict[str, TrajICLConfig] = {
     "cpu": TrajICLConfig(d_model=64, n_heads=4, d_ffn=256, n_temporal_layers=2, n_social_layers=1,
                          n_icl_layers=2, norm_first=True, dropout=0.0, rcpe_hidden=32, max_agents=8,
                          coord_scale_m=4.0),
+    "medium": TrajICLConfig(d_model=96, n_heads=4, d_ffn=384, n_temporal_layers=3, n_social_layers=2,
+                            n_icl_layers=4, norm_first=True, dropout=0.0, rcpe_hidden=48, max_agents=16,
+                            coord_scale_m=4.0),
     "tiny": TrajICLConfig(d_model=32, n_heads=2, d_ffn=64, n_temporal_layers=1, n_social_layers=1,
                           n_icl_layers=1, norm_first=True, dropout=0.0, rcpe_hidden=16, max_agents=6,
                           coord_scale_m=4.0),
@@ -131,7 +138,7 @@ PRESETS: dict[str, TrajICLConfig] = {
 
 
 def preset(name: str, **overrides: Any) -> TrajICLConfig:
-    """A named preset (``paper``, ``cpu``, ``tiny``), optionally with some fields replaced."""
+    """A named preset (``paper``, ``medium``, ``cpu``, ``tiny``), optionally with some fields replaced."""
     if name not in PRESETS:
         raise UserError(f"unknown TrajICL preset {name!r}; choose one of {sorted(PRESETS)}")
     base = PRESETS[name].to_dict()

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from testbed.errors import UserError
-from testbed.predict.trajicl.batch import TrajICLBatch
+from testbed.predict.trajicl.batch import TrajICLBatch, mask_neighbour_futures
 from testbed.predict.trajicl.config import TrajICLConfig
 from testbed.predict.trajicl.decoder import MultiModalDecoder
 from testbed.predict.trajicl.embedding import TrajectoryEmbedding
@@ -72,11 +72,15 @@ class TrajICL(nn.Module):
 
     def encode_examples(self, ex_traj: torch.Tensor, ex_mask: torch.Tensor) -> torch.Tensor:
         """Complete windows ``(E, N, T, 2)`` centred on their primaries, mask ``(E, N, T)`` -> primary
-        tokens ``(E, T, D)`` (cacheable per pool example: they do not depend on the query)."""
+        tokens ``(E, T, D)`` (cacheable per pool example: they do not depend on the query).
+
+        Neighbours' future steps are masked here whatever the caller passed (an example is the
+        agents' pasts plus the primary's future; :func:`~testbed.predict.trajicl.batch.mask_neighbour_futures`)."""
         n = self.config.max_agents
         if ex_traj.shape[-2] != self.config.t_total:
             raise UserError(f"encode_examples: windows have {ex_traj.shape[-2]} steps, expected {self.config.t_total}")
-        tokens, token_mask = self.embedding.embed_full(ex_traj[:, :n], ex_mask[:, :n])
+        ex_mask = mask_neighbour_futures(ex_mask[:, :n], self.config.t_obs)
+        tokens, token_mask = self.embedding.embed_full(ex_traj[:, :n], ex_mask)
         return self.encoder(tokens, token_mask)
 
     def _example_features(self, batch: TrajICLBatch) -> torch.Tensor:

@@ -28,6 +28,7 @@ from testbed import K_MODES
 from testbed.data.windows import WindowSet, observed_batch
 from testbed.errors import UserError
 from testbed.predict.baselines import fill_past
+from testbed.predict.examples import trained_with_masked_neighbour_futures
 from testbed.predict.pool import ExamplePool
 from testbed.predict.protocol import check_inputs
 from testbed.predict.selection import PGS_REDUCTIONS, pgs_select, random_select
@@ -78,6 +79,9 @@ class TrajICLPredictor:
             self.checkpoint = path
         else:
             self.meta, self.checkpoint = {}, None
+        self.trained_with_masked_neighbour_futures = trained_with_masked_neighbour_futures(self.meta)
+        """False for checkpoints trained before examples lost their neighbours' futures (they still
+        load and run; their examples are masked now, which they were not trained for)."""
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         cfg = model.config

@@ -15,11 +15,23 @@ Output directory::
 
     out_dir/stage1.safetensors, stage2.safetensors   model checkpoints at each stage end
     out_dir/trajicl.safetensors                      the final model (stage 2)
-    out_dir/state_stage{1,2}.safetensors             training state (model, AdamW, step, torch RNG)
+    out_dir/state_stage{1,2}.safetensors             training state (model, AdamW moments, stage, step,
+                                                     torch RNG, the running loss of the log row)
+    out_dir/latest.safetensors                       the model at the last saved state (evaluable)
+    out_dir/run.json                                 the TrainConfig (a resumed run must match it)
     out_dir/log.csv, out_dir/loss.png                loss / learning rate / validation log and plot
 
-Determinism: the model init, the window order (one permutation per epoch) and the augmentation
-(one generator per step) derive from ``seed``, so a resumed run continues bit for bit.
+Checkpointing and resuming: the training state is written every ``checkpoint_every`` steps, at
+stage ends, when ``stop_after`` steps are done, and on SIGINT / SIGTERM (the step in progress is
+finished, the state saved, and ``train`` returns with ``interrupted`` set; a second signal aborts).
+Calling ``train`` again on the same ``out_dir`` continues from the saved state, across the stage 1
+-> stage 2 boundary too. The learning-rate schedule is a function of (stage, step), so the step is
+its whole state.
+
+Determinism: the model init, the window order (one permutation per epoch, or the shard schedule when
+streaming), the augmentation (one generator per step) and the torch RNG at each stage start derive
+from ``seed``, so a resumed run continues bit for bit (same weights, same log losses) at the same
+number of torch threads.
 
 Optimiser: AdamW, linear warmup then cosine decay to ``min_lr_ratio * lr``, gradient clipping.
 """
@@ -28,7 +40,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import math
+import signal
+import threading
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -41,14 +56,15 @@ from tqdm import tqdm
 
 from testbed.data.windows import WindowSet
 from testbed.errors import UserError
+from testbed.predict.examples import NEIGHBOUR_FUTURES_META_KEY, mask_neighbour_futures
 from testbed.predict.selection import stes_scores, top_m
 from testbed.predict.trajicl.batch import AugmentConfig, TrajICLBatch, collate_windows
 from testbed.predict.trajicl.checkpoint import load_checkpoint, load_tensors, save_checkpoint, save_tensors
 from testbed.predict.trajicl.config import PRESETS, TrajICLConfig, config_from_mapping, preset
 from testbed.predict.trajicl.model import TrajICL, count_parameters
 
-__all__ = ["StageConfig", "TrainConfig", "TrainResult", "train", "load_train_config", "select_training_examples",
-           "lr_at", "EXAMPLE_RULES"]
+__all__ = ["StageConfig", "TrainConfig", "TrainResult", "train", "load_train_config", "load_run_config",
+           "select_training_examples", "lr_at", "EXAMPLE_RULES"]
 
 EXAMPLE_RULES = ("no_future_overlap", "causal")
 
@@ -353,7 +369,7 @@ class _ShardStream:
 
 
 def _save_state(path: Path, model: TrajICL, optimizer: torch.optim.Optimizer, stage: int, step: int,
-                config: TrainConfig) -> None:
+                config: TrainConfig, running: float = 0.0, n_running: int = 0) -> None:
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     opt = optimizer.state_dict()
     for pid, state in opt["state"].items():
@@ -362,12 +378,14 @@ def _save_state(path: Path, model: TrajICL, optimizer: torch.optim.Optimizer, st
     tensors["rng.torch"] = torch.get_rng_state()
     groups = [{k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()} for g in opt["param_groups"]]
     header = {"format": "trajicl-train-state", "format_version": 1, "stage": stage, "step": step,
-              "param_groups": groups, "train_config": config.to_dict()}
+              "param_groups": groups, "train_config": config.to_dict(),
+              "running_loss": [running.hex(), n_running]}  # exact float: the log row resumes too
     save_tensors(path, tensors, header)
 
 
-def _load_state(path: Path, model: TrajICL, optimizer: torch.optim.Optimizer, stage: int) -> int:
-    """Restore model, optimizer and torch RNG from ``path``; returns the next step to run."""
+def _load_state(path: Path, model: TrajICL, optimizer: torch.optim.Optimizer, stage: int) -> tuple[int, float, int]:
+    """Restore model, optimizer and torch RNG from ``path``; returns the next step to run and the
+    running loss sum and count of the log row in progress."""
     tensors, header = load_tensors(path)
     if header.get("format") != "trajicl-train-state" or header.get("stage") != stage:
         raise UserError(f"{path}: not a stage-{stage} TrajICL training state")
@@ -390,7 +408,8 @@ def _load_state(path: Path, model: TrajICL, optimizer: torch.optim.Optimizer, st
     except (ValueError, KeyError) as err:
         raise UserError(f"{path}: optimizer state does not match the configured model: {err}") from None
     torch.set_rng_state(tensors["rng.torch"])
-    return int(header["step"])
+    running, n_running = header.get("running_loss", ["0x0.0p+0", 0])
+    return int(header["step"]), float.fromhex(running), int(n_running)
 
 
 # -- logging ---------------------------------------------------------------------------------------
@@ -468,6 +487,36 @@ class TrainResult:
     val: dict[int, dict[str, float]] = field(default_factory=dict)
     num_parameters: int = 0
     complete: bool = True
+    interrupted: str | None = None
+    """The signal's name (``"SIGINT"``, ``"SIGTERM"``) when a signal stopped the run."""
+
+
+class _StopRequest:
+    """SIGINT / SIGTERM set ``signal`` (the loop then saves and stops); a second one aborts at once.
+
+    Installed only in the main thread (signal handlers cannot be set elsewhere)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+        self._old: dict = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.signal is not None:
+            raise KeyboardInterrupt(f"second {signal.Signals(signum).name}: training aborted without saving")
+        self.signal = signal.Signals(signum).name
+        tqdm.write(f"{self.signal}: finishing this step, saving the training state, then stopping")
+
+    def __enter__(self) -> "_StopRequest":
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 def _evaluate(model: TrajICL, corpus: _Corpus, rows: np.ndarray, examples: np.ndarray | None,
@@ -495,7 +544,7 @@ def _precompute_example_features(model: TrajICL, corpus: _Corpus, rows: np.ndarr
     with torch.no_grad():
         for s in range(0, len(rows), chunk):
             r = rows[s:s + chunk]
-            traj, mask = corpus.traj[r], corpus.mask[r]
+            traj, mask = corpus.traj[r], mask_neighbour_futures(corpus.mask[r], corpus.t_obs)
             origin = traj[:, 0, corpus.t_obs - 1]
             traj = np.where(mask[..., None], traj - origin[:, None, None], 0.0).astype(np.float32)
             feat[torch.from_numpy(r)] = model.encode_examples(torch.from_numpy(traj), torch.from_numpy(mask))
@@ -504,10 +553,12 @@ def _precompute_example_features(model: TrajICL, corpus: _Corpus, rows: np.ndarr
 
 
 def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: Callable, val: _Block | None,
-               config: TrainConfig, out_dir: Path, log: _Log, budget: int | None) -> tuple[float, dict[str, float], int]:
-    """Run (the rest of) one stage, at most ``budget`` steps; returns (last logged loss, last
-    validation, steps run). ``make_source(prepare)`` gives the batch source (:class:`_InMemory` or
-    :class:`_ShardStream`), which calls ``prepare`` on every block it builds."""
+               config: TrainConfig, out_dir: Path, log: _Log, budget: int | None,
+               stop: _StopRequest | None = None) -> tuple[float, dict[str, float], int]:
+    """Run (the rest of) one stage, at most ``budget`` steps, or until ``stop`` holds a signal;
+    returns (last logged loss, last validation, steps run). ``make_source(prepare)`` gives the batch
+    source (:class:`_InMemory` or :class:`_ShardStream`), which calls ``prepare`` on every block it
+    builds."""
     trainable = model.parameters()
     if stage.freeze_encoder:
         for p in list(model.embedding.parameters()) + list(model.encoder.parameters()):
@@ -516,8 +567,10 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
     optimizer = torch.optim.AdamW(trainable, lr=stage.lr, weight_decay=config.weight_decay)
     state_path = out_dir / f"state_stage{stage_id}.safetensors"
     start = 0
+    torch.manual_seed(config.seed * 1000 + stage_id)  # the same at a stage start, resumed or not
+    running, n_running = 0.0, 0
     if state_path.exists():
-        start = _load_state(state_path, model, optimizer, stage_id)
+        start, running, n_running = _load_state(state_path, model, optimizer, stage_id)
         log.truncate_after(stage_id, start)
     augment = config.augment
     freeze = stage.freeze_encoder and stage.num_examples > 0
@@ -531,7 +584,6 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
         return block
 
     source = make_source(prepare)
-    running, n_running = 0.0, 0
     last_loss, val_scores = float("nan"), {}
     t_start = time.perf_counter()
     model.train()
@@ -569,14 +621,21 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
                       queries_per_s=f"{(done - start) * stage.batch_size / max(elapsed, 1e-9):.1f}",
                       elapsed_s=f"{elapsed:.1f}")
             running, n_running = 0.0, 0
-        if done % config.checkpoint_every == 0 or done == end:
+        stopping = stop is not None and stop.signal is not None
+        if done % config.checkpoint_every == 0 or done == end or stopping:
             if val is not None and len(val.rows) and (done % config.checkpoint_every == 0 or done == stage.steps):
                 m = 0 if val.examples is None else val.examples.shape[1]
                 # about 256 windows per forward pass: with examples, 256 queries would take 1+ GB
                 val_scores = _evaluate(model, val.corpus, val.rows, val.examples, max(16, 256 // (1 + m)))
                 log.write(stage=stage_id, step=done, val_minade=f"{val_scores['minade']:.5f}",
                           val_minfde=f"{val_scores['minfde']:.5f}")
-            _save_state(state_path, model, optimizer, stage_id, done, config)
+            _save_state(state_path, model, optimizer, stage_id, done, config, running, n_running)
+            save_checkpoint(out_dir / "latest.safetensors", model,
+                            {"train_config": config.to_dict(), "stage": stage_id, "step": done,
+                             NEIGHBOUR_FUTURES_META_KEY: "masked"})
+        if stopping:
+            end = done
+            break
     if end > start:
         _plot(log, out_dir / "loss.png")
     bar.close()
@@ -661,6 +720,48 @@ def _cap_validation(rows: np.ndarray, config: TrainConfig) -> np.ndarray:
     return rows
 
 
+_RUN_FILE = "run.json"
+_RUN_FREE_FIELDS = ("threads", "progress")
+"""TrainConfig fields a resumed run may change (they do not change what is computed, except that
+float results match bit for bit only at the same number of threads)."""
+
+
+def _check_run_file(out_dir: Path, config: TrainConfig) -> None:
+    """Write ``run.json`` on a fresh run; on a resumed one, require the same TrainConfig."""
+    path = out_dir / _RUN_FILE
+    ours = {k: v for k, v in json.loads(json.dumps(config.to_dict())).items() if k not in _RUN_FREE_FIELDS}
+    if path.exists():
+        try:
+            saved = json.loads(path.read_text())["train_config"]
+        except (json.JSONDecodeError, KeyError, TypeError):
+            raise UserError(f"{path}: not a training run file (delete it to start over)") from None
+        diff = sorted(k for k in set(saved) | set(ours) if k not in _RUN_FREE_FIELDS and saved.get(k) != ours.get(k))
+        if diff:
+            raise UserError(f"{path}: this folder holds a run with other settings (fields {diff}); "
+                            "resume it with the same settings (testbed train --resume) or choose another --out")
+        return
+    path.write_text(json.dumps({"train_config": config.to_dict()}, indent=1))
+
+
+def load_run_config(out_dir: str | Path) -> TrainConfig:
+    """The TrainConfig of the run in ``out_dir`` (its ``run.json``), for ``testbed train --resume``."""
+    path = Path(out_dir) / _RUN_FILE
+    if not path.is_file():
+        raise UserError(f"{path}: no training run to resume here (start one without --resume)")
+    try:
+        data = json.loads(path.read_text())["train_config"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise UserError(f"{path}: not a training run file") from None
+    model = data.pop("model")
+    data["model"] = TrajICLConfig.from_dict(model, source=f"{path} (model)")
+    for name, kind in (("stage1", StageConfig), ("stage2", StageConfig), ("augment", AugmentConfig)):
+        data[name] = config_from_mapping(kind, data[name], f"{path} [{name}]")
+    try:
+        return TrainConfig(**data)
+    except TypeError as err:
+        raise UserError(f"{path}: {err}") from None
+
+
 def _stage_finished(out_dir: Path, stage_id: int, stage: StageConfig) -> bool:
     path = out_dir / f"state_stage{stage_id}.safetensors"
     return path.exists() and load_tensors(path)[1].get("step") == stage.steps
@@ -691,22 +792,35 @@ def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable
     tqdm.write(f"TrajICL: {n_params:,} parameters; {sources.num_train:,} training windows in "
                f"{sources.num_groups - config.val_groups} scene groups, {sources.num_val:,} validation queries"
                + (f" (streamed {config.stream_shards} shards at a time)" if sources.stream else ""))
+    _check_run_file(out_dir, config)
     log = _Log(out_dir / "log.csv")
     meta_base = {"train_config": config.to_dict(), "num_parameters": n_params, "seed": config.seed,
+                 NEIGHBOUR_FUTURES_META_KEY: "masked",
                  "num_train_windows": int(sources.num_train), "scene_groups": sources.group_names}
     result = TrainResult(checkpoint=out_dir / "trajicl.safetensors", stage_checkpoints={}, num_parameters=n_params)
     budget = stop_after
+    with _StopRequest() as stop:
+        return _train_stages(config, sources, model, out_dir, log, meta_base, result, budget, stop)
 
+
+def _train_stages(config, sources, model, out_dir, log, meta_base, result, budget, stop) -> TrainResult:
+    mc = config.model
     for stage_id, stage in ((1, config.stage1), (2, config.stage2)):
         stage_path = out_dir / f"stage{stage_id}.safetensors"
         result.stage_checkpoints[stage_id] = stage_path
+        if stop.signal is not None:  # arrived during the previous stage's last step
+            result.complete, result.interrupted = False, stop.signal
+            return result
         if stage_path.exists():
             model, meta = load_checkpoint(stage_path, expect_config=mc)
             model.train()
             result.final_loss[stage_id] = meta.get("final_loss", float("nan"))
             continue
         loss, val, ran = _run_stage(stage_id, stage, model, sources.factory(stage_id, stage),
-                                    sources.validation(stage), config, out_dir, log, budget)
+                                    sources.validation(stage), config, out_dir, log, budget, stop)
+        if stop.signal is not None and not _stage_finished(out_dir, stage_id, stage):
+            result.complete, result.interrupted = False, stop.signal
+            return result
         if budget is not None:
             budget -= ran
             if budget <= 0 and not _stage_finished(out_dir, stage_id, stage):
