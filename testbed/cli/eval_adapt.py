@@ -1,8 +1,15 @@
-"""``testbed eval-adapt``: the adaptation stress test on held-out procedural layouts.
+"""``testbed eval-adapt``: the adaptation stress test on held-out procedural layouts or your scenes.
+
+By default two groups, reported separately: "unseen seeds" (``--layouts`` new seeds of the
+families the checkpoint was trained on: interpolation) and "unseen families" (``--family-layouts``
+layouts of families no shipped checkpoint is trained on, ``scenes.splits.HELD_OUT_FAMILIES``:
+adaptation). ``--scenes`` evaluates any scenes instead: built-in names, ``.toml`` paths, procedural
+specs, or a family name meaning ``--family-layouts`` held-out seeds of it.
 
 Examples::
 
-    testbed eval-adapt --out runs/adapt                          # 20 layouts, all methods
+    testbed eval-adapt --out runs/adapt                          # 20 + 10 layouts, all methods
+    testbed eval-adapt --scenes my_hall.toml,station_concourse,gate_line --out runs/mine
     testbed eval-adapt --layouts 4 --duration 120 --methods zero_shot,stes,pg_es_min --out runs/quick
     testbed eval-adapt --backend ray --address auto --out runs/adapt   # layouts as tasks on a Ray cluster
 
@@ -21,13 +28,20 @@ from testbed.errors import UserError
 
 
 def register(sub) -> None:
+    from testbed.cli import comma_list
     from testbed.parallel import add_backend_arguments
 
     p = sub.add_parser("eval-adapt", help="adaptation stress test on held-out procedural layouts",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
     p.add_argument("--out", default="runs/adapt", help="output folder (adaptation.json/.md/.png)")
-    p.add_argument("--layouts", type=int, default=20, help="held-out layouts (default %(default)s)")
+    p.add_argument("--layouts", type=int, default=20,
+                   help="unseen seeds of the training families (default %(default)s)")
+    p.add_argument("--family-layouts", type=int, default=10,
+                   help="layouts of the held-out families, or per family name in --scenes (default %(default)s)")
+    p.add_argument("--scenes", type=comma_list, default=None,
+                   help="comma-separated scene specs instead of the held-out layouts: built-in names, "
+                        ".toml paths, procedural:FAMILY?..., or FAMILY for --family-layouts held-out seeds")
     p.add_argument("--duration", type=float, default=240.0, help="simulated seconds per layout")
     p.add_argument("--query-stride", type=int, default=3, help="evaluate every n-th query start step")
     p.add_argument("--curve-layouts", type=int, default=6, help="layouts for the pool-size / M curves")
@@ -49,14 +63,16 @@ def run(args) -> int:
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise UserError(f"--methods: unknown {unknown}; known: {', '.join(METHODS)}")
-    if args.layouts < 1 or args.query_stride < 1 or args.curve_layouts < 0 or not args.duration > 0:
-        raise UserError("--layouts and --query-stride must be >= 1, --curve-layouts >= 0, --duration > 0")
+    if (args.layouts < 0 or args.family_layouts < 0 or args.layouts + args.family_layouts < 1
+            or args.query_stride < 1 or args.curve_layouts < 0 or not args.duration > 0):
+        raise UserError("--layouts and --family-layouts must be >= 0 (not both 0), --query-stride >= 1, "
+                        "--curve-layouts >= 0, --duration > 0")
     if args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
-    cfg = AdaptationConfig(layouts=args.layouts, duration_s=args.duration, query_stride=args.query_stride,
+    cfg = AdaptationConfig(layouts=args.layouts, family_layouts=args.family_layouts, duration_s=args.duration, query_stride=args.query_stride,
                            curve_layouts=args.curve_layouts, finetune_steps=args.finetune_steps, seed=args.seed)
     payload, report = run_adaptation(args.checkpoint, cfg, args.out, methods, progress=not args.no_progress,
-                                     threads=args.threads, **backend_options(args))
+                                     scenes=args.scenes, threads=args.threads, **backend_options(args))
     print(markdown_summary(payload))
     print(f"wrote {args.out}/adaptation.json, adaptation.md, adaptation.png")
     print(report.summary())

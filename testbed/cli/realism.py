@@ -1,4 +1,5 @@
-"""``testbed realism``: run every built-in scene and compare its motion statistics with ETH, HOTEL, ZARA1."""
+"""``testbed realism``: run every built-in scene (and sampled scenes of every procedural family) and
+compare their motion statistics with ETH, HOTEL, ZARA1."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from pathlib import Path
 from testbed.errors import UserError
 
 EXAMPLES = """examples:
-  testbed realism                                   # 300 s per built-in scene
+  testbed realism                                   # 300 s per built-in scene + 3 sampled per family
+  testbed realism --family-scenes 0                 # the built-in scenes only
   testbed realism --duration 120 --out results/realism
   testbed realism --scenes corridor_bidirectional,t_junction --sim-config my_sim.toml
 """
@@ -25,6 +27,9 @@ def register(sub) -> None:
                    help="folder for realism.json, realism.md and the plot (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="simulation seed (default: %(default)s)")
     p.add_argument("--scenes", default=None, help="comma-separated scene specs (default: every built-in scene)")
+    p.add_argument("--family-scenes", type=int, default=3,
+                   help="sampled scenes (seeds 0..N-1) of every procedural family, reported as a spread "
+                        "(default: %(default)s; 0: none)")
     p.add_argument("--data", type=Path, default=None, help="ETH-UCY folder (default: ../shared/data/eth_ucy)")
     p.add_argument("--sim-config", type=Path, default=None, metavar="TOML",
                    help="simulator settings (tables physics, social, routing; optional [pedestrians] "
@@ -38,8 +43,8 @@ def run(args) -> int:
     from scenes import list_scenes, resolve_scene
     from testbed.cli.calibrate import load_sim_config
     from testbed.experiments.calibrate import json_ready
-    from testbed.experiments.realism import TARGETS, markdown_report, run_realism
-    from testbed.viz.plots import plot_motion_stats
+    from testbed.experiments.realism import BUILT_IN, TARGETS, markdown_report, run_realism, sampled_family_scenes
+    from testbed.viz.plots import plot_motion_stats, plot_spread
 
     if not args.duration > 0:
         raise UserError(f"--duration: must be > 0 s, got {args.duration}")
@@ -48,23 +53,32 @@ def run(args) -> int:
     names = [s.strip() for s in args.scenes.split(",") if s.strip()] if args.scenes else list_scenes()
     if not names:
         raise UserError("--scenes: no scene named")
+    if args.family_scenes < 0:
+        raise UserError(f"--family-scenes: must be >= 0, got {args.family_scenes}")
     scenes = [resolve_scene(n, seed=args.seed) for n in names]
+    groups = [BUILT_IN] * len(scenes)
+    for family, scene in sampled_family_scenes(args.family_scenes):
+        scenes.append(scene)
+        groups.append(family)
     config, pedestrians = load_sim_config(args.sim_config)
     if pedestrians:  # the given fields replace those of every scene
         scenes = [dataclasses.replace(s, pedestrians=dataclasses.replace(s.pedestrians, **pedestrians))
                   for s in scenes]
-    result = run_realism(scenes, args.duration, args.warmup, args.seed, config, args.data, progress=True)
+    result = run_realism(scenes, args.duration, args.warmup, args.seed, config, args.data, progress=True,
+                         groups=groups)
     report = markdown_report(result)
     print(report)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = result.to_dict()
-    stats = {s.name: s.stats.as_dict() for s in result.scenes}
+    stats = {s.name: s.stats.as_dict() for s in result.judged()}
     stats.update({name.upper(): st.as_dict() for name, st in result.real.items()})
     plot = plot_motion_stats(stats, out / "motion_stats.png", reference_names=[n.upper() for n in result.real],
                              targets={k: TARGETS[k] for k in ("speed_mean", "standing_share")})
     data["plots"] = {"motion_stats": str(plot)}
+    if result.sampled:
+        data["plots"]["spread"] = str(plot_spread(result, out / "spread.png"))
     (out / "realism.json").write_text(json.dumps(json_ready(data), indent=2, allow_nan=False))
     (out / "realism.md").write_text(report + "\n")
-    print(f"\nwrote {out / 'realism.json'}, {out / 'realism.md'} and {plot}")
+    print(f"\nwrote {out / 'realism.json'}, {out / 'realism.md'} and " + ", ".join(data["plots"].values()))
     return 0

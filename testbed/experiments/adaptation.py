@@ -1,6 +1,8 @@
 """Adaptation stress test: how much in-context examples help on layouts never seen in training.
 
-Per held-out procedural layout (:func:`scenes.splits.held_out_layouts`): simulate it, then apply
+Per evaluation scene (by default the held-out layouts of :mod:`scenes.splits`, in two groups:
+"unseen seeds" of the training families and "unseen families" no checkpoint is trained on; or
+any scene specs a user gives, see :func:`evaluation_scenes`): simulate it, then apply
 the TrajICL protocol (identities by first appearance; windows of the earliest 80% form the pool,
 the latest 20% are queries; examples are causal and hold no neighbour's future:
 :func:`~testbed.experiments.eval_prediction.evaluate_tracks`) to
@@ -12,7 +14,7 @@ the latest 20% are queries; examples are causal and hold no neighbour's future:
 
 and two curves for PG-ES: error against the share of the pool available (earliest windows first,
 as an online pool grows) and against the number of examples M. Results: a markdown table (mean
-over layouts), JSON with every layout's numbers, and PNG plots.
+over layouts, per group), JSON with every layout's numbers, and PNG plots.
 
 Each layout is one job of :func:`testbed.parallel.run_jobs` (:func:`evaluate_layout`: it loads the
 checkpoint, simulates the layout and scores every method, plus the curves on the first
@@ -35,7 +37,10 @@ from testbed.errors import UserError
 from testbed.experiments.eval_prediction import evaluate_tracks
 from testbed.parallel import Job, RunReport, run_jobs, torch_threads
 
-__all__ = ["AdaptationConfig", "evaluate_layout", "run_adaptation", "METHODS", "markdown_summary"]
+__all__ = ["AdaptationConfig", "EvalScene", "evaluation_scenes", "evaluate_layout", "run_adaptation", "METHODS",
+           "markdown_summary", "GROUP_SEEDS", "GROUP_FAMILIES", "GROUP_GIVEN"]
+
+GROUP_SEEDS, GROUP_FAMILIES, GROUP_GIVEN = "unseen seeds", "unseen families", "given scenes"
 
 METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max",
            "finetune_full", "finetune_head")
@@ -45,12 +50,16 @@ EXAMPLE_COUNTS = (0, 2, 4, 8, 16)
 
 @dataclass(frozen=True)
 class AdaptationConfig:
-    """layouts: number of held-out layouts; duration_s / warmup_s: simulated time per layout [s];
+    """layouts: number of held-out layouts of the training families ("unseen seeds");
+    family_layouts: number of layouts of the held-out families ("unseen families"), and the
+    number of held-out seeds a bare family name in ``evaluation_scenes`` stands for;
+    duration_s / warmup_s: simulated time per layout [s];
     query_stride: evaluate every n-th query start step; num_examples: M; curve_layouts: layouts
     (the first ones) on which the two curves are measured; finetune_steps: optimiser steps of
     the fine-tuning baselines; seed: simulation and predictor seed."""
 
     layouts: int = 20
+    family_layouts: int = 10
     duration_s: float = 240.0
     warmup_s: float = 10.0
     query_stride: int = 3
@@ -111,35 +120,81 @@ def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods) -> dict:
     return {name: build[name]() for name in methods}
 
 
-def _layout_name(family: str, seed: int) -> str:
-    return f"{family}_{seed}"
+@dataclass(frozen=True)
+class EvalScene:
+    """One scene of the stress test: ``spec`` (resolved by :func:`scenes.resolve_scene`), the
+    ``name`` its rows carry, its ``family`` (procedural family, or "" for other scenes), its
+    ``group`` (:data:`GROUP_SEEDS`, :data:`GROUP_FAMILIES` or :data:`GROUP_GIVEN`) and the ``seed``
+    added to the simulation seed."""
+
+    spec: str
+    name: str
+    family: str
+    group: str
+    seed: int = 0
 
 
-def evaluate_layout(checkpoint: str, family: str, seed: int, cfg: AdaptationConfig, methods: tuple[str, ...],
+def _procedural(family: str, seed: int, group: str) -> EvalScene:
+    return EvalScene(f"procedural:{family}?seed={seed}", f"{family}_{seed}", family, group, seed)
+
+
+def evaluation_scenes(specs: list[str] | None, cfg: AdaptationConfig) -> list[EvalScene]:
+    """The stress test's scenes. ``specs`` None: ``cfg.layouts`` unseen seeds of the training
+    families and ``cfg.family_layouts`` layouts of the held-out families. Otherwise each spec is a
+    built-in scene name, a ``.toml`` path, a procedural spec (``procedural:FAMILY?...``), or a bare
+    family name meaning ``cfg.family_layouts`` held-out seeds of that family (grouped as unseen
+    families or unseen seeds according to :mod:`scenes.splits`). Unknown specs raise UserError."""
+    from scenes import PROCEDURAL_PREFIX, parse_procedural_spec, resolve_scene
+    from scenes.procedural import FAMILIES
+    from scenes.splits import HELD_OUT_FAMILIES, HELD_OUT_SEED_BASE, held_out_layouts, unseen_family_layouts
+
+    if specs is None:
+        return ([_procedural(f, s, GROUP_SEEDS) for f, s in held_out_layouts(cfg.layouts)]
+                + [_procedural(f, s, GROUP_FAMILIES) for f, s in unseen_family_layouts(cfg.family_layouts)])
+    out: list[EvalScene] = []
+    for spec in specs:
+        spec = spec.strip()
+        if spec in FAMILIES:
+            group = GROUP_FAMILIES if spec in HELD_OUT_FAMILIES else GROUP_SEEDS
+            out += [_procedural(spec, HELD_OUT_SEED_BASE + i, group) for i in range(cfg.family_layouts)]
+            continue
+        scene = resolve_scene(spec)  # a bad spec fails here, before any job starts
+        family = ""
+        if spec.startswith(PROCEDURAL_PREFIX):
+            family = parse_procedural_spec(spec)[0]
+        out.append(EvalScene(spec, scene.name, family, GROUP_GIVEN))
+    names = [e.name for e in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise UserError(f"eval-adapt: scenes {dup} are given more than once")
+    return out
+
+
+def evaluate_layout(checkpoint: str, layout: EvalScene, cfg: AdaptationConfig, methods: tuple[str, ...],
                     curves: bool, pg_reduce_for_curves: str = "min_similarity", threads: int = 1) -> dict:
-    """One held-out layout (a :func:`testbed.parallel.run_jobs` job): simulate it, score ``methods``
-    and, when ``curves``, the two PG-ES curves on it.
+    """One scene (a :func:`testbed.parallel.run_jobs` job): simulate it, score ``methods`` and,
+    when ``curves``, the two PG-ES curves on it.
 
     checkpoint: TrajICL checkpoint path, loaded here (in the worker). threads: torch CPU threads
     for this job (the numbers are the same on every backend at the same ``threads``).
     Returns ``{"rows", "pool_curve", "examples_curve"}`` (the payload's record lists for this layout),
     ``tracks`` (count) and ``seconds``.
     """
-    from scenes.procedural import sample_scene
+    from scenes import resolve_scene
     from testbed.predict.trajicl.checkpoint import load_checkpoint
 
     t0 = time.perf_counter()
-    name = _layout_name(family, seed)
+    name, family, seed = layout.name, layout.family, layout.seed
     rows, pool_curve, m_curve = [], [], []
     with torch_threads(threads):
         model, _ = load_checkpoint(checkpoint)
-        scene = sample_scene(family, seed)
+        scene = resolve_scene(layout.spec)
         tracks = simulate_tracks(scene, duration_s=cfg.duration_s, seed=cfg.seed + seed, warmup_s=cfg.warmup_s)
         pool, _ = split_by_first_appearance(extract_windows(tracks, scene=scene.name), 0.8)
         res = evaluate_tracks(tracks, _predictors(model, pool, cfg, methods), file=name,
                               query_stride=cfg.query_stride)
         for r in res:
-            rows.append({"layout": name, "family": family, "method": r.predictor, "min_ade": r.min_ade,
+            rows.append({"layout": name, "family": family, "group": layout.group, "method": r.predictor, "min_ade": r.min_ade,
                          "min_fde": r.min_fde, "queries": r.n_queries, "pool": r.n_pool, "seconds": r.seconds})
         if curves:
             fr = {f"pool_{f:g}": _EarliestPool(_trajicl(model, "pg_es", cfg.num_examples, cfg.seed,
@@ -157,20 +212,21 @@ def evaluate_layout(checkpoint: str, family: str, seed: int, cfg: AdaptationConf
 
 
 def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir: str | Path, methods=METHODS,
-                   pg_reduce_for_curves: str = "min_similarity", progress: bool = True, *, threads: int = 1,
+                   pg_reduce_for_curves: str = "min_similarity", progress: bool = True, *,
+                   scenes: list[str] | None = None, threads: int = 1,
                    backend: str = "local", workers: int | None = None, address: str | None = None,
                    retries: int = 2, timeout_s: float | None = None) -> tuple[dict, RunReport]:
     """Run the stress test; writes ``adaptation.json``, ``adaptation.md`` and plots into ``out_dir``.
 
     checkpoint: TrajICL checkpoint path (None: the shipped one), checked here and loaded by every job.
-    Each held-out layout is one job on ``backend`` (:func:`evaluate_layout`; the first
+    scenes: scene specs (:func:`evaluation_scenes`; None: the held-out layouts).
+    Each scene is one job on ``backend`` (:func:`evaluate_layout`; the first
     ``cfg.curve_layouts`` also measure the curves); threads: torch threads per job. Returns the
     payload (as written to ``adaptation.json``: the layouts that finished, in layout order, and
     ``failed_layouts``) and the run's report.
     """
     from tqdm import tqdm
 
-    from scenes.splits import held_out_layouts
     from testbed.predict.trajicl.checkpoint import read_checkpoint_header
     from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
 
@@ -181,10 +237,10 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
     methods = tuple(methods)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    layouts = held_out_layouts(cfg.layouts)
-    jobs = [Job(_layout_name(family, seed), evaluate_layout,
-                (checkpoint, family, seed, cfg, methods, i < cfg.curve_layouts, pg_reduce_for_curves, threads))
-            for i, (family, seed) in enumerate(layouts)]
+    layouts = evaluation_scenes(scenes, cfg)
+    jobs = [Job(lay.name, evaluate_layout,
+                (checkpoint, lay, cfg, methods, i < cfg.curve_layouts, pg_reduce_for_curves, threads))
+            for i, lay in enumerate(layouts)]
 
     def log(name: str, result: dict) -> None:  # completion order: a log line, not a result
         if progress:
@@ -192,13 +248,17 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
 
     report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
                       timeout_s=timeout_s,
-                      progress="held-out layouts" if progress else None, on_result=log)
-    done = [x for x in layouts if _layout_name(*x) in report.results]
+                      progress="scenes" if progress else None, on_result=log)
+    done = [x for x in layouts if x.name in report.results]
     parts = list(report.results.values())  # job (= layout) order
     rows = [r for p in parts for r in p["rows"]]
     summary = _summarise(rows)
-    payload = {"config": asdict(cfg), "layouts": [list(x) for x in done], "summary": summary,
-               "targets": _targets(summary), "per_layout": rows,
+    groups = list(dict.fromkeys(r["group"] for r in rows))
+    by_group = {g: _summarise([r for r in rows if r["group"] == g]) for g in groups}
+    payload = {"config": asdict(cfg), "layouts": [[x.family or x.spec, x.seed] for x in done],
+               "scenes": [asdict(x) for x in done], "summary": summary, "summary_by_group": by_group,
+               "targets": _targets(summary), "targets_by_group": {g: _targets(v) for g, v in by_group.items()},
+               "per_layout": rows,
                "pool_curve": [r for p in parts for r in p["pool_curve"]],
                "examples_curve": [r for p in parts for r in p["examples_curve"]],
                "failed_layouts": [{"layout": f.key, "attempts": f.attempts, "error": f.error} for f in report.failures]}
@@ -234,16 +294,24 @@ def _targets(summary: dict) -> dict:
     return t
 
 
-def markdown_summary(payload: dict) -> str:
-    s = payload["summary"]
+def _summary_table(s: dict) -> list[str]:
     zs = s.get("zero_shot", {}).get("min_fde")
     lines = ["| method | minADE20 [m] | minFDE20 [m] | minFDE vs zero-shot |", "|---|---|---|---|"]
     for method, v in s.items():
         rel = f"{100 * (v['min_fde'] / zs - 1):+.1f}%" if zs else ""
         lines.append(f"| {method} | {v['min_ade']:.3f} | {v['min_fde']:.3f} | {rel} |")
+    return lines
+
+
+def markdown_summary(payload: dict) -> str:
+    by_group = payload.get("summary_by_group") or {"all": payload["summary"]}
+    lines = []
+    for group, s in by_group.items():
+        n = len({r["layout"] for r in payload["per_layout"] if r.get("group", "all") == group})
+        lines += [f"### {group} ({n} layouts)", ""] + _summary_table(s) + [""]
     n = len(payload["layouts"])
     failed = payload.get("failed_layouts", [])
-    lines.append(f"\nMean over {n} held-out layouts" + (f" ({len(failed)} failed: "
+    lines.append(f"Mean over {n} layouts" + (f" ({len(failed)} failed: "
                  + ", ".join(f["layout"] for f in failed) + ")" if failed else "") + "; targets: " +
                  ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in payload["targets"].items()))
     for key, col in (("pool_curve", "fraction"), ("examples_curve", "num_examples")):

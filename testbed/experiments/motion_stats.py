@@ -3,7 +3,8 @@
 All statistics use consecutive observed steps of the same track (no interpolation over gaps):
 - speed [m/s]: displacement per step / dt;
 - standing share: per time step, the fraction of moving-or-not present pedestrians whose speed is
-  below ``STANDING_SPEED``, averaged over steps that have anyone present;
+  below ``STANDING_SPEED``, averaged over steps that have anyone present; the still share is the
+  same below ``STILL_SPEED`` (standing still, not shuffling);
 - turning [deg/step]: absolute heading change between consecutive displacements, counted only where
   both displacements are faster than ``STANDING_SPEED`` (a heading is undefined when standing);
 - local density [ped/m^2]: others within ``DENSITY_RADIUS`` of each present pedestrian divided by the
@@ -20,10 +21,12 @@ from scipy.spatial import cKDTree
 
 from testbed.data import Tracks
 
-__all__ = ["STANDING_SPEED", "DENSITY_RADIUS", "MotionStats", "motion_statistics"]
+__all__ = ["STANDING_SPEED", "STILL_SPEED", "DENSITY_RADIUS", "MotionStats", "motion_statistics"]
 
 STANDING_SPEED = 0.2
 """Below this speed [m/s] a pedestrian counts as standing."""
+STILL_SPEED = 0.1
+"""Below this speed [m/s] a pedestrian counts as standing still."""
 DENSITY_RADIUS = 2.0
 """Radius [m] of the disc over which local density is counted."""
 
@@ -43,6 +46,7 @@ class MotionStats:
     density_mean: float
     nn_distance_median: float
     mean_present: float
+    still_share: float = float("nan")
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -70,6 +74,8 @@ def motion_statistics(tracks: Tracks, speed_samples: np.ndarray | None = None) -
     n_valid = valid.sum(axis=1)
     has = n_valid > 0
     standing_share = float((standing.sum(axis=1)[has] / n_valid[has]).mean()) if has.any() else nan
+    still = (speed < STILL_SPEED) & valid
+    still_share = float((still.sum(axis=1)[has] / n_valid[has]).mean()) if has.any() else nan
 
     disp = np.diff(tracks.positions, axis=0)
     moving = valid & (speed > STANDING_SPEED)
@@ -108,4 +114,5 @@ def motion_statistics(tracks: Tracks, speed_samples: np.ndarray | None = None) -
         density_mean=float(dens.mean()) if len(dens) else nan,
         nn_distance_median=q(nnd, 50),
         mean_present=float(tracks.mask.sum(axis=1)[tracks.mask.any(axis=1)].mean()),
+        still_share=still_share,
     )

@@ -14,6 +14,11 @@ ZARA1. Targets (:data:`TARGETS`):
   through the scene bounds in any recorded frame, by the exact clearance of
   :func:`~testbed.sim.obstacle_field.exact_clearance`.
 
+Sampled scenes (``family_scenes`` per procedural family, group = the family's name) are measured
+beside the built-ins and summarised as a spread (:func:`spread`: the range of scene mean speeds
+and standing shares per group, next to the real recordings, with :data:`SPREAD_TARGETS`); the
+per-scene targets above apply to the other scenes only (a sampled queue may well be slower).
+
 ETH is read with a step of 0.4 * 10 / 6 s (its file samples every 10 video frames of a 6-frames-per-
 0.4 s annotation, so one step is about 0.67 s of real time); HOTEL and ZARA1 with 0.4 s.
 """
@@ -37,6 +42,10 @@ from testbed.sim.simulator import SimConfig, Simulator
 
 __all__ = [
     "TARGETS",
+    "SPREAD_TARGETS",
+    "BUILT_IN",
+    "sampled_family_scenes",
+    "spread",
     "REAL_DATASETS",
     "default_data_dir",
     "real_statistics",
@@ -58,6 +67,20 @@ TARGETS = {
     "penetration_max": (0.0, 0.02),
 }
 """Accepted (lo, hi) per checked quantity: [m/s], share, share, [m]."""
+
+SPREAD_TARGETS = {"speed_mean": (0.8, 1.3), "still_share": (0.05, 0.20)}
+"""Ranges that the scene-level values of the sampled scenes must span at least (the range of real
+recordings, about 0.7-1.4 m/s and 3-31 % standing): [m/s], share below 0.1 m/s."""
+
+BUILT_IN = "built-in"
+"""Group of the scenes that are not sampled from a family."""
+
+
+def sampled_family_scenes(n: int, families=None) -> list[tuple[str, Scene]]:
+    """``n`` sampled scenes (seeds 0..n-1) of each procedural family (default: all): (family, scene)."""
+    from scenes.procedural import FAMILIES, sample_scene
+
+    return [(f, sample_scene(f, i)) for f in (families or FAMILIES) for i in range(n)]
 
 REAL_DATASETS = {"eth": ("eth.txt", 0.4 * 10 / 6), "hotel": ("hotel.txt", 0.4), "zara1": ("zara1.txt", 0.4)}
 """Real scene -> (file in the ETH-UCY folder, true step [s])."""
@@ -155,6 +178,7 @@ class SceneRealism:
     penetration_max: float
     overlap_p99: float
     overlap_max: float
+    group: str = BUILT_IN
 
     @property
     def arrival_share(self) -> float:
@@ -175,11 +199,11 @@ class SceneRealism:
         return {"name": self.name, **self.stats.as_dict(), "spawned": self.spawned, "arrived": self.arrived,
                 "arrival_share": self.arrival_share, "completion": self.completion, "cohort": self.cohort,
                 "penetration_max": self.penetration_max, "overlap_p99": self.overlap_p99,
-                "overlap_max": self.overlap_max, "checks": self.checks()}
+                "overlap_max": self.overlap_max, "group": self.group, "checks": self.checks()}
 
 
 def run_scene(scene: Scene, duration: float, warmup: float = 30.0, seed: int = 0,
-              config: SimConfig | None = None, bar=None) -> SceneRealism:
+              config: SimConfig | None = None, bar=None, group: str = BUILT_IN) -> SceneRealism:
     """Simulate ``scene`` for ``duration`` [s] and measure it (statistics after ``warmup`` [s])."""
     if not duration > warmup >= 0:
         raise UserError(f"realism: duration {duration} s must exceed the warm-up {warmup} s")
@@ -196,7 +220,7 @@ def run_scene(scene: Scene, duration: float, warmup: float = 30.0, seed: int = 0
     share, cohort = completion(tracks)
     p99, pmax = pedestrian_overlap(measured)
     return SceneRealism(scene.name, motion_statistics(measured), sim.spawned, sim.arrived, share, cohort,
-                        obstacle_penetration(scene, tracks), p99, pmax)
+                        obstacle_penetration(scene, tracks), p99, pmax, group)
 
 
 @dataclass
@@ -209,26 +233,67 @@ class RealismResult:
     config: SimConfig
 
     def speed_span(self) -> tuple[float, float]:
-        """(lowest, highest) mean speed of the scenes [m/s]."""
-        v = [s.stats.speed_mean for s in self.scenes]
-        return float(min(v)), float(max(v))
+        """(lowest, highest) mean speed of the judged scenes [m/s]."""
+        v = [s.stats.speed_mean for s in self.judged()]
+        return (float(min(v)), float(max(v))) if v else (math.nan, math.nan)
+
+    def judged(self) -> list[SceneRealism]:
+        """The scenes held to the per-scene targets (not the sampled ones)."""
+        return [s for s in self.scenes if s.group == BUILT_IN]
+
+    @property
+    def sampled(self) -> list[SceneRealism]:
+        return [s for s in self.scenes if s.group != BUILT_IN]
 
     @property
     def passed(self) -> bool:
-        return all(all(s.checks().values()) for s in self.scenes)
+        ok = all(all(s.checks().values()) for s in self.judged())
+        if self.sampled:
+            ok = ok and all(spread(self)["sampled"]["covers"].values())
+        return ok
 
     def to_dict(self) -> dict:
         lo, hi = self.speed_span() if self.scenes else (math.nan, math.nan)
         return {"duration": self.duration, "warmup": self.warmup, "seed": self.seed,
                 "sim_config": self.config.to_dict(), "targets": {k: list(v) for k, v in TARGETS.items()},
-                "passed": self.passed, "speed_span": [lo, hi],
+                "passed": self.passed, "speed_span": [lo, hi], "spread": spread(self),
+                "spread_targets": {k: list(v) for k, v in SPREAD_TARGETS.items()},
                 "scenes": [s.to_dict() for s in self.scenes],
                 "real": {name: {**st.as_dict(), "dt": REAL_DATASETS[name][1]} for name, st in self.real.items()}}
 
 
+def spread(result: "RealismResult") -> dict:
+    """Per group (built-in, each family, all sampled scenes, real): scene count and the (min, max)
+    of scene mean speed [m/s], standing share (< 0.2 m/s) and still share (< 0.1 m/s); the
+    "sampled" entry says whether its ranges cover :data:`SPREAD_TARGETS`."""
+    keys = ("speed_mean", "standing_share", "still_share")
+
+    def summary(stats: list[dict]) -> dict:
+        out = {"scenes": len(stats)}
+        for k in keys:
+            v = [st[k] for st in stats if st.get(k) is not None and math.isfinite(st[k])]
+            out[k] = [float(min(v)), float(max(v))] if v else [math.nan, math.nan]
+        return out
+
+    groups: dict[str, list[dict]] = {}
+    for s in result.scenes:
+        groups.setdefault(s.group, []).append(s.stats.as_dict())
+    out = {g: summary(v) for g, v in groups.items()}
+    sampled = [s.stats.as_dict() for s in result.sampled]
+    if sampled:
+        out["sampled"] = summary(sampled)
+        out["sampled"]["covers"] = {k: bool(out["sampled"][k][0] <= lo and out["sampled"][k][1] >= hi)
+                                    for k, (lo, hi) in SPREAD_TARGETS.items()}
+    out["real"] = summary([st.as_dict() for st in result.real.values()])
+    return out
+
+
 def run_realism(scenes: list[Scene], duration: float = 300.0, warmup: float = 30.0, seed: int = 0,
-                config: SimConfig | None = None, data_dir=None, progress: bool = False) -> RealismResult:
-    """:func:`run_scene` for each of ``scenes`` and the real data's statistics."""
+                config: SimConfig | None = None, data_dir=None, progress: bool = False,
+                groups: list[str] | None = None) -> RealismResult:
+    """:func:`run_scene` for each of ``scenes`` (``groups``: each scene's group, default
+    :data:`BUILT_IN`) and the real data's statistics."""
+    groups = groups or [BUILT_IN] * len(scenes)
     config = config or SimConfig()
     real = real_statistics(data_dir)
     bar = None
@@ -237,10 +302,10 @@ def run_realism(scenes: list[Scene], duration: float = 300.0, warmup: float = 30
 
         bar = tqdm(total=len(scenes) * int(round(duration / config.obs_dt)), desc="realism", unit="step")
     out = []
-    for scene in scenes:
+    for scene, group in zip(scenes, groups):
         if bar is not None:
             bar.set_postfix_str(scene.name)
-        out.append(run_scene(scene, duration, warmup, seed, config, bar))
+        out.append(run_scene(scene, duration, warmup, seed, config, bar, group))
     if bar is not None:
         bar.close()
     return RealismResult(out, real, duration, warmup, seed, config)
@@ -279,7 +344,7 @@ def markdown_report(result: RealismResult) -> str:
               f"{TARGETS['completion'][0]:.0%}, obstacle penetration < {TARGETS['penetration_max'][1] * 100:g} cm", "",
               "| scene | speed mean | standing | spawned | arrived / spawned | completion (cohort) | "
               "penetration [cm] | body overlap p99 / max [cm] |", "|---|---|---|---|---|---|---|---|"]
-    for s in result.scenes:
+    for s in result.judged():
         c = s.checks()
         lines.append(
             f"| {s.name} | {s.stats.speed_mean:.2f}{mark(c['speed_mean'])} | "
@@ -287,8 +352,23 @@ def markdown_report(result: RealismResult) -> str:
             f"{s.completion:.1%} ({s.cohort}){mark(c['completion'])} | "
             f"{s.penetration_max * 100:.2f}{mark(c['penetration_max'])} | "
             f"{s.overlap_p99 * 100:.1f} / {s.overlap_max * 100:.1f} |")
-    if result.scenes:
+    if result.judged():
         lo, hi = result.speed_span()
-        lines += ["", f"Scene mean speeds span {lo:.2f}-{hi:.2f} m/s (target about {lo_v}-{hi_v}); "
-                  f"all targets met: {'yes' if result.passed else 'no'}."]
+        lines += ["", f"Scene mean speeds span {lo:.2f}-{hi:.2f} m/s (target about {lo_v}-{hi_v})."]
+    if result.sampled:
+        sp = spread(result)
+        lines += ["", "## Spread of scene-level statistics (min-max over scenes)", "",
+                  "| group | scenes | mean speed [m/s] | standing (< 0.2 m/s) | still (< 0.1 m/s) |",
+                  "|---|---|---|---|---|"]
+        for g, v in sp.items():
+            label = {"sampled": "**all sampled**", "real": "**real** (ETH, HOTEL, ZARA1)"}.get(g, g)
+            lines.append(f"| {label} | {v['scenes']} | {v['speed_mean'][0]:.2f}-{v['speed_mean'][1]:.2f} | "
+                         f"{v['standing_share'][0]:.1%}-{v['standing_share'][1]:.1%} | "
+                         f"{v['still_share'][0]:.1%}-{v['still_share'][1]:.1%} |")
+        (sv, sh), (tv, th) = SPREAD_TARGETS["speed_mean"], SPREAD_TARGETS["still_share"]
+        cov = sp["sampled"]["covers"]
+        lines += ["", f"Sampled scenes must span at least {sv}-{sh} m/s mean speed "
+                  f"({'met' if cov['speed_mean'] else 'NOT met'}) and {tv:.0%}-{th:.0%} still share "
+                  f"({'met' if cov['still_share'] else 'NOT met'})."]
+    lines += ["", f"All targets met: {'yes' if result.passed else 'no'}."]
     return "\n".join(lines)

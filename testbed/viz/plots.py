@@ -169,6 +169,41 @@ def plot_motion_stats(stats: dict[str, dict], path, keys=None, reference_names=(
     return _save(fig, path)
 
 
+def plot_spread(result, path) -> Path:
+    """Scene-level mean speed against still share (< 0.1 m/s): built-in scenes, sampled scenes
+    coloured by family, the real recordings; the spread targets as a box.
+
+    result: a :class:`testbed.experiments.realism.RealismResult`.
+    """
+    from testbed.experiments.realism import BUILT_IN, SPREAD_TARGETS
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 5.2))
+    (v0, v1), (s0, s1) = SPREAD_TARGETS["speed_mean"], SPREAD_TARGETS["still_share"]
+    ax.add_patch(plt.Rectangle((100 * s0, v0), 100 * (s1 - s0), v1 - v0, color="tab:green", alpha=0.1,
+                               label="range to span"))
+    families = list(dict.fromkeys(s.group for s in result.scenes if s.group != BUILT_IN))
+    markers = "osD^v<>ph*"
+    for k, fam in enumerate(families):
+        sel = [s for s in result.scenes if s.group == fam]
+        ax.scatter([100 * s.stats.still_share for s in sel], [s.stats.speed_mean for s in sel],
+                   marker=markers[k % len(markers)], color=f"C{k % 10}", label=fam, alpha=0.8)
+    built = result.judged()
+    if built:
+        ax.scatter([100 * s.stats.still_share for s in built], [s.stats.speed_mean for s in built], marker="s",
+                   facecolors="none", edgecolors="k", s=60, label="built-in scenes")
+    for name, st in result.real.items():
+        ax.scatter([100 * st.still_share], [st.speed_mean], marker="*", s=220, color="k")
+        ax.annotate(name.upper(), (100 * st.still_share, st.speed_mean), textcoords="offset points", xytext=(6, 4),
+                    fontsize=8)
+    ax.set_xlabel("still share (speed < 0.1 m/s) [%]")
+    ax.set_ylabel("scene mean speed [m/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right", ncol=2)
+    ax.set_title("Spread of scene-level motion: sampled families, built-ins, real recordings (stars)", fontsize=9)
+    return _save(fig, path)
+
+
 def _mean_sem(values) -> tuple[float, float]:
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
     if v.size == 0:
