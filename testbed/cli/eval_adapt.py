@@ -34,6 +34,8 @@ def register(sub) -> None:
     p.add_argument("--finetune-steps", type=int, default=300, help="steps of the fine-tuning baselines")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods (default: all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=5,
+                   help="the sampling methods (cvm_s, knn_stes, mix, random) run at this many seeds, errors averaged")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads per job (default 1: many small calls; more contend with the other workers)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -51,10 +53,13 @@ def run(args) -> int:
         raise UserError(f"--methods: unknown {unknown}; known: {', '.join(METHODS)}")
     if args.layouts < 1 or args.query_stride < 1 or args.curve_layouts < 0 or not args.duration > 0:
         raise UserError("--layouts and --query-stride must be >= 1, --curve-layouts >= 0, --duration > 0")
+    if args.seeds < 1:
+        raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     if args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
     cfg = AdaptationConfig(layouts=args.layouts, duration_s=args.duration, query_stride=args.query_stride,
-                           curve_layouts=args.curve_layouts, finetune_steps=args.finetune_steps, seed=args.seed)
+                           curve_layouts=args.curve_layouts, finetune_steps=args.finetune_steps, seed=args.seed,
+                           seeds=args.seeds)
     payload, report = run_adaptation(args.checkpoint, cfg, args.out, methods, progress=not args.no_progress,
                                      threads=args.threads, **backend_options(args))
     print(markdown_summary(payload))

@@ -25,7 +25,10 @@ def register(sub) -> None:
                    help="ETH-UCY text (frame ped x y), TrajNet++ .ndjson or .npz tracks")
     p.add_argument("--predictors", default="cvm_s,knn_stes,mix",
                    help="comma-separated registry names; 'trajicl:CKPT' passes a checkpoint (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampling predictors (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="first seed of the sampling predictors (default: %(default)s)")
+    p.add_argument("--seeds", type=int, default=5,
+                   help="sampling predictors (cvm_s, knn_stes, mix, trajicl@random) run at this many seeds, "
+                        "errors averaged (default: %(default)s)")
     p.add_argument("--frac", type=float, default=0.8, help="fraction of identities in the pool (default: %(default)s)")
     p.add_argument("--json", type=Path, default=None, help="write results as JSON here")
     p.add_argument("--plot", type=Path, default=None, help="bar plot PNG (default: next to --json)")
@@ -35,17 +38,27 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from testbed.experiments.eval_prediction import evaluate_files, markdown_table, plot_results, write_json
+    from testbed.experiments.eval_prediction import (evaluate_files, identity_table, markdown_table,
+                                                     paired_differences, paired_table, plot_results, run_record,
+                                                     spec_checkpoint, write_json)
     from testbed.parallel import backend_options
 
     specs = [s.strip() for s in args.predictors.split(",") if s.strip()]
-    results, report = evaluate_files(args.files, specs, seed=args.seed, frac=args.frac,
+    results, report = evaluate_files(args.files, specs, seed=args.seed, seeds=args.seeds, frac=args.frac,
                                      progress=not args.no_progress, **backend_options(args))
     if results:
         print(markdown_table(results))
-        config = {"files": [str(f) for f in args.files], "predictors": specs, "seed": args.seed, "frac": args.frac}
+        print()
+        print(identity_table(results))
+        diffs = paired_differences(results)
+        if diffs:
+            print()
+            print(paired_table(diffs))
+        config = {"files": [str(f) for f in args.files], "predictors": specs, "seed": args.seed,
+                  "seeds": args.seeds, "frac": args.frac}
         if args.json:
-            write_json(results, args.json, config)
+            record = run_record([c for c in map(spec_checkpoint, specs) if c])
+            write_json(results, args.json, config, {**record, "paired": diffs})
             print(f"wrote {args.json}")
         plot = args.plot or (args.json.with_suffix(".png") if args.json else None)
         if plot:

@@ -30,13 +30,19 @@ from pathlib import Path
 import numpy as np
 
 from testbed.data.simulated import simulate_tracks
-from testbed.data.windows import WindowSet, extract_windows, split_by_first_appearance
+from testbed.data.windows import WindowSet, extract_windows
 from testbed.errors import UserError
-from testbed.experiments.eval_prediction import evaluate_tracks
+from testbed.experiments.eval_prediction import evaluate_tracks, protocol_split, run_record
+from testbed.experiments.stats import paired_difference, summarise_errors
 from testbed.parallel import Job, RunReport, run_jobs, torch_threads
 
 __all__ = ["AdaptationConfig", "evaluate_layout", "run_adaptation", "METHODS", "markdown_summary"]
 
+STOCHASTIC = ("cvm_s", "knn_stes", "mix", "random")
+"""Methods that sample: scored at ``AdaptationConfig.seeds`` seeds, per-query errors averaged."""
+PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max")
+         for b in ("stes", "zero_shot", "random", "mix", "finetune_full", "finetune_head")]
+"""Paired per-identity differences reported (A minus B), where both were run."""
 METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max",
            "finetune_full", "finetune_head")
 POOL_FRACTIONS = (0.05, 0.1, 0.2, 0.5, 1.0)
@@ -48,7 +54,8 @@ class AdaptationConfig:
     """layouts: number of held-out layouts; duration_s / warmup_s: simulated time per layout [s];
     query_stride: evaluate every n-th query start step; num_examples: M; curve_layouts: layouts
     (the first ones) on which the two curves are measured; finetune_steps: optimiser steps of
-    the fine-tuning baselines; seed: simulation and predictor seed."""
+    the fine-tuning baselines; seed: simulation and predictor seed; seeds: the stochastic
+    methods (:data:`STOCHASTIC`) run at seeds ``seed .. seed + seeds - 1``, errors averaged."""
 
     layouts: int = 20
     duration_s: float = 240.0
@@ -58,6 +65,7 @@ class AdaptationConfig:
     curve_layouts: int = 6
     finetune_steps: int = 300
     seed: int = 0
+    seeds: int = 5
 
 
 class _EarliestPool:
@@ -89,11 +97,11 @@ def _trajicl(model, selection: str, m: int, seed: int, reduce: str = "min_simila
                             pg_candidates=max(32, 2 * m), seed=seed)
 
 
-def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods) -> dict:
+def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods, seed: int | None = None) -> dict:
     from testbed.predict import make_predictor
     from testbed.predict.trajicl.finetune import finetune
 
-    m, seed = cfg.num_examples, cfg.seed
+    m, seed = cfg.num_examples, cfg.seed if seed is None else seed
     build = {
         "cv": lambda: make_predictor("cv"),
         "cvm_s": lambda: make_predictor("cvm_s", seed=seed),
@@ -135,12 +143,22 @@ def evaluate_layout(checkpoint: str, family: str, seed: int, cfg: AdaptationConf
         model, _ = load_checkpoint(checkpoint)
         scene = sample_scene(family, seed)
         tracks = simulate_tracks(scene, duration_s=cfg.duration_s, seed=cfg.seed + seed, warmup_s=cfg.warmup_s)
-        pool, _ = split_by_first_appearance(extract_windows(tracks, scene=scene.name), 0.8)
+        pool, _ = protocol_split(tracks, extract_windows(tracks, scene=scene.name), 0.8)
         res = evaluate_tracks(tracks, _predictors(model, pool, cfg, methods), file=name,
                               query_stride=cfg.query_stride)
+        sampled = [m for m in methods if m in STOCHASTIC]
+        more = [evaluate_tracks(tracks, _predictors(model, pool, cfg, sampled, cfg.seed + i), file=name,
+                                query_stride=cfg.query_stride) for i in range(1, cfg.seeds)] if sampled else []
+        per_query = {}
         for r in res:
-            rows.append({"layout": name, "family": family, "method": r.predictor, "min_ade": r.min_ade,
-                         "min_fde": r.min_fde, "queries": r.n_queries, "pool": r.n_pool, "seconds": r.seconds})
+            runs = [r] + [x for other in more for x in other if x.predictor == r.predictor]
+            ade = np.mean([x.per_query_ade for x in runs], axis=0)
+            fde = np.mean([x.per_query_fde for x in runs], axis=0)
+            per_query[r.predictor] = {"ids": r.query_ids, "ade": ade.tolist(), "fde": fde.tolist()}
+            rows.append({"layout": name, "family": family, "method": r.predictor,
+                         "min_ade": float(ade.mean()) if len(ade) else float("nan"),
+                         "min_fde": float(fde.mean()) if len(fde) else float("nan"), "queries": r.n_queries,
+                         "pool": r.n_pool, "seeds": len(runs), "seconds": sum(x.seconds for x in runs)})
         if curves:
             fr = {f"pool_{f:g}": _EarliestPool(_trajicl(model, "pg_es", cfg.num_examples, cfg.seed,
                                                         pg_reduce_for_curves), f, pool) for f in POOL_FRACTIONS}
@@ -153,7 +171,7 @@ def evaluate_layout(checkpoint: str, family: str, seed: int, cfg: AdaptationConf
                 m_curve.append({"layout": name, "num_examples": int(r.predictor[2:]), "min_ade": r.min_ade,
                                 "min_fde": r.min_fde})
     return {"rows": rows, "pool_curve": pool_curve, "examples_curve": m_curve, "tracks": len(tracks.ids),
-            "seconds": time.perf_counter() - t0}
+            "per_query": per_query, "seconds": time.perf_counter() - t0}
 
 
 def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir: str | Path, methods=METHODS,
@@ -197,7 +215,9 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
     parts = list(report.results.values())  # job (= layout) order
     rows = [r for p in parts for r in p["rows"]]
     summary = _summarise(rows)
-    payload = {"config": asdict(cfg), "layouts": [list(x) for x in done], "summary": summary,
+    identity, paired = _identity_statistics([p["per_query"] for p in parts])
+    payload = {"config": asdict(cfg), **run_record([checkpoint]), "layouts": [list(x) for x in done],
+               "summary": summary, "per_identity": identity, "paired": paired,
                "targets": _targets(summary), "per_layout": rows,
                "pool_curve": [r for p in parts for r in p["pool_curve"]],
                "examples_curve": [r for p in parts for r in p["examples_curve"]],
@@ -215,6 +235,27 @@ def _summarise(rows: list[dict]) -> dict:
         out[method] = {"min_ade": float(np.mean([r["min_ade"] for r in sel])),
                        "min_fde": float(np.mean([r["min_fde"] for r in sel])), "layouts": len(sel)}
     return out
+
+
+def _identity_statistics(per_layout: list[dict]) -> tuple[dict, list[dict]]:
+    """Per method: per-window / per-identity means with intervals over identities (an identity is one
+    pedestrian of one layout), pooled over layouts; and the :data:`PAIRS` paired differences."""
+    merged: dict[str, dict] = {}
+    for i, layout in enumerate(per_layout):
+        for method, q in layout.items():
+            m = merged.setdefault(method, {"ids": [], "ade": [], "fde": []})
+            m["ids"].extend(int(i) * 10_000_000 + int(x) for x in q["ids"])
+            m["ade"].extend(q["ade"])
+            m["fde"].extend(q["fde"])
+    identity = {method: {"min_ade": summarise_errors(m["ade"], m["ids"]), "min_fde": summarise_errors(m["fde"], m["ids"])}
+                for method, m in merged.items()}
+    paired = []
+    for a, b in PAIRS:
+        if a in merged and b in merged and len(merged[a]["fde"]):
+            for metric in ("fde", "ade"):
+                paired.append({"a": a, "b": b, "metric": f"min_{metric}",
+                               **paired_difference(merged[a][metric], merged[b][metric], merged[a]["ids"])})
+    return identity, paired
 
 
 def _targets(summary: dict) -> dict:
@@ -246,6 +287,19 @@ def markdown_summary(payload: dict) -> str:
     lines.append(f"\nMean over {n} held-out layouts" + (f" ({len(failed)} failed: "
                  + ", ".join(f["layout"] for f in failed) + ")" if failed else "") + "; targets: " +
                  ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in payload["targets"].items()))
+    ident = payload.get("per_identity", {})
+    if ident:
+        lines.append("\n| method | minFDE per window | per identity [95% CI] | identities |\n|---|---|---|---|")
+        for method, v in ident.items():
+            f = v["min_fde"]
+            lines.append(f"| {method} | {f['per_window']:.3f} | {f['per_identity']:.3f} "
+                         f"[{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}] | {f['n_identities']} |")
+    pairs = [d for d in payload.get("paired", []) if d["metric"] == "min_fde"]
+    if pairs:
+        lines.append("\n| A | B | minFDE A - B per identity [95% CI] | relative | verdict |\n|---|---|---|---|---|")
+        for d in pairs:
+            lines.append(f"| {d['a']} | {d['b']} | {d['per_identity']:+.3f} [{d['ci95'][0]:+.3f}, "
+                         f"{d['ci95'][1]:+.3f}] | {100 * d['relative']:+.1f}% | {d['verdict']} |")
     for key, col in (("pool_curve", "fraction"), ("examples_curve", "num_examples")):
         pts = payload[key]
         if pts:

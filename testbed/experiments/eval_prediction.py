@@ -1,15 +1,18 @@
 """Real-data evaluation of predictors with the TrajICL protocol.
 
 Per file (one scene): windows of 9 observed + 12 future steps (primary present at all 21 steps);
-identities sorted by first appearance, the windows of the earliest 80% form the example pool, those
-of the latest 20% are the queries (:func:`~testbed.data.windows.split_by_first_appearance`).
+all identities (every track with an observation, whether or not it owns a full window) sorted by
+first appearance, the windows of the earliest 80% form the example pool, those of the latest 20% are
+the queries (:func:`protocol_split`).
 Causal: each predictor is reset, then the query start steps are visited in order and, before the
 queries whose present (last observed step) is t, the predictor observes the pool windows that ended
 by t; so no example holds a frame later than the query's present (and, as examples are masked to
 the agents' pasts plus the primary's future, none holds a neighbour's future either). A query at
 start step t0 is predicted together with everyone observed in its 9 past steps (so
 interaction-aware predictors see the neighbours), and minADE_K / minFDE_K [m] are averaged over the
-queries.
+queries; the per-identity mean and intervals are in :mod:`testbed.experiments.stats`.
+Stochastic predictors (:data:`SEEDED_BASELINES`, ``trajicl@random``) run at several seeds and their
+per-query errors are averaged.
 
 Several files and predictors (:func:`evaluate_files`): each (file, predictor) pair is one job of
 :func:`testbed.parallel.run_jobs`; the job reads its file and builds its predictor from the spec
@@ -36,7 +39,8 @@ from testbed.predict.protocol import Predictor
 
 __all__ = ["PAPER_RESULTS", "TRAJICL_VARIANTS", "FileResult", "check_predictor_spec", "build_predictor",
            "evaluate_tracks", "evaluate_file", "evaluate_files", "paper_reference", "markdown_table",
-           "plot_results", "write_json"]
+           "plot_results", "write_json", "protocol_split", "is_stochastic", "average_seeds", "paired_table",
+           "identity_table", "run_record"]
 
 PAPER_RESULTS = {
     # method -> scene -> (minADE20, minFDE20) [m], TrajICL paper, ETH-UCY table (appendix)
@@ -59,6 +63,18 @@ class FileResult:
     k: int
     seconds: float
     per_query_ade: list = field(default_factory=list, repr=False)
+    per_query_fde: list = field(default_factory=list, repr=False)
+    query_ids: list = field(default_factory=list, repr=False)
+    seeds: list = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+    """``{"min_ade": ..., "min_fde": ...}``, each :func:`~testbed.experiments.stats.summarise_errors`."""
+
+    def summarise(self) -> "FileResult":
+        from testbed.experiments.stats import summarise_errors
+
+        self.summary = {m: summarise_errors(getattr(self, f"per_query_{m[4:]}"), self.query_ids)
+                        for m in ("min_ade", "min_fde")}
+        return self
 
 
 TRAJICL_VARIANTS = {
@@ -71,6 +87,20 @@ TRAJICL_VARIANTS = {
 """``trajicl@VARIANT``: how the examples are chosen (``none`` = zero-shot)."""
 SEEDED_BASELINES = ("cvm_s", "knn_stes", "mix")
 """Registry names that take the run's ``seed``."""
+
+
+def is_stochastic(spec: str) -> bool:
+    """Whether predictor ``spec`` samples (its numbers depend on the seed)."""
+    name = spec.partition(":")[0]
+    return name in SEEDED_BASELINES or name == "trajicl@random"
+
+
+def protocol_split(tracks: Tracks, windows, frac: float = 0.8):
+    """(pool, queries) windows: ALL identities of ``tracks`` (each track with an observation) sorted by
+    first appearance (ties by id); windows whose primary is among the earliest ``frac`` are the pool."""
+    pool_tracks, _ = split_by_first_appearance(tracks, frac)
+    in_pool = np.isin(windows.primary_id, pool_tracks.ids)
+    return windows.subset(in_pool), windows.subset(~in_pool)
 
 
 def check_predictor_spec(spec: str) -> None:
@@ -136,7 +166,7 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
     long recordings; 1 keeps all).
     """
     windows = extract_windows(tracks, t_obs=t_obs, t_pred=t_pred, scene=Path(file).stem)
-    pool, queries = split_by_first_appearance(windows, frac)
+    pool, queries = protocol_split(tracks, windows, frac)
     if query_stride > 1:
         queries = queries.subset(np.isin(queries.t0, np.unique(queries.t0)[::query_stride]))
     col_of = {int(i): c for c, i in enumerate(tracks.ids)}
@@ -172,7 +202,8 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
                                   float(ade.mean()) if len(ade) else float("nan"),
                                   float(fde.mean()) if len(fde) else float("nan"),
                                   len(queries), len(pool), predictor.k, time.perf_counter() - t_start,
-                                  [float(a) for a in ade]))
+                                  [float(a) for a in ade], [float(f) for f in fde],
+                                  [int(i) for i in queries.primary_id]).summarise())
     return results
 
 
@@ -190,14 +221,15 @@ def evaluate_file(file: str, spec: str, seed: int = 0, frac: float = 0.8, query_
     return result
 
 
-def evaluate_files(files, specs, *, seed: int = 0, frac: float = 0.8, query_stride: int = 1,
+def evaluate_files(files, specs, *, seed: int = 0, seeds: int = 5, frac: float = 0.8, query_stride: int = 1,
                    progress: bool = True, backend: str = "local", workers: int | None = None,
                    address: str | None = None, retries: int = 2,
                    timeout_s: float | None = None) -> tuple[list[FileResult], RunReport]:
     """Every predictor spec on every file, one job per (file, spec) pair on ``backend``.
 
     files: tracks files (see :func:`testbed.data.formats.read_tracks`); specs: :func:`build_predictor`
-    strings (repeated files or specs are evaluated once). Bad specs and missing files raise a
+    strings (repeated files or specs are evaluated once); stochastic specs run at seeds
+    ``seed .. seed + seeds - 1`` (one job each) and their per-query errors are averaged. Bad specs and missing files raise a
     UserError before any job starts. Returns the finished results file-major, then in ``specs``
     order, and the run's report (``report.failures``: the pairs that did not finish).
     """
@@ -212,11 +244,36 @@ def evaluate_files(files, specs, *, seed: int = 0, frac: float = 0.8, query_stri
     for f in files:
         if not Path(f).is_file():
             raise UserError(f"{f}: file not found")
-    jobs = [Job(f"{f} {spec}", evaluate_file, (f, spec, seed, frac, query_stride)) for f in files for spec in specs]
+    if seeds < 1:
+        raise UserError(f"--seeds: {seeds} must be >= 1")
+    runs = {spec: [seed + i for i in range(seeds)] if is_stochastic(spec) else [seed] for spec in specs}
+    jobs = [Job(f"{f} {spec} seed={s}", evaluate_file, (f, spec, s, frac, query_stride))
+            for f in files for spec in specs for s in runs[spec]]
     report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
                       timeout_s=timeout_s,
-                      progress="eval-pred (file, predictor) jobs" if progress else None)
-    return list(report.results.values()), report
+                      progress="eval-pred (file, predictor, seed) jobs" if progress else None)
+    results = []
+    for f in files:
+        for spec in specs:
+            parts = [report.results.get(f"{f} {spec} seed={s}") for s in runs[spec]]
+            if all(p is not None for p in parts):  # a failed seed drops the pair (listed in the report)
+                results.append(average_seeds(parts, runs[spec]))
+    return results, report
+
+
+def average_seeds(parts: list[FileResult], seeds: list[int]) -> FileResult:
+    """One FileResult from the same (file, predictor) at several seeds: per-query errors averaged."""
+    first = parts[0]
+    ade = np.mean([p.per_query_ade for p in parts], axis=0) if first.per_query_ade else np.zeros(0)
+    fde = np.mean([p.per_query_fde for p in parts], axis=0) if first.per_query_fde else np.zeros(0)
+    out = FileResult(first.file, first.scene, first.predictor, float(ade.mean()) if len(ade) else float("nan"),
+                     float(fde.mean()) if len(fde) else float("nan"), first.n_queries, first.n_pool, first.k,
+                     sum(p.seconds for p in parts), [float(a) for a in ade], [float(x) for x in fde],
+                     first.query_ids, list(seeds))
+    out.summarise()
+    if len(parts) > 1:
+        out.summary["min_fde"]["seed_range"] = [min(p.min_fde for p in parts), max(p.min_fde for p in parts)]
+    return out
 
 
 def markdown_table(results: list[FileResult]) -> str:
@@ -237,14 +294,79 @@ def markdown_table(results: list[FileResult]) -> str:
     return "\n".join(lines) + "\n\nminADE / minFDE [m] over K modes; paper columns: minADE20 / minFDE20."
 
 
+def identity_table(results: list[FileResult], metric: str = "min_fde") -> str:
+    """Markdown: per-window and per-identity means [95% bootstrap interval over identities]."""
+    names = list(dict.fromkeys(r.predictor for r in results))
+    lines = [f"| file | identities | " + " | ".join(names) + " |", "|" + "---|" * (2 + len(names))]
+    for f in dict.fromkeys(r.file for r in results):
+        row = {r.predictor: r for r in results if r.file == f}
+        cells = []
+        for n in names:
+            s = row[n].summary.get(metric) if n in row else None
+            cells.append(f"{s['per_window']:.3f} / {s['per_identity']:.3f} [{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]"
+                         if s else "")
+        n_id = next(iter(row.values())).summary.get(metric, {}).get("n_identities", "")
+        lines.append(f"| {Path(f).name} | {n_id} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + (f"\n\n{metric} [m]: per-window mean / per-identity mean [95% bootstrap interval "
+                               "over identities]; stochastic predictors averaged over their seeds.")
+
+
+def paired_differences(results: list[FileResult], pairs=None, metric: str = "min_fde") -> list[dict]:
+    """Paired per-identity differences A minus B on each file (``pairs``: (A, B) predictor names;
+    default: every pair in which A is a PG-ES variant)."""
+    from testbed.experiments.stats import paired_difference
+
+    names = list(dict.fromkeys(r.predictor for r in results))
+    if pairs is None:
+        pairs = [(a, b) for a in names if "pg_es" in a for b in names if b != a]
+    out = []
+    for f in dict.fromkeys(r.file for r in results):
+        row = {r.predictor: r for r in results if r.file == f}
+        for a, b in pairs:
+            if a in row and b in row and row[a].query_ids:
+                d = paired_difference(getattr(row[a], f"per_query_{metric[4:]}"),
+                                      getattr(row[b], f"per_query_{metric[4:]}"), row[a].query_ids)
+                out.append({"file": f, "scene": row[a].scene, "a": a, "b": b, "metric": metric, **d})
+    return out
+
+
+def paired_table(diffs: list[dict]) -> str:
+    lines = ["| file | A | B | A - B per identity [95% CI] | relative | verdict |", "|---|---|---|---|---|---|"]
+    for d in diffs:
+        lines.append(f"| {Path(d['file']).name} | {d['a']} | {d['b']} | {d['per_identity']:+.3f} "
+                     f"[{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {100 * d['relative']:+.1f}% | {d['verdict']} |")
+    return "\n".join(lines)
+
+
+def run_record(checkpoints, argv=None) -> dict:
+    """Protocol, command line and the SHA-256 of each checkpoint used (for a results JSON)."""
+    import sys
+
+    from testbed.experiments.stats import PROTOCOL, sha256_file
+
+    return {"protocol": PROTOCOL, "command": list(sys.argv if argv is None else argv),
+            "checkpoints": {str(c): sha256_file(c) for c in dict.fromkeys(checkpoints) if Path(c).is_file()}}
+
+
+def spec_checkpoint(spec: str) -> str | None:
+    """The checkpoint file a ``trajicl`` spec uses (None for other predictors)."""
+    name, _, arg = spec.partition(":")
+    if name.split("@")[0] != "trajicl":
+        return None
+    from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
+
+    return arg or str(DEFAULT_CHECKPOINT)
+
+
 def _k(results, name) -> int:
     return next(r.k for r in results if r.predictor == name)
 
 
-def write_json(results: list[FileResult], path: str | Path, config: dict | None = None) -> None:
-    """Write the results (and the run's configuration) as JSON."""
+def write_json(results: list[FileResult], path: str | Path, config: dict | None = None,
+               extra: dict | None = None) -> None:
+    """Write the results (and the run's configuration, plus ``extra`` top-level keys) as JSON."""
     payload = {"config": config or {}, "paper": {m: {s: list(v) for s, v in d.items()} for m, d in PAPER_RESULTS.items()},
-               "results": [asdict(r) for r in results]}
+               **(extra or {}), "results": [asdict(r) for r in results]}
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(payload, indent=2))
 
