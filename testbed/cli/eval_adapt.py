@@ -31,7 +31,10 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=240.0, help="simulated seconds per layout")
     p.add_argument("--query-stride", type=int, default=3, help="evaluate every n-th query start step")
     p.add_argument("--curve-layouts", type=int, default=6, help="layouts for the pool-size / M curves")
-    p.add_argument("--finetune-steps", type=int, default=300, help="steps of the fine-tuning baselines")
+    p.add_argument("--finetune-steps", type=int, default=2000,
+                   help="at most this many steps of the fine-tuning baselines (default %(default)s)")
+    p.add_argument("--finetune-val-frac", type=float, default=0.2,
+                   help="early stopping on the latest share of the pool's identities (0: none; default %(default)s)")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods (default: all)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=int, default=5,
@@ -53,13 +56,15 @@ def run(args) -> int:
         raise UserError(f"--methods: unknown {unknown}; known: {', '.join(METHODS)}")
     if args.layouts < 1 or args.query_stride < 1 or args.curve_layouts < 0 or not args.duration > 0:
         raise UserError("--layouts and --query-stride must be >= 1, --curve-layouts >= 0, --duration > 0")
+    if not 0 <= args.finetune_val_frac < 1:
+        raise UserError(f"--finetune-val-frac must lie in [0, 1), got {args.finetune_val_frac}")
     if args.seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     if args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
     cfg = AdaptationConfig(layouts=args.layouts, duration_s=args.duration, query_stride=args.query_stride,
                            curve_layouts=args.curve_layouts, finetune_steps=args.finetune_steps, seed=args.seed,
-                           seeds=args.seeds)
+                           seeds=args.seeds, finetune_val_frac=args.finetune_val_frac)
     payload, report = run_adaptation(args.checkpoint, cfg, args.out, methods, progress=not args.no_progress,
                                      threads=args.threads, **backend_options(args))
     print(markdown_summary(payload))

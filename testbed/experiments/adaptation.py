@@ -8,6 +8,7 @@ the latest 20% are queries; examples are causal and hold no neighbour's future:
     cv, cvm_s, knn_stes, mix               training-free baselines
     zero_shot                              TrajICL without examples
     random, stes, pg_es_min, pg_es_max     TrajICL with M examples chosen from the pool
+    pg_es_min_pool2, pg_es_max_pool2       PG-ES over the whole pool, two iterations
     finetune_full, finetune_head           TrajICL's weights tuned on the same pool, then zero-shot
 
 and two curves for PG-ES: error against the share of the pool available (earliest windows first,
@@ -40,11 +41,14 @@ __all__ = ["AdaptationConfig", "evaluate_layout", "run_adaptation", "METHODS", "
 
 STOCHASTIC = ("cvm_s", "knn_stes", "mix", "random")
 """Methods that sample: scored at ``AdaptationConfig.seeds`` seeds, per-query errors averaged."""
-PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max")
+PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max", "pg_es_min_pool2", "pg_es_max_pool2")
          for b in ("stes", "zero_shot", "random", "mix", "finetune_full", "finetune_head")]
 """Paired per-identity differences reported (A minus B), where both were run."""
 METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max",
-           "finetune_full", "finetune_head")
+           "pg_es_min_pool2", "pg_es_max_pool2", "finetune_full", "finetune_head")
+"""``pg_es_{min,max}``: the STES top-32 re-ranked once; ``pg_es_{min,max}_pool2``: the whole pool
+re-ranked, two iterations (the paper's ablation); min / max = the two readings of "minimum over K"
+(least similar mode / closest mode)."""
 POOL_FRACTIONS = (0.05, 0.1, 0.2, 0.5, 1.0)
 EXAMPLE_COUNTS = (0, 2, 4, 8, 16)
 
@@ -53,8 +57,10 @@ EXAMPLE_COUNTS = (0, 2, 4, 8, 16)
 class AdaptationConfig:
     """layouts: number of held-out layouts; duration_s / warmup_s: simulated time per layout [s];
     query_stride: evaluate every n-th query start step; num_examples: M; curve_layouts: layouts
-    (the first ones) on which the two curves are measured; finetune_steps: optimiser steps of
-    the fine-tuning baselines; seed: simulation and predictor seed; seeds: the stochastic
+    (the first ones) on which the two curves are measured; finetune_steps: at most this many
+    optimiser steps of the fine-tuning baselines, early-stopped on the latest ``finetune_val_frac``
+    of the pool's identities (0: no early stopping; the fine-tuning uses the whole pool, so unlike
+    the in-context methods it is not causal per query: an advantage to the baseline); seed: simulation and predictor seed; seeds: the stochastic
     methods (:data:`STOCHASTIC`) run at seeds ``seed .. seed + seeds - 1``, errors averaged."""
 
     layouts: int = 20
@@ -63,7 +69,8 @@ class AdaptationConfig:
     query_stride: int = 3
     num_examples: int = 8
     curve_layouts: int = 6
-    finetune_steps: int = 300
+    finetune_steps: int = 2000
+    finetune_val_frac: float = 0.2
     seed: int = 0
     seeds: int = 5
 
@@ -90,11 +97,13 @@ class _EarliestPool:
         return self.inner.predict(past, mask)
 
 
-def _trajicl(model, selection: str, m: int, seed: int, reduce: str = "min_similarity"):
+def _trajicl(model, selection: str, m: int, seed: int, reduce: str = "min_similarity", candidates: int | None = None,
+             iterations: int = 1):
     from testbed.predict.trajicl.predictor import TrajICLPredictor
 
     return TrajICLPredictor(model=model, selection=selection, num_examples=m, pg_reduce=reduce,
-                            pg_candidates=max(32, 2 * m), seed=seed)
+                            pg_candidates=max(32, 2 * m) if candidates is None else candidates,
+                            pg_iterations=iterations, seed=seed)
 
 
 def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods, seed: int | None = None) -> dict:
@@ -112,9 +121,12 @@ def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods, seed: in
         "stes": lambda: _trajicl(model, "stes", m, seed),
         "pg_es_min": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity"),
         "pg_es_max": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity"),
-        "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed), "none", 0, seed),
+        "pg_es_min_pool2": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity", 0, 2),
+        "pg_es_max_pool2": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity", 0, 2),
+        "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed,
+                                                   val_frac=cfg.finetune_val_frac), "none", 0, seed),
         "finetune_head": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, head_only=True,
-                                                   lr=1e-3, seed=seed), "none", 0, seed),
+                                                   lr=1e-3, seed=seed, val_frac=cfg.finetune_val_frac), "none", 0, seed),
     }
     return {name: build[name]() for name in methods}
 
@@ -263,7 +275,7 @@ def _targets(summary: dict) -> dict:
     fde = {k: v["min_fde"] for k, v in summary.items()}
     t = {}
     if {"pg_es_min", "pg_es_max", "zero_shot"} <= fde.keys():
-        best = min(fde["pg_es_min"], fde["pg_es_max"])
+        best = min(fde[k] for k in fde if k.startswith("pg_es"))
         t["pg_es_gain_over_zero_shot"] = 1 - best / fde["zero_shot"]
         t["pg_es_20pct_below_zero_shot"] = t["pg_es_gain_over_zero_shot"] >= 0.20
     if {"pg_es_min", "stes", "random"} <= fde.keys():

@@ -80,11 +80,14 @@ class FileResult:
 TRAJICL_VARIANTS = {
     "pg_es": {"selection": "pg_es", "pg_reduce": "min_similarity"},
     "pg_es_max": {"selection": "pg_es", "pg_reduce": "max_similarity"},
+    "pg_es_pool2": {"selection": "pg_es", "pg_reduce": "min_similarity", "pg_candidates": 0, "pg_iterations": 2},
+    "pg_es_max_pool2": {"selection": "pg_es", "pg_reduce": "max_similarity", "pg_candidates": 0, "pg_iterations": 2},
     "stes": {"selection": "stes"},
     "random": {"selection": "random"},
     "none": {"selection": "none"},
 }
-"""``trajicl@VARIANT``: how the examples are chosen (``none`` = zero-shot)."""
+"""``trajicl@VARIANT``: how the examples are chosen (``none`` = zero-shot; ``*_pool2``: PG-ES over the
+whole pool, two iterations)."""
 SEEDED_BASELINES = ("cvm_s", "knn_stes", "mix")
 """Registry names that take the run's ``seed``."""
 

@@ -5,7 +5,8 @@ predict(past, mask) for everyone observed now:
 1. one centred query per observed pedestrian (``observed_batch``: the target + nearest neighbours);
 2. examples from the pool (``selection``):
    - ``"stes"``: the M most STES-similar pool windows;
-   - ``"pg_es"``: predict with the STES top-M, then re-rank the STES top-``pg_candidates`` by
+   - ``"pg_es"``: predict with the STES top-M, then re-rank the STES top-``pg_candidates`` (0: the
+     whole pool) by
      prediction-guided similarity (``pg_reduce``: ``"min_similarity"`` = the paper's literal
      "minimum over K", ``"max_similarity"`` = the closest mode) and predict again; repeated
      ``pg_iterations`` times (1-3);
@@ -49,7 +50,8 @@ class TrajICLPredictor:
     selection: ``"pg_es"`` | ``"stes"`` | ``"random"`` | ``"none"``.
     num_examples: M examples per query (8 in the paper).
     pg_reduce, pg_iterations, pg_candidates: PG-ES aggregation over K, rounds (1-3), and how many
-        STES candidates it re-ranks.
+        STES candidates it re-ranks (0: every pool entry, i.e. PG-ES over the whole pool; the
+        first prediction still uses the STES top-M).
     pool: an ExamplePool to share (default: a new one of ``pool_capacity`` entries).
     radius: neighbour radius [m] for the queries. batch_size: queries per network call.
     seed: for ``"random"`` selection (re-seeded by ``reset``).
@@ -68,7 +70,7 @@ class TrajICLPredictor:
             raise UserError(f"TrajICLPredictor: pg_iterations must be 1, 2 or 3, got {pg_iterations}")
         if num_examples < 0 or batch_size < 1:
             raise UserError("TrajICLPredictor: num_examples must be >= 0 and batch_size >= 1")
-        if pg_candidates < num_examples:
+        if pg_candidates != 0 and pg_candidates < num_examples:
             raise UserError(f"TrajICLPredictor: pg_candidates={pg_candidates} < num_examples={num_examples}")
         if model is None:
             path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
@@ -136,12 +138,16 @@ class TrajICLPredictor:
             if self.selection == "random":
                 return self._run(q_feat, q_tok_mask, random_select(self._rng, len(self.pool), len(query), m), origin)
             c = self.pg_candidates if self.selection == "pg_es" else m
+            c = len(self.pool) if c == 0 else c
             cand = self.pool.stes_index().select(filled, c)  # (B, <=c) least..most similar
             pred = self._run(q_feat, q_tok_mask, cand[:, -m:], origin)
             if self.selection == "stes":
                 return pred
+            step = max(1, 4096 // max(1, cand.shape[1]))  # queries per pgs_select call: bounded memory
             for _ in range(self.pg_iterations):  # pool views: pgs_select converts only the candidates
-                chosen = pgs_select(filled, pred, cand, self.pool.past, self.pool.future, m, self.pg_reduce)
+                chosen = np.concatenate([pgs_select(filled[s:s + step], pred[s:s + step], cand[s:s + step],
+                                                    self.pool.past, self.pool.future, m, self.pg_reduce)
+                                         for s in range(0, len(cand), step)])
                 pred = self._run(q_feat, q_tok_mask, chosen, origin)
             return pred
 

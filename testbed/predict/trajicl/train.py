@@ -112,7 +112,8 @@ class TrainConfig:
     log_every: steps between log rows. val_groups: scene groups held out for validation (the last
     ones). val_queries: at most this many validation queries (evaluated at each checkpoint).
     example_rule: which windows may serve as a query's examples (see the module docstring).
-    threads: torch CPU threads (None: leave torch's default).
+    threads: torch CPU threads (None: leave torch's default). device: torch device of the model
+        ("cpu", "cuda"); the data, example selection and training state stay on the CPU.
     stream_shards: with a :class:`~testbed.data.dataset.Dataset` as data, hold only this many
         shards (scenes) in memory at a time (0: load everything). See :class:`_ShardStream`.
     """
@@ -131,6 +132,7 @@ class TrainConfig:
     example_rule: str = "no_future_overlap"
     threads: int | None = None
     progress: bool = True
+    device: str = "cpu"
     stream_shards: int = 0
 
     def __post_init__(self) -> None:
@@ -498,8 +500,9 @@ class _StopRequest:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self) -> None:
+    def __init__(self, time_limit_s: float | None = None) -> None:
         self.signal: str | None = None
+        self.deadline = None if time_limit_s is None else time.monotonic() + time_limit_s
         self._old: dict = {}
 
     def _handle(self, signum, frame) -> None:
@@ -519,6 +522,10 @@ class _StopRequest:
             signal.signal(sig, old)
 
 
+def _device(model: TrajICL) -> torch.device:
+    return next(model.parameters()).device
+
+
 def _evaluate(model: TrajICL, corpus: _Corpus, rows: np.ndarray, examples: np.ndarray | None,
               batch_size: int) -> dict[str, float]:
     """minADE / minFDE [m] over ``rows`` without augmentation."""
@@ -529,6 +536,7 @@ def _evaluate(model: TrajICL, corpus: _Corpus, rows: np.ndarray, examples: np.nd
             r = rows[s:s + batch_size]
             batch = collate_windows(corpus.traj, corpus.mask, r, None if examples is None else examples[r],
                                     t_obs=corpus.t_obs)
+            batch = batch.to(_device(model))
             pred = model(batch).pred
             err = torch.linalg.vector_norm(pred - batch.target[:, None], dim=-1)  # (B, K, T)
             ade.append(err.mean(-1).min(1).values)
@@ -547,7 +555,9 @@ def _precompute_example_features(model: TrajICL, corpus: _Corpus, rows: np.ndarr
             traj, mask = corpus.traj[r], mask_neighbour_futures(corpus.mask[r], corpus.t_obs)
             origin = traj[:, 0, corpus.t_obs - 1]
             traj = np.where(mask[..., None], traj - origin[:, None, None], 0.0).astype(np.float32)
-            feat[torch.from_numpy(r)] = model.encode_examples(torch.from_numpy(traj), torch.from_numpy(mask))
+            dev = _device(model)
+            feat[torch.from_numpy(r)] = model.encode_examples(torch.from_numpy(traj).to(dev),
+                                                              torch.from_numpy(mask).to(dev)).cpu()
     model.train()
     return feat
 
@@ -600,6 +610,7 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
             safe = torch.from_numpy(np.maximum(ex_rows, 0))
             batch = TrajICLBatch(batch.query, batch.query_mask, None, None, batch.ex_rel, batch.ex_valid,
                                  batch.target, ex_feat=block.features[safe] * batch.ex_valid[..., None, None])
+        batch = batch.to(_device(model))
         lr = lr_at(stage, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
@@ -621,6 +632,8 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
                       queries_per_s=f"{(done - start) * stage.batch_size / max(elapsed, 1e-9):.1f}",
                       elapsed_s=f"{elapsed:.1f}")
             running, n_running = 0.0, 0
+        if stop is not None and stop.deadline is not None and time.monotonic() >= stop.deadline and stop.signal is None:
+            stop.signal = "time_limit"
         stopping = stop is not None and stop.signal is not None
         if done % config.checkpoint_every == 0 or done == end or stopping:
             if val is not None and len(val.rows) and (done % config.checkpoint_every == 0 or done == stage.steps):
@@ -721,7 +734,7 @@ def _cap_validation(rows: np.ndarray, config: TrainConfig) -> np.ndarray:
 
 
 _RUN_FILE = "run.json"
-_RUN_FREE_FIELDS = ("threads", "progress")
+_RUN_FREE_FIELDS = ("threads", "progress", "device")
 """TrainConfig fields a resumed run may change (they do not change what is computed, except that
 float results match bit for bit only at the same number of threads)."""
 
@@ -768,11 +781,13 @@ def _stage_finished(out_dir: Path, stage_id: int, stage: StageConfig) -> bool:
 
 
 def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable[WindowSet]],
-          out_dir: str | Path, *, stop_after: int | None = None) -> TrainResult:
+          out_dir: str | Path, *, stop_after: int | None = None, time_limit_s: float | None = None) -> TrainResult:
     """Train TrajICL in two stages; resumes from the training state in ``out_dir`` if present.
 
     stop_after: run at most this many optimiser steps in this call (then save the training state and
     return with ``complete`` False); a later call with the same arguments continues.
+    time_limit_s: likewise, stop (saving the state) after the first step that ends past this many
+    seconds of wall-clock time from the call (``interrupted`` is then ``"time_limit"``).
 
     data: WindowSets (each may hold several scenes; every (WindowSet, scene) pair is one scene group
     that examples are drawn from), a callable returning them, or a
@@ -787,7 +802,7 @@ def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable
     mc = config.model
     sources = _training_data(config, data)
     torch.manual_seed(config.seed)
-    model = TrajICL(mc)
+    model = TrajICL(mc).to(config.device)
     n_params = count_parameters(model)
     tqdm.write(f"TrajICL: {n_params:,} parameters; {sources.num_train:,} training windows in "
                f"{sources.num_groups - config.val_groups} scene groups, {sources.num_val:,} validation queries"
@@ -799,7 +814,7 @@ def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable
                  "num_train_windows": int(sources.num_train), "scene_groups": sources.group_names}
     result = TrainResult(checkpoint=out_dir / "trajicl.safetensors", stage_checkpoints={}, num_parameters=n_params)
     budget = stop_after
-    with _StopRequest() as stop:
+    with _StopRequest(time_limit_s) as stop:
         return _train_stages(config, sources, model, out_dir, log, meta_base, result, budget, stop)
 
 
@@ -813,7 +828,7 @@ def _train_stages(config, sources, model, out_dir, log, meta_base, result, budge
             return result
         if stage_path.exists():
             model, meta = load_checkpoint(stage_path, expect_config=mc)
-            model.train()
+            model = model.to(config.device).train()
             result.final_loss[stage_id] = meta.get("final_loss", float("nan"))
             continue
         loss, val, ran = _run_stage(stage_id, stage, model, sources.factory(stage_id, stage),
