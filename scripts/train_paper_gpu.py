@@ -1,7 +1,8 @@
 """One call: generate training scenes and train the ``paper`` TrajICL preset on a GPU, within a time limit.
 
     python scripts/train_paper_gpu.py --out "$OUT"                          # on the device machine
-    python scripts/train_paper_gpu.py --out /tmp/t --scenes 3 --duration 20 --steps 3 3 --time-limit 60   # CPU smoke test
+    python scripts/train_paper_gpu.py --out /tmp/t --scenes 3 --duration 20 --steps 3 3 --batch 8 4 \
+        --val-queries 16 --time-limit 120 --workers 1                      # CPU smoke test
 
 Writes under ``--out``: ``data/`` (the generated dataset, deleted with ``--drop-data``),
 ``train/`` (``log.csv``, ``loss.png``, ``run.json``, ``latest.safetensors`` and, when both stages
@@ -34,6 +35,7 @@ def main(argv=None) -> int:
     p.add_argument("--batch", type=int, nargs=2, default=(64, 32), metavar=("STAGE1", "STAGE2"))
     p.add_argument("--time-limit", type=float, default=480.0, help="seconds of training in this call")
     p.add_argument("--preset", default="paper")
+    p.add_argument("--val-queries", type=int, default=1024, help="validation queries at each checkpoint")
     p.add_argument("--workers", type=int, default=None, help="processes generating the scenes")
     p.add_argument("--drop-data", action="store_true", help="delete the generated data afterwards")
     args = p.parse_args(argv)
@@ -60,7 +62,7 @@ def main(argv=None) -> int:
                          stage1=StageConfig(steps=args.steps[0], batch_size=args.batch[0], lr=1e-3, warmup_steps=200),
                          stage2=StageConfig(steps=args.steps[1], batch_size=args.batch[1], lr=5e-4, warmup_steps=200,
                                             num_examples=8),
-                         val_groups=min(4, args.scenes - 1), stream_shards=16, checkpoint_every=250,
+                         val_groups=min(4, args.scenes - 1), val_queries=args.val_queries, stream_shards=16, checkpoint_every=250,
                          progress=False, device=device, threads=None if device == "cuda" else 1)
     t1 = time.perf_counter()
     result = train(config, Dataset(out / "data"), out / "train", time_limit_s=args.time_limit)
@@ -71,7 +73,7 @@ def main(argv=None) -> int:
     done = {s: max([int(r["step"]) for r in rows if r["stage"] == s] or [0]) for s in ("1", "2")}
     summary = {"device": torch.cuda.get_device_name(0) if device == "cuda" else platform.processor() or "cpu",
                "torch": torch.__version__, "preset": args.preset, "parameters": result.num_parameters,
-               "scenes": args.scenes, "windows_generated": gen.report.summary() if hasattr(gen, "report") else None,
+               "scenes": args.scenes, "generate_report": gen.report.summary() if hasattr(gen, "report") else None,
                "generate_s": round(t_gen, 1), "train_s": round(t_train, 1), "steps_done": done,
                "steps_planned": list(args.steps), "complete": result.complete, "interrupted": result.interrupted,
                "val": result.val, "command": sys.argv}
