@@ -52,6 +52,7 @@ def test_medium_preset_size():
 
 def test_interrupted_run_resumes_to_the_uninterrupted_one(data, tmp_path, monkeypatch):
     cfg = _config()
+    handler_before = signal.getsignal(signal.SIGTERM)
     full = train(cfg, data, tmp_path / "full")
     part = tmp_path / "part"
     # sitting 1: stops inside stage 1 (step 7, between two checkpoints)
@@ -75,7 +76,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_one(data, tmp_path, monkey
     _same_weights(full.checkpoint, last.checkpoint)
     _same_weights(full.stage_checkpoints[1], last.stage_checkpoints[1])
     assert _losses(tmp_path / "full") == _losses(part)  # every log row, same loss, same validation
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
+    assert signal.getsignal(signal.SIGTERM) is handler_before  # handlers restored
 
 
 def test_resume_refuses_other_settings(data, tmp_path):
