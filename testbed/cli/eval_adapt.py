@@ -45,9 +45,14 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=240.0, help="simulated seconds per layout")
     p.add_argument("--query-stride", type=int, default=3, help="evaluate every n-th query start step")
     p.add_argument("--curve-layouts", type=int, default=6, help="layouts for the pool-size / M curves")
-    p.add_argument("--finetune-steps", type=int, default=300, help="steps of the fine-tuning baselines")
+    p.add_argument("--finetune-steps", type=int, default=2000,
+                   help="at most this many steps of the fine-tuning baselines (default %(default)s)")
+    p.add_argument("--finetune-val-frac", type=float, default=0.2,
+                   help="early stopping on the latest share of the pool's identities (0: none; default %(default)s)")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods (default: all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=5,
+                   help="the sampling methods (cvm_s, knn_stes, mix, random) run at this many seeds, errors averaged")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads per job (default 1: many small calls; more contend with the other workers)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -67,10 +72,16 @@ def run(args) -> int:
             or args.query_stride < 1 or args.curve_layouts < 0 or not args.duration > 0):
         raise UserError("--layouts and --family-layouts must be >= 0 (not both 0), --query-stride >= 1, "
                         "--curve-layouts >= 0, --duration > 0")
+    if not 0 <= args.finetune_val_frac < 1:
+        raise UserError(f"--finetune-val-frac must lie in [0, 1), got {args.finetune_val_frac}")
+    if args.seeds < 1:
+        raise UserError(f"--seeds must be >= 1, got {args.seeds}")
     if args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
-    cfg = AdaptationConfig(layouts=args.layouts, family_layouts=args.family_layouts, duration_s=args.duration, query_stride=args.query_stride,
-                           curve_layouts=args.curve_layouts, finetune_steps=args.finetune_steps, seed=args.seed)
+    cfg = AdaptationConfig(layouts=args.layouts, family_layouts=args.family_layouts, duration_s=args.duration,
+                           query_stride=args.query_stride, curve_layouts=args.curve_layouts,
+                           finetune_steps=args.finetune_steps, seed=args.seed, seeds=args.seeds,
+                           finetune_val_frac=args.finetune_val_frac)
     payload, report = run_adaptation(args.checkpoint, cfg, args.out, methods, progress=not args.no_progress,
                                      scenes=args.scenes, threads=args.threads, **backend_options(args))
     print(markdown_summary(payload))

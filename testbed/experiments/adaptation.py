@@ -10,6 +10,7 @@ the latest 20% are queries; examples are causal and hold no neighbour's future:
     cv, cvm_s, knn_stes, mix               training-free baselines
     zero_shot                              TrajICL without examples
     random, stes, pg_es_min, pg_es_max     TrajICL with M examples chosen from the pool
+    pg_es_min_pool2, pg_es_max_pool2       PG-ES over the whole pool, two iterations
     finetune_full, finetune_head           TrajICL's weights tuned on the same pool, then zero-shot
 
 and two curves for PG-ES: error against the share of the pool available (earliest windows first,
@@ -32,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from testbed.data.simulated import simulate_tracks
-from testbed.data.windows import WindowSet, extract_windows, split_by_first_appearance
+from testbed.data.windows import WindowSet, extract_windows
 from testbed.errors import UserError
-from testbed.experiments.eval_prediction import evaluate_tracks
+from testbed.experiments.eval_prediction import evaluate_tracks, protocol_split, run_record
+from testbed.experiments.stats import paired_difference, summarise_errors
 from testbed.parallel import Job, RunReport, run_jobs, torch_threads
 
 __all__ = ["AdaptationConfig", "EvalScene", "evaluation_scenes", "evaluate_layout", "run_adaptation", "METHODS",
@@ -42,8 +44,16 @@ __all__ = ["AdaptationConfig", "EvalScene", "evaluation_scenes", "evaluate_layou
 
 GROUP_SEEDS, GROUP_FAMILIES, GROUP_GIVEN = "unseen seeds", "unseen families", "given scenes"
 
+STOCHASTIC = ("cvm_s", "knn_stes", "mix", "random")
+"""Methods that sample: scored at ``AdaptationConfig.seeds`` seeds, per-query errors averaged."""
+PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max", "pg_es_min_pool2", "pg_es_max_pool2")
+         for b in ("stes", "zero_shot", "random", "mix", "finetune_full", "finetune_head")]
+"""Paired per-identity differences reported (A minus B), where both were run."""
 METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max",
-           "finetune_full", "finetune_head")
+           "pg_es_min_pool2", "pg_es_max_pool2", "finetune_full", "finetune_head")
+"""``pg_es_{min,max}``: the STES top-32 re-ranked once; ``pg_es_{min,max}_pool2``: the whole pool
+re-ranked, two iterations (the paper's ablation); min / max = the two readings of "minimum over K"
+(least similar mode / closest mode)."""
 POOL_FRACTIONS = (0.05, 0.1, 0.2, 0.5, 1.0)
 EXAMPLE_COUNTS = (0, 2, 4, 8, 16)
 
@@ -55,8 +65,11 @@ class AdaptationConfig:
     number of held-out seeds a bare family name in ``evaluation_scenes`` stands for;
     duration_s / warmup_s: simulated time per layout [s];
     query_stride: evaluate every n-th query start step; num_examples: M; curve_layouts: layouts
-    (the first ones) on which the two curves are measured; finetune_steps: optimiser steps of
-    the fine-tuning baselines; seed: simulation and predictor seed."""
+    (the first ones) on which the two curves are measured; finetune_steps: at most this many
+    optimiser steps of the fine-tuning baselines, early-stopped on the latest ``finetune_val_frac``
+    of the pool's identities (0: no early stopping; the fine-tuning uses the whole pool, so unlike
+    the in-context methods it is not causal per query: an advantage to the baseline); seed: simulation and predictor seed; seeds: the stochastic
+    methods (:data:`STOCHASTIC`) run at seeds ``seed .. seed + seeds - 1``, errors averaged."""
 
     layouts: int = 20
     family_layouts: int = 10
@@ -65,8 +78,10 @@ class AdaptationConfig:
     query_stride: int = 3
     num_examples: int = 8
     curve_layouts: int = 6
-    finetune_steps: int = 300
+    finetune_steps: int = 2000
+    finetune_val_frac: float = 0.2
     seed: int = 0
+    seeds: int = 5
 
 
 class _EarliestPool:
@@ -91,18 +106,20 @@ class _EarliestPool:
         return self.inner.predict(past, mask)
 
 
-def _trajicl(model, selection: str, m: int, seed: int, reduce: str = "min_similarity"):
+def _trajicl(model, selection: str, m: int, seed: int, reduce: str = "min_similarity", candidates: int | None = None,
+             iterations: int = 1):
     from testbed.predict.trajicl.predictor import TrajICLPredictor
 
     return TrajICLPredictor(model=model, selection=selection, num_examples=m, pg_reduce=reduce,
-                            pg_candidates=max(32, 2 * m), seed=seed)
+                            pg_candidates=max(32, 2 * m) if candidates is None else candidates,
+                            pg_iterations=iterations, seed=seed)
 
 
-def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods) -> dict:
+def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods, seed: int | None = None) -> dict:
     from testbed.predict import make_predictor
     from testbed.predict.trajicl.finetune import finetune
 
-    m, seed = cfg.num_examples, cfg.seed
+    m, seed = cfg.num_examples, cfg.seed if seed is None else seed
     build = {
         "cv": lambda: make_predictor("cv"),
         "cvm_s": lambda: make_predictor("cvm_s", seed=seed),
@@ -113,9 +130,12 @@ def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods) -> dict:
         "stes": lambda: _trajicl(model, "stes", m, seed),
         "pg_es_min": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity"),
         "pg_es_max": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity"),
-        "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed), "none", 0, seed),
+        "pg_es_min_pool2": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity", 0, 2),
+        "pg_es_max_pool2": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity", 0, 2),
+        "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed,
+                                                   val_frac=cfg.finetune_val_frac), "none", 0, seed),
         "finetune_head": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, head_only=True,
-                                                   lr=1e-3, seed=seed), "none", 0, seed),
+                                                   lr=1e-3, seed=seed, val_frac=cfg.finetune_val_frac), "none", 0, seed),
     }
     return {name: build[name]() for name in methods}
 
@@ -190,12 +210,22 @@ def evaluate_layout(checkpoint: str, layout: EvalScene, cfg: AdaptationConfig, m
         model, _ = load_checkpoint(checkpoint)
         scene = resolve_scene(layout.spec)
         tracks = simulate_tracks(scene, duration_s=cfg.duration_s, seed=cfg.seed + seed, warmup_s=cfg.warmup_s)
-        pool, _ = split_by_first_appearance(extract_windows(tracks, scene=scene.name), 0.8)
+        pool, _ = protocol_split(tracks, extract_windows(tracks, scene=scene.name), 0.8)
         res = evaluate_tracks(tracks, _predictors(model, pool, cfg, methods), file=name,
                               query_stride=cfg.query_stride)
+        sampled = [m for m in methods if m in STOCHASTIC]
+        more = [evaluate_tracks(tracks, _predictors(model, pool, cfg, sampled, cfg.seed + i), file=name,
+                                query_stride=cfg.query_stride) for i in range(1, cfg.seeds)] if sampled else []
+        per_query = {}
         for r in res:
-            rows.append({"layout": name, "family": family, "group": layout.group, "method": r.predictor, "min_ade": r.min_ade,
-                         "min_fde": r.min_fde, "queries": r.n_queries, "pool": r.n_pool, "seconds": r.seconds})
+            runs = [r] + [x for other in more for x in other if x.predictor == r.predictor]
+            ade = np.mean([x.per_query_ade for x in runs], axis=0)
+            fde = np.mean([x.per_query_fde for x in runs], axis=0)
+            per_query[r.predictor] = {"ids": r.query_ids, "ade": ade.tolist(), "fde": fde.tolist()}
+            rows.append({"layout": name, "family": family, "group": layout.group, "method": r.predictor,
+                         "min_ade": float(ade.mean()) if len(ade) else float("nan"),
+                         "min_fde": float(fde.mean()) if len(fde) else float("nan"), "queries": r.n_queries,
+                         "pool": r.n_pool, "seeds": len(runs), "seconds": sum(x.seconds for x in runs)})
         if curves:
             fr = {f"pool_{f:g}": _EarliestPool(_trajicl(model, "pg_es", cfg.num_examples, cfg.seed,
                                                         pg_reduce_for_curves), f, pool) for f in POOL_FRACTIONS}
@@ -208,7 +238,7 @@ def evaluate_layout(checkpoint: str, layout: EvalScene, cfg: AdaptationConfig, m
                 m_curve.append({"layout": name, "num_examples": int(r.predictor[2:]), "min_ade": r.min_ade,
                                 "min_fde": r.min_fde})
     return {"rows": rows, "pool_curve": pool_curve, "examples_curve": m_curve, "tracks": len(tracks.ids),
-            "seconds": time.perf_counter() - t0}
+            "per_query": per_query, "seconds": time.perf_counter() - t0}
 
 
 def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir: str | Path, methods=METHODS,
@@ -253,10 +283,18 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
     parts = list(report.results.values())  # job (= layout) order
     rows = [r for p in parts for r in p["rows"]]
     summary = _summarise(rows)
+    identity, paired = _identity_statistics([p["per_query"] for p in parts])
     groups = list(dict.fromkeys(r["group"] for r in rows))
-    by_group = {g: _summarise([r for r in rows if r["group"] == g]) for g in groups}
-    payload = {"config": asdict(cfg), "layouts": [[x.family or x.spec, x.seed] for x in done],
-               "scenes": [asdict(x) for x in done], "summary": summary, "summary_by_group": by_group,
+    by_group, ident_by_group, paired_by_group = {}, {}, {}
+    for g in groups:
+        by_group[g] = _summarise([r for r in rows if r["group"] == g])
+        ident_by_group[g], paired_by_group[g] = _identity_statistics(
+            [p["per_query"] for p in parts if p["rows"] and p["rows"][0]["group"] == g])
+    payload = {"config": asdict(cfg), **run_record([checkpoint]),
+               "layouts": [[x.family or x.spec, x.seed] for x in done], "scenes": [asdict(x) for x in done],
+               "summary": summary, "per_identity": identity, "paired": paired,
+               "summary_by_group": by_group, "per_identity_by_group": ident_by_group,
+               "paired_by_group": paired_by_group,
                "targets": _targets(summary), "targets_by_group": {g: _targets(v) for g, v in by_group.items()},
                "per_layout": rows,
                "pool_curve": [r for p in parts for r in p["pool_curve"]],
@@ -277,12 +315,33 @@ def _summarise(rows: list[dict]) -> dict:
     return out
 
 
+def _identity_statistics(per_layout: list[dict]) -> tuple[dict, list[dict]]:
+    """Per method: per-window / per-identity means with intervals over identities (an identity is one
+    pedestrian of one layout), pooled over layouts; and the :data:`PAIRS` paired differences."""
+    merged: dict[str, dict] = {}
+    for i, layout in enumerate(per_layout):
+        for method, q in layout.items():
+            m = merged.setdefault(method, {"ids": [], "ade": [], "fde": []})
+            m["ids"].extend(int(i) * 10_000_000 + int(x) for x in q["ids"])
+            m["ade"].extend(q["ade"])
+            m["fde"].extend(q["fde"])
+    identity = {method: {"min_ade": summarise_errors(m["ade"], m["ids"]), "min_fde": summarise_errors(m["fde"], m["ids"])}
+                for method, m in merged.items()}
+    paired = []
+    for a, b in PAIRS:
+        if a in merged and b in merged and len(merged[a]["fde"]):
+            for metric in ("fde", "ade"):
+                paired.append({"a": a, "b": b, "metric": f"min_{metric}",
+                               **paired_difference(merged[a][metric], merged[b][metric], merged[a]["ids"])})
+    return identity, paired
+
+
 def _targets(summary: dict) -> dict:
     """The issue's targets, checked on the mean minFDE over layouts."""
     fde = {k: v["min_fde"] for k, v in summary.items()}
     t = {}
     if {"pg_es_min", "pg_es_max", "zero_shot"} <= fde.keys():
-        best = min(fde["pg_es_min"], fde["pg_es_max"])
+        best = min(fde[k] for k in fde if k.startswith("pg_es"))
         t["pg_es_gain_over_zero_shot"] = 1 - best / fde["zero_shot"]
         t["pg_es_20pct_below_zero_shot"] = t["pg_es_gain_over_zero_shot"] >= 0.20
     if {"pg_es_min", "stes", "random"} <= fde.keys():
@@ -303,12 +362,34 @@ def _summary_table(s: dict) -> list[str]:
     return lines
 
 
+def _identity_tables(ident: dict, pairs: list[dict]) -> list[str]:
+    lines = []
+    if ident:
+        lines.append("\n| method | minFDE per window | per identity [95% CI] | identities |\n|---|---|---|---|")
+        for method, v in ident.items():
+            f = v["min_fde"]
+            lines.append(f"| {method} | {f['per_window']:.3f} | {f['per_identity']:.3f} "
+                         f"[{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}] | {f['n_identities']} |")
+    pairs = [d for d in pairs if d["metric"] == "min_fde"]
+    if pairs:
+        lines.append("\n| A | B | minFDE A - B per identity [95% CI] | relative | verdict |\n|---|---|---|---|---|")
+        for d in pairs:
+            lines.append(f"| {d['a']} | {d['b']} | {d['per_identity']:+.3f} [{d['ci95'][0]:+.3f}, "
+                         f"{d['ci95'][1]:+.3f}] | {100 * d['relative']:+.1f}% | {d['verdict']} |")
+    return lines
+
+
 def markdown_summary(payload: dict) -> str:
+    """Per group of scenes: the mean over layouts, per-identity means with intervals, and the paired
+    differences; then the targets and the curves."""
     by_group = payload.get("summary_by_group") or {"all": payload["summary"]}
+    ident_by = payload.get("per_identity_by_group") or {"all": payload.get("per_identity", {})}
+    paired_by = payload.get("paired_by_group") or {"all": payload.get("paired", [])}
     lines = []
     for group, s in by_group.items():
         n = len({r["layout"] for r in payload["per_layout"] if r.get("group", "all") == group})
-        lines += [f"### {group} ({n} layouts)", ""] + _summary_table(s) + [""]
+        lines += [f"### {group} ({n} layouts)", "", "Mean over layouts:", ""] + _summary_table(s)
+        lines += _identity_tables(ident_by.get(group, {}), paired_by.get(group, [])) + [""]
     n = len(payload["layouts"])
     failed = payload.get("failed_layouts", [])
     lines.append(f"Mean over {n} layouts" + (f" ({len(failed)} failed: "
