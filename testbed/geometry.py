@@ -13,7 +13,7 @@ import shapely
 
 from testbed.scene import Scene
 
-__all__ = ["Grid", "occupancy_grid", "free_space"]
+__all__ = ["Grid", "occupancy_grid", "conservative_occupancy", "free_space"]
 
 
 @dataclass(frozen=True)
@@ -102,4 +102,36 @@ def occupancy_grid(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) 
         shape = obstacles.buffer(inflate) if inflate > 0 else obstacles
         shapely.prepare(shape)
         occupied |= shapely.contains_xy(shape, x, y)
+    return grid, occupied
+
+
+def conservative_occupancy(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) -> tuple[Grid, np.ndarray]:
+    """:func:`occupancy_grid` that resolves every obstacle, however thin: a cell is occupied when its
+    centre lies within ``inflate`` of an obstacle (as there) *or* when an obstacle touches the cell
+    at all (its closed square). A wall thinner than a cell therefore still leaves an unbroken line of
+    occupied cells, which no 4- or 8-connected path can cross; coarse grids over large scenes may
+    close gaps narrower than about a cell, never open one. Returns ``(grid, occupied)`` as
+    :func:`occupancy_grid` does.
+
+    Cost: one exact box test per cell near an obstacle outline (those whose centre lies within half
+    a cell diagonal of it), so about (obstacle perimeter / resolution) tests.
+    """
+    grid, occupied = occupancy_grid(scene, resolution, inflate)
+    obstacles = scene.obstacle_union()
+    if obstacles.is_empty:
+        return grid, occupied
+    half = 0.5 * grid.resolution
+    centers = grid.cell_centers()
+    x, y = centers[..., 0], centers[..., 1]
+    # every cell the obstacles touch has its centre within half a diagonal of them; the polygonal
+    # buffer is widened by 1 / cos(pi / 16) so that its chords lie outside that round offset
+    near = obstacles.buffer(half * np.sqrt(2.0) / np.cos(np.pi / 16), quad_segs=4)
+    shapely.prepare(near)
+    candidates = ~occupied & shapely.contains_xy(near, x, y)
+    iy, ix = np.nonzero(candidates)
+    if iy.size:
+        boxes = shapely.box(x[iy, ix] - half, y[iy, ix] - half, x[iy, ix] + half, y[iy, ix] + half)
+        shapely.prepare(obstacles)
+        touched = shapely.intersects(obstacles, boxes)
+        occupied[iy[touched], ix[touched]] = True
     return grid, occupied

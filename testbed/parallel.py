@@ -499,15 +499,17 @@ def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None
 # -- CLI wiring shared by the commands that fan out --------------------------------------------------
 def add_backend_arguments(parser, *, default_workers_help: str = "the CPUs of this machine") -> None:
     """``--backend``, ``--workers``, ``--address``, ``--retries`` on an argparse parser."""
+    from testbed.cli.args import MAX_DURATION_S, count, real
+
     g = parser.add_argument_group("parallel execution")
     g.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local: worker processes (default); ray: a Ray cluster; serial: in this process")
-    g.add_argument("--workers", type=int, default=None, help=f"worker processes / concurrent Ray tasks "
+    g.add_argument("--workers", type=count(1, 4096), default=None, help=f"worker processes / concurrent Ray tasks "
                                                              f"(default: {default_workers_help})")
     g.add_argument("--address", default=None,
                    help="Ray cluster to join (e.g. auto, ray://head:10001); default: start a local Ray")
-    g.add_argument("--retries", type=int, default=2, help="attempts after a crashed or failed job (default 2)")
-    g.add_argument("--job-timeout", type=float, default=None, metavar="SECONDS",
+    g.add_argument("--retries", type=count(0, 100), default=2, help="attempts after a crashed or failed job (default 2)")
+    g.add_argument("--job-timeout", type=real(gt=0.0, le=MAX_DURATION_S), default=None, metavar="SECONDS",
                    help="stop a job that runs longer than this and count it as failed (default: no limit)")
 
 

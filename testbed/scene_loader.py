@@ -58,7 +58,7 @@ speed_mean <= speed_max``, ``radius_min <= radius_max``; names unique; obstacles
 outside the bounds; regions at least half inside the bounds with their centre inside, not more than
 half covered by obstacles and their centre not inside one; every name a flow, attractor or
 ``flow_mix`` refers to exists; each flow's route connected for a disc of the smallest pedestrian
-radius (``radius_min``), on a grid of about 0.1 m (:func:`testbed.geometry.occupancy_grid`).
+radius (``radius_min``), on a grid of about 0.1 m (:func:`testbed.geometry.conservative_occupancy`: any cell an obstacle touches is blocked, so thin walls hold on the coarser grids of large scenes).
 
 Example
 -------
@@ -161,11 +161,6 @@ import re
 from pathlib import Path
 from typing import Any
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
-
 import numpy as np
 import shapely
 
@@ -241,14 +236,11 @@ def read_scene_file(path: str | Path) -> Scene:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
         raise SceneError(source, "<file>", f"not UTF-8 text (byte {err.start})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        message = str(err)
-        where = re.search(r"\(at line (\d+), column (\d+)\)", message)
-        field = f"line {where.group(1)}, column {where.group(2)}" if where else "<toml>"
-        message = re.sub(r"\s*\(at (line \d+, column \d+|end of document)\)", "", message)
-        raise SceneError(source, field, f"invalid TOML: {message}") from None
+    from testbed.inputs import parse_toml
+
+    data, field, reason = parse_toml(text)
+    if field is not None:
+        raise SceneError(source, field, reason)
     return parse_scene(data, source)
 
 
@@ -716,12 +708,12 @@ class _RegionComponents:
     def __init__(self, scene: Scene):
         from scipy import ndimage
 
-        from testbed.geometry import occupancy_grid
+        from testbed.geometry import conservative_occupancy
 
         self.scene = scene
         self.radius = scene.pedestrians.radius_min
         resolution = max(REACH_RESOLUTION, math.sqrt(scene.bounds.area / _MAX_REACH_CELLS))
-        self.grid, blocked = occupancy_grid(scene, resolution, inflate=self.radius)  # (ny, nx) bool
+        self.grid, blocked = conservative_occupancy(scene, resolution, inflate=self.radius)  # (ny, nx) bool
         self.labels, self.count = ndimage.label(~blocked)
         self._centres = self.grid.cell_centers()  # (ny, nx, 2) [m]
         self._cache: dict[str, set[int]] = {}

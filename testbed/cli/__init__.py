@@ -19,7 +19,9 @@ def comma_list(text: str) -> tuple[str, ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from testbed.cli.args import OneLineParser
+
+    parser = OneLineParser(
         prog="testbed",
         description="Crowd testbed: simulate crowds, predict them in context, navigate among them.",
     )

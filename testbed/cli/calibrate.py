@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from testbed.errors import UserError
+from testbed.cli.args import seed
 
 EXAMPLES = """examples:
   testbed calibrate --quick                       # ~1-2 minutes
@@ -30,7 +31,7 @@ def register(sub) -> None:
     p.add_argument("--quick", action="store_true", help="short runs (~1-2 minutes) instead of the full set (~10)")
     p.add_argument("--out", type=Path, default=Path("results/calibrate"),
                    help="folder for calibrate.json, calibrate.md and the plots (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="base seed (default: %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="base seed (default: %(default)s)")
     p.add_argument("--sim-config", type=Path, default=None, metavar="TOML",
                    help="simulator settings (tables physics, social, routing) instead of the defaults")
     p.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # seconds-long smoke runs (tests)
@@ -46,19 +47,17 @@ def load_sim_config(path: Path | None):
     UserError on bad input, naming the file and the key.
     """
     import dataclasses
-    import tomllib
 
     from testbed.scene import PedestrianParams
     from testbed.sim.simulator import SimConfig
 
     if path is None:
         return SimConfig(), {}
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise UserError(f"--sim-config: {path} does not exist") from None
-    except tomllib.TOMLDecodeError as err:
-        raise UserError(f"--sim-config: {path}: {err}") from None
+    from testbed.inputs import read_toml
+
+    if not Path(path).exists():
+        raise UserError(f"--sim-config: {path} does not exist")
+    data = read_toml(path, "simulator settings file")
     pedestrians = data.pop("pedestrians", {})
     known = {f.name for f in dataclasses.fields(PedestrianParams)}
     bad = sorted(set(pedestrians) - known)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import UserError
+from testbed.cli.args import MAX_DURATION_S, density, port, real, seed
 
 EXAMPLES = """examples:
   testbed demo
@@ -36,16 +37,16 @@ def register(sub) -> None:
                        description=__doc__.split("\n\n")[1], epilog=EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scene", default="plaza_pillars", help="scene spec (default plaza_pillars)")
-    p.add_argument("--density", type=float, default=1.0, help="crowd density multiplier (default 1.0)")
-    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("--density", type=density, default=1.0, help="crowd density multiplier (default 1.0)")
+    p.add_argument("--seed", type=seed, default=0, help="episode seed (default 0)")
     p.add_argument("--agent", default="mpc_trajicl", help="agent name (default mpc_trajicl; see agents.AGENTS)")
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
-    p.add_argument("--pool-warmup", type=float, default=60.0, metavar="SECONDS",
+    p.add_argument("--pool-warmup", type=real(ge=0.0, le=MAX_DURATION_S), default=60.0, metavar="SECONDS",
                    help="seconds of the scene's history in the example pool at the start (default 60)")
     p.add_argument("--out", default="runs/demo", help="folder for episode.npz (default runs/demo)")
     p.add_argument("--headless", action="store_true", help="no viewer: run, print, write the recording, exit")
     p.add_argument("--host", default="127.0.0.1", help="viewer address (default 127.0.0.1: this machine only)")
-    p.add_argument("--port", type=int, default=8080, help="viewer port (default 8080)")
+    p.add_argument("--port", type=port, default=8080, help="viewer port (default 8080)")
     p.set_defaults(func=run)
 
 

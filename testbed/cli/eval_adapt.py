@@ -18,6 +18,7 @@ import argparse
 import sys
 
 from testbed.errors import UserError
+from testbed.cli.args import count, duration, seed
 
 
 def register(sub) -> None:
@@ -27,14 +28,14 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
     p.add_argument("--out", default="runs/adapt", help="output folder (adaptation.json/.md/.png)")
-    p.add_argument("--layouts", type=int, default=20, help="held-out layouts (default %(default)s)")
-    p.add_argument("--duration", type=float, default=240.0, help="simulated seconds per layout")
-    p.add_argument("--query-stride", type=int, default=3, help="evaluate every n-th query start step")
-    p.add_argument("--curve-layouts", type=int, default=6, help="layouts for the pool-size / M curves")
-    p.add_argument("--finetune-steps", type=int, default=300, help="steps of the fine-tuning baselines")
+    p.add_argument("--layouts", type=count(1), default=20, help="held-out layouts (default %(default)s)")
+    p.add_argument("--duration", type=duration, default=240.0, help="simulated seconds per layout")
+    p.add_argument("--query-stride", type=count(1), default=3, help="evaluate every n-th query start step")
+    p.add_argument("--curve-layouts", type=count(0), default=6, help="layouts for the pool-size / M curves")
+    p.add_argument("--finetune-steps", type=count(0), default=300, help="steps of the fine-tuning baselines")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods (default: all)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1,
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--threads", type=count(1, 1024), default=1,
                    help="torch CPU threads per job (default 1: many small calls; more contend with the other workers)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_backend_arguments(p, default_workers_help="the CPUs of this machine; one layout per worker")

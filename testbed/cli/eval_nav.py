@@ -21,6 +21,7 @@ import sys
 
 from testbed.cli import comma_list
 from testbed.errors import UserError
+from testbed.cli.args import MAX_DURATION_S, count, duration, real
 
 EXAMPLES = """examples:
   testbed eval-nav --out runs/nav
@@ -44,22 +45,22 @@ def register(sub) -> None:
                    help="comma-separated scene specs (default: %s)" % ",".join(DEFAULT_LAYOUTS))
     p.add_argument("--densities", type=comma_list, default=tuple(str(d) for d in DEFAULT_DENSITIES),
                    help="comma-separated density multipliers (default 0.5,1.0,2.0; 1.0 is 'medium')")
-    p.add_argument("--seeds", type=int, default=100, help="episodes per layout x density x agent (default 100)")
+    p.add_argument("--seeds", type=count(1), default=100, help="episodes per layout x density x agent (default 100)")
     p.add_argument("--agents", type=comma_list, default=DEFAULT_AGENTS, help="comma-separated agent names (default: %s)"
                    % ",".join(DEFAULT_AGENTS))
     p.add_argument("--visibility", choices=VISIBILITY, default="auto",
                    help="robot visible to the crowd: auto = invisible for all when mpc_oracle runs (fair "
                         "comparison), else visible; both = each non-oracle agent both ways")
-    p.add_argument("--pool-warmup", type=float, default=60.0, metavar="SECONDS",
+    p.add_argument("--pool-warmup", type=real(ge=0.0, le=MAX_DURATION_S), default=60.0, metavar="SECONDS",
                    help="seconds of the scene's history prefilled into the example pool (default 60; 0: empty)")
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
-    p.add_argument("--time-limit", type=float, default=50.0, help="episode time limit [s] (default 50)")
+    p.add_argument("--time-limit", type=duration, default=50.0, help="episode time limit [s] (default 50)")
     p.add_argument("--out", default="runs/eval_nav", help="output folder (default runs/eval_nav)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--bench", action="store_true",
                    help="instead of the sweep: time closed-loop steps (sim + TrajICL PG-ES + planning) with 50 people")
-    p.add_argument("--bench-steps", type=int, default=40, help="steps timed by --bench (default 40)")
-    p.add_argument("--bench-people", type=int, default=50, help="people observed in --bench (default 50)")
+    p.add_argument("--bench-steps", type=count(1), default=40, help="steps timed by --bench (default 40)")
+    p.add_argument("--bench-people", type=count(1), default=50, help="people observed in --bench (default 50)")
     p.add_argument("--json", default=None, help="--bench: also write the result to this JSON file")
     add_backend_arguments(p)
     p.set_defaults(func=run)

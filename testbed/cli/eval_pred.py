@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from testbed.cli.args import real, seed
 
 EXAMPLE = """example:
   testbed eval-pred ../shared/data/eth_ucy/{eth,hotel,zara1}.txt \\
@@ -25,8 +26,8 @@ def register(sub) -> None:
                    help="ETH-UCY text (frame ped x y), TrajNet++ .ndjson or .npz tracks")
     p.add_argument("--predictors", default="cvm_s,knn_stes,mix",
                    help="comma-separated registry names; 'trajicl:CKPT' passes a checkpoint (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampling predictors (default: %(default)s)")
-    p.add_argument("--frac", type=float, default=0.8, help="fraction of identities in the pool (default: %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the sampling predictors (default: %(default)s)")
+    p.add_argument("--frac", type=real(gt=0.0, le=1.0), default=0.8, help="fraction of identities in the pool (default: %(default)s)")
     p.add_argument("--json", type=Path, default=None, help="write results as JSON here")
     p.add_argument("--plot", type=Path, default=None, help="bar plot PNG (default: next to --json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -16,11 +16,11 @@ Rerunning the same command resumes: finished shards are skipped. The folder hold
 from __future__ import annotations
 
 import argparse
-import tomllib
 from pathlib import Path
 
 from testbed.cli import comma_list
 from testbed.errors import UserError
+from testbed.cli.args import MAX_DURATION_S, count, duration, real, seed
 
 
 def register(sub) -> None:
@@ -31,17 +31,17 @@ def register(sub) -> None:
     p.add_argument("out", help="dataset folder (created; an existing one with the same settings is resumed)")
     p.add_argument("--config", help="TOML file with GenerateConfig fields (scenes, families, params.FAMILY.NAME, ...); "
                                     "flags given on the command line override it")
-    p.add_argument("--scenes", type=int, help="number of scenes / shards")
+    p.add_argument("--scenes", type=count(1), help="number of scenes / shards")
     p.add_argument("--families", type=comma_list, help="comma-separated layout families (default: all)")
-    p.add_argument("--first-seed", type=int, help="seed of the first scene (default 0)")
+    p.add_argument("--first-seed", type=seed, help="seed of the first scene (default 0)")
     p.add_argument("--split", choices=("train", "held_out"),
                    help="train (default): seeds below 1,000,000; held_out: the evaluation seeds from 1,000,000")
     p.add_argument("--param", action="append", default=[], metavar="FAMILY.NAME=VALUE|LOW:HIGH",
                    help="fix a layout parameter or draw it from a range (repeatable)")
-    p.add_argument("--duration", type=float, help="simulated seconds recorded per scene (default 150)")
-    p.add_argument("--warmup", type=float, help="seconds simulated before recording (default 10)")
-    p.add_argument("--stride", type=int, help="window start stride [steps] (default 2)")
-    p.add_argument("--n-max", type=int, help="agents per window, primary included (default 16)")
+    p.add_argument("--duration", type=duration, help="simulated seconds recorded per scene (default 150)")
+    p.add_argument("--warmup", type=real(ge=0.0, le=MAX_DURATION_S), help="seconds simulated before recording (default 10)")
+    p.add_argument("--stride", type=count(1), help="window start stride [steps] (default 2)")
+    p.add_argument("--n-max", type=count(1, 1024), help="agents per window, primary included (default 16)")
     p.add_argument("--exports", type=comma_list, help="track exports: eth_ucy,trajnet (default both; 'none' for none)")
     p.add_argument("--verify", action="store_true", help="on resume, check SHA-256 of finished shards (not only sizes)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -79,12 +79,9 @@ def config_from_args(args):
     fields: dict = {}
     if args.config:
         path = Path(args.config)
-        try:
-            fields = tomllib.loads(path.read_text())
-        except OSError as err:
-            raise UserError(f"{path}: cannot read: {err.strerror}") from None
-        except tomllib.TOMLDecodeError as err:
-            raise UserError(f"{path}: not valid TOML: {err}") from None
+        from testbed.inputs import read_toml
+
+        fields = read_toml(path, "generate config")
         known = set(GenerateConfig.__dataclass_fields__)
         unknown = sorted(set(fields) - known)
         if unknown:

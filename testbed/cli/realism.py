@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from testbed.errors import UserError
+from testbed.cli.args import MAX_DURATION_S, duration, real, seed
 
 EXAMPLES = """examples:
   testbed realism                                   # 300 s per built-in scene
@@ -18,12 +19,12 @@ EXAMPLES = """examples:
 def register(sub) -> None:
     p = sub.add_parser("realism", help="motion statistics of the built-in scenes vs real data, with targets",
                        description=__doc__, epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--duration", type=float, default=300.0, help="simulated seconds per scene (default: %(default)s)")
-    p.add_argument("--warmup", type=float, default=30.0,
+    p.add_argument("--duration", type=duration, default=300.0, help="simulated seconds per scene (default: %(default)s)")
+    p.add_argument("--warmup", type=real(ge=0.0, le=MAX_DURATION_S), default=30.0,
                    help="seconds left out of the statistics at the start (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("results/realism"),
                    help="folder for realism.json, realism.md and the plot (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="simulation seed (default: %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="simulation seed (default: %(default)s)")
     p.add_argument("--scenes", default=None, help="comma-separated scene specs (default: every built-in scene)")
     p.add_argument("--data", type=Path, default=None, help="ETH-UCY folder (default: ../shared/data/eth_ucy)")
     p.add_argument("--sim-config", type=Path, default=None, metavar="TOML",

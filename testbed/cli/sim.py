@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import UserError
+from testbed.cli.args import duration, seed
 
 DEFAULT_SCENE = "plaza_crossing"
 
@@ -41,8 +42,8 @@ def register(sub) -> None:
     )
     parser.add_argument("scene", nargs="?", default=DEFAULT_SCENE, metavar="SCENE",
                         help=f"built-in name, .toml path or procedural:FAMILY?key=value (default {DEFAULT_SCENE})")
-    parser.add_argument("--duration", type=float, default=120.0, help="simulated time [s] (default 120)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--duration", type=duration, default=120.0, help="simulated time [s] (default 120)")
+    parser.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: print the summary only)")
     parser.add_argument("--format", choices=("npz", "eth", "trajnet", "both", "all"), default="npz",
                         help="trajectory file format: npz, eth (ETH-UCY text), trajnet (TrajNet++ ndjson), "

@@ -20,6 +20,7 @@ import json
 from pathlib import Path
 
 from testbed.errors import UserError
+from testbed.cli.args import count, duration, seed
 
 
 def register(sub) -> None:
@@ -31,17 +32,17 @@ def register(sub) -> None:
     p.add_argument("--config", help="TOML file with a TrainConfig (fields of testbed.predict.trajicl.train)")
     p.add_argument("--preset", help="model preset (cpu, paper, tiny); overrides the config's model")
     p.add_argument("--data", help="a dataset folder made by `testbed generate` (default: generate --layouts into OUT/data)")
-    p.add_argument("--layouts", type=int, default=100, help="number of procedural training layouts (without --data)")
-    p.add_argument("--val-layouts", type=int, default=4, help="of those, held out for validation")
-    p.add_argument("--duration", type=float, default=150.0, help="simulated seconds per layout")
-    p.add_argument("--stride", type=int, default=2, help="window start stride [steps]")
-    p.add_argument("--steps", type=int, nargs=2, metavar=("STAGE1", "STAGE2"), help="optimiser steps per stage")
+    p.add_argument("--layouts", type=count(1), default=100, help="number of procedural training layouts (without --data)")
+    p.add_argument("--val-layouts", type=count(0), default=4, help="of those, held out for validation")
+    p.add_argument("--duration", type=duration, default=150.0, help="simulated seconds per layout")
+    p.add_argument("--stride", type=count(1), default=2, help="window start stride [steps]")
+    p.add_argument("--steps", type=count(0), nargs=2, metavar=("STAGE1", "STAGE2"), help="optimiser steps per stage")
     p.add_argument("--freeze-encoder", action="store_true",
                    help="stage 2 trains only RCPE, the in-context predictor and the heads (examples encoded once)")
-    p.add_argument("--threads", type=int, default=1,
+    p.add_argument("--threads", type=count(1, 1024), default=1,
                    help="torch CPU threads (default 1: on a shared 2-core machine 2 threads ran 10x slower)")
-    p.add_argument("--seed", type=int, default=0, help="training seed")
-    p.add_argument("--stream-shards", type=int, default=None, metavar="K",
+    p.add_argument("--seed", type=seed, default=0, help="training seed")
+    p.add_argument("--stream-shards", type=count(1), default=None, metavar="K",
                    help="hold only K scenes (shards) in memory at a time instead of the whole dataset")
     add_backend_arguments(p, default_workers_help="the CPUs of this machine; used to generate the layouts")
     p.set_defaults(func=run)

@@ -13,6 +13,7 @@ import argparse
 from pathlib import Path
 
 from testbed.errors import UserError
+from testbed.cli.args import count, port, real
 
 EXAMPLES = """examples:
   testbed sim plaza_crossing --duration 60 --out runs/plaza && testbed view runs/plaza/episode.npz
@@ -34,19 +35,19 @@ def register(sub) -> None:
     )
     parser.add_argument("file", type=Path, metavar="FILE", help="episode recording (.npz)")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
-    parser.add_argument("--port", type=int, default=8080,
+    parser.add_argument("--port", type=port, default=8080,
                         help="port (default 8080; the next free one is taken when busy, 0: any free port)")
     parser.add_argument("--export-html", type=Path, default=None, metavar="OUT.html",
                         help="write a standalone HTML player to OUT.html and exit (no server is left running)")
     parser.add_argument("--color-by", choices=("flow", "speed"), default="flow", help="pedestrian colours (default flow)")
-    parser.add_argument("--max-modes", type=int, default=None,
+    parser.add_argument("--max-modes", type=count(0), default=None,
                         help="predicted modes drawn per pedestrian at start (default 6, up to K=20 in the GUI; "
                              "fewer keeps HTML exports small)")
-    parser.add_argument("--speed", type=float, default=1.0, help="playback speed, x real time (default 1)")
+    parser.add_argument("--speed", type=real(gt=0.0, le=1000.0), default=1.0, help="playback speed, x real time (default 1)")
     parser.add_argument("--paused", action="store_true", help="start paused")
-    parser.add_argument("--start", type=int, default=0, metavar="STEP",
+    parser.add_argument("--start", type=count(0), default=0, metavar="STEP",
                         help="step to show first (default 0; negative counts from the end)")
-    parser.add_argument("--select", type=int, default=None, metavar="ID",
+    parser.add_argument("--select", type=count(None), default=None, metavar="ID",
                         help="pedestrian id to pick at start (shows its in-context examples)")
     parser.add_argument("--no-block", action="store_true",
                         help="return once the server is up instead of serving until Ctrl-C (the server "

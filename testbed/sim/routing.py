@@ -23,7 +23,7 @@ import scipy.ndimage as ndi
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from testbed.geometry import Grid, occupancy_grid
+from testbed.geometry import Grid, conservative_occupancy
 from testbed.scene import Region, Scene, SceneError
 
 __all__ = ["RoutingParams", "RoutingField", "RouteMap", "route_map", "sample_directions"]
@@ -108,7 +108,7 @@ class RouteMap:
         self.params = params or RoutingParams()
         p = self.params
         self.resolution = max(p.resolution, float(np.sqrt(scene.bounds.area / p.max_cells)))
-        grid, raw = occupancy_grid(scene, self.resolution, 0.0)
+        grid, raw = conservative_occupancy(scene, self.resolution, 0.0)  # thin walls stay closed
         self.grid = grid
         self.free = ~raw
         if not self.free.any():

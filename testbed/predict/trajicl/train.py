@@ -30,7 +30,6 @@ import csv
 import dataclasses
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
@@ -160,12 +159,11 @@ class TrainConfig:
 def load_train_config(path: str | Path) -> TrainConfig:
     """Read a TrainConfig from a TOML file (errors name the file and field)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{path}: train config not found") from None
-    except tomllib.TOMLDecodeError as err:
-        raise UserError(f"{path}: invalid TOML: {err}") from None
+    if not path.exists():
+        raise UserError(f"{path}: train config not found")
+    from testbed.inputs import read_toml
+
+    data = read_toml(path, "train config")
     return TrainConfig.from_dict(data, source=str(path))
 
 

@@ -1,0 +1,88 @@
+"""Numeric command-line arguments, checked in one place for every subcommand.
+
+Each function here is an argparse ``type``: it turns the text into a number or raises
+``argparse.ArgumentTypeError`` with a message naming the bound and the value, which the parser
+prints as one line (``testbed sim: error: argument --seed: must be an integer >= 0, got '-1'``).
+
+- :func:`seed`: an integer in [0, 2**63) (numpy's generators refuse negative seeds).
+- :func:`count`: an integer with bounds, e.g. ``count(1)`` for "at least one".
+- :func:`real`: a finite float with bounds (``nan`` and ``inf`` are refused); ``real(gt=0, le=1e6)``.
+
+The bounds of the common quantities are named here so that every command agrees on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+__all__ = ["seed", "count", "real", "duration", "density", "port", "MAX_SEED", "MAX_DURATION_S", "MAX_DENSITY"]
+
+MAX_SEED = 2**63 - 1
+MAX_DURATION_S = 1.0e6
+"""Longest simulated time accepted [s] (about 11.6 days; a typo beyond that)."""
+MAX_DENSITY = 10.0
+"""Largest crowd density multiplier (x the scene's arrival rates) accepted."""
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+def count(lo: int | None = 0, hi: int | None = None):
+    """An argparse type: an integer in [lo, hi]."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text, 10)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if lo is not None and value < lo:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}")
+        if hi is not None and value > hi:
+            raise argparse.ArgumentTypeError(f"must be an integer <= {hi}, got {text!r}")
+        return value
+
+    parse.__name__ = "integer"  # argparse names the type in some messages
+    return parse
+
+
+def real(*, ge: float | None = None, gt: float | None = None, le: float | None = None):
+    """An argparse type: a finite float with ``>= ge``, ``> gt``, ``<= le`` (those given)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+        if ge is not None and value < ge:
+            raise argparse.ArgumentTypeError(f"must be >= {_fmt(ge)}, got {text!r}")
+        if gt is not None and value <= gt:
+            raise argparse.ArgumentTypeError(f"must be > {_fmt(gt)}, got {text!r}")
+        if le is not None and value > le:
+            raise argparse.ArgumentTypeError(f"must be <= {_fmt(le)}, got {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+seed = count(0, MAX_SEED)
+"""A random seed: an integer in [0, 2**63)."""
+duration = real(gt=0.0, le=MAX_DURATION_S)
+"""A simulated duration [s]: finite, > 0, at most :data:`MAX_DURATION_S`."""
+density = real(gt=0.0, le=MAX_DENSITY)
+"""A crowd density multiplier: finite, > 0, at most :data:`MAX_DENSITY`."""
+port = count(0, 65535)
+"""A TCP port (0: any free one)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (``PROG: error: MESSAGE (PROG --help ...)``)
+    instead of the usage block followed by the message."""
+
+    def error(self, message: str):  # noqa: D102 - argparse API
+        one_line = " ".join(message.split())
+        self.exit(2, f"{self.prog}: error: {one_line} (see {self.prog} --help)\n")

@@ -1,0 +1,114 @@
+"""Shared readers and checks for what users hand the testbed: TOML files, npz archives, output paths.
+
+Every reader here turns any failure into a one-line :class:`~testbed.errors.UserError` (or the
+caller's subclass) naming the file and the reason, so that no command shows a traceback for bad
+input, and every output check runs *before* the work whose result it would lose:
+
+- :func:`parse_toml` / :func:`read_toml`: TOML text or file -> dict (bad bytes, bad TOML, nesting
+  too deep for the parser).
+- :func:`npz_problem`: why a file is not an npz archive at all (checked before ``np.load``, which
+  would otherwise try to unpickle a non-zip file and talk about ``allow_pickle``).
+- :func:`make_output_dir`: create an output folder or say why it cannot be created.
+- :func:`check_writable_file`: that a result file (``--json``) can be written, before a long run.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from testbed.errors import UserError
+
+__all__ = ["parse_toml", "read_toml", "npz_problem", "make_output_dir", "check_writable_file"]
+
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header, or an empty archive
+
+
+def parse_toml(text: str) -> tuple[dict, str | None, str]:
+    """TOML ``text`` -> ``(data, None, "")``, or ``({}, field, reason)`` where it cannot be read:
+    ``field`` is ``"line L, column C"`` (or ``"<toml>"``) and ``reason`` one line."""
+    try:
+        return tomllib.loads(text), None, ""
+    except tomllib.TOMLDecodeError as err:
+        message = str(err)
+        where = re.search(r"\(at line (\d+), column (\d+)\)", message)
+        field = f"line {where.group(1)}, column {where.group(2)}" if where else "<toml>"
+        message = re.sub(r"\s*\(at (line \d+, column \d+|end of document)\)", "", message)
+        return {}, field, f"invalid TOML: {message}"
+    except RecursionError:  # the parser recurses per nesting level: arrays nested thousands deep
+        return {}, "<toml>", "invalid TOML: arrays or tables nested too deeply"
+
+
+def read_toml(path: str | Path, what: str = "TOML file") -> dict:
+    """The TOML file at ``path`` as a dict; UserError ``PATH: FIELD: REASON`` on any problem."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise UserError(f"{path}: <file>: not UTF-8 text (byte {err.start}); expected a {what}") from None
+    except OSError as err:
+        raise UserError(f"{path}: <file>: cannot read: {err.strerror or err}") from None
+    data, field, reason = parse_toml(text)
+    if field is not None:
+        raise UserError(f"{path}: {field}: {reason}")
+    return data
+
+
+def npz_problem(path: str | Path) -> str | None:
+    """Why ``path`` is not an npz (zip) archive, or None when it starts like one."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as err:
+        return f"cannot read: {err.strerror or err}"
+    if head in _ZIP_MAGIC:
+        return None
+    if not head:
+        return "empty file, expected an npz archive"
+    return f"not an npz archive (starts with {head!r}, expected a zip file)"
+
+
+def make_output_dir(path: str | Path, what: str = "output folder") -> Path:
+    """Create folder ``path`` (and its parents) if needed; UserError naming it when that fails."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{path}: {what} exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"{path}: cannot create the {what}: {err.strerror or err}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UserError(f"{path}: {what} is not writable")
+    return path
+
+
+def check_writable_file(path: str | Path, what: str = "output file") -> Path:
+    """UserError unless a file can be written at ``path`` (its folder exists or can be created, and
+    accepts a new file). Leaves nothing behind; call it before the work whose result goes there."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{path}: {what} is a folder, expected a file name")
+    parent = path.parent
+    existed = parent.exists()
+    make_output_dir(parent, f"folder of the {what}")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".check", dir=parent)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as err:
+        raise UserError(f"{path}: cannot write the {what}: {err.strerror or err}") from None
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UserError(f"{path}: cannot write the {what}: permission denied")
+    if not existed:
+        try:  # do not leave an empty folder behind for a run that may still fail
+            parent.rmdir()
+        except OSError:
+            pass
+    return path
