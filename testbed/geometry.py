@@ -107,31 +107,50 @@ def occupancy_grid(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) 
 
 def conservative_occupancy(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) -> tuple[Grid, np.ndarray]:
     """:func:`occupancy_grid` that resolves every obstacle, however thin: a cell is occupied when its
-    centre lies within ``inflate`` of an obstacle (as there) *or* when an obstacle touches the cell
-    at all (its closed square). A wall thinner than a cell therefore still leaves an unbroken line of
-    occupied cells, which no 4- or 8-connected path can cross; coarse grids over large scenes may
-    close gaps narrower than about a cell, never open one. Returns ``(grid, occupied)`` as
-    :func:`occupancy_grid` does.
+    centre lies within ``inflate`` of an obstacle or of the bounds' edge (as there) *or* when an
+    obstacle touches the cell at all (its closed square). A wall thinner than a cell therefore still
+    leaves an unbroken line of occupied cells, which no 4- or 8-connected path can cross; the coarse
+    grids of large scenes may close gaps narrower than about a cell, never open a wall. Returns
+    ``(grid, occupied)`` as :func:`occupancy_grid` does.
 
-    Cost: one exact box test per cell near an obstacle outline (those whose centre lies within half
-    a cell diagonal of it), so about (obstacle perimeter / resolution) tests.
+    Work: each obstacle is rasterised on the window of cells around its bounding box (no union of
+    all obstacles), so the cost is the sum of those windows plus one exact box test per cell near
+    an outline.
     """
-    grid, occupied = occupancy_grid(scene, resolution, inflate)
-    obstacles = scene.obstacle_union()
-    if obstacles.is_empty:
-        return grid, occupied
-    half = 0.5 * grid.resolution
-    centers = grid.cell_centers()
-    x, y = centers[..., 0], centers[..., 1]
-    # every cell the obstacles touch has its centre within half a diagonal of them; the polygonal
-    # buffer is widened by 1 / cos(pi / 16) so that its chords lie outside that round offset
-    near = obstacles.buffer(half * np.sqrt(2.0) / np.cos(np.pi / 16), quad_segs=4)
-    shapely.prepare(near)
-    candidates = ~occupied & shapely.contains_xy(near, x, y)
-    iy, ix = np.nonzero(candidates)
-    if iy.size:
-        boxes = shapely.box(x[iy, ix] - half, y[iy, ix] - half, x[iy, ix] + half, y[iy, ix] + half)
-        shapely.prepare(obstacles)
-        touched = shapely.intersects(obstacles, boxes)
-        occupied[iy[touched], ix[touched]] = True
+    if resolution <= 0:
+        raise ValueError(f"conservative_occupancy: resolution must be > 0, got {resolution}")
+    b = scene.bounds
+    nx = max(1, int(np.ceil(b.width / resolution)))
+    ny = max(1, int(np.ceil(b.height / resolution)))
+    grid = Grid((b.xmin, b.ymin), float(resolution), (ny, nx))
+    res = grid.resolution
+    xs = b.xmin + (np.arange(nx) + 0.5) * res
+    ys = b.ymin + (np.arange(ny) + 0.5) * res
+    occupied = ((xs[None, :] < b.xmin + inflate) | (xs[None, :] > b.xmax - inflate)
+                | (ys[:, None] < b.ymin + inflate) | (ys[:, None] > b.ymax - inflate))
+    half = 0.5 * res
+    # cells an obstacle touches have their centre within half a diagonal of it; the polygonal buffer
+    # is widened by 1 / cos(pi / 16) so that its chords lie outside that round offset
+    reach = half * np.sqrt(2.0) / np.cos(np.pi / 16)
+    for obstacle in scene.obstacles:
+        geom = obstacle.to_shapely()
+        x0, y0, x1, y1 = geom.bounds
+        margin = max(inflate, reach) + res
+        ix0, ix1 = np.searchsorted(xs, [x0 - margin, x1 + margin])
+        iy0, iy1 = np.searchsorted(ys, [y0 - margin, y1 + margin])
+        if ix0 >= ix1 or iy0 >= iy1:
+            continue
+        wx, wy = np.meshgrid(xs[ix0:ix1], ys[iy0:iy1])
+        window = occupied[iy0:iy1, ix0:ix1]  # a view: written in place
+        grown = geom.buffer(inflate) if inflate > 0 else geom
+        shapely.prepare(grown)
+        window |= shapely.contains_xy(grown, wx, wy)
+        near = geom.buffer(reach, quad_segs=4)
+        shapely.prepare(near)
+        cy, cx = np.nonzero(~window & shapely.contains_xy(near, wx, wy))
+        if cy.size:
+            px, py = wx[cy, cx], wy[cy, cx]
+            shapely.prepare(geom)
+            touched = shapely.intersects(geom, shapely.box(px - half, py - half, px + half, py + half))
+            window[cy[touched], cx[touched]] = True
     return grid, occupied

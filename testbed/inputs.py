@@ -10,12 +10,15 @@ input, and every output check runs *before* the work whose result it would lose:
   would otherwise try to unpickle a non-zip file and talk about ``allow_pickle``).
 - :func:`make_output_dir`: create an output folder or say why it cannot be created.
 - :func:`check_writable_file`: that a result file (``--json``) can be written, before a long run.
+- :func:`check_listen_host`: that a server can listen on ``--host`` (an address of this machine),
+  before a server thread is started that would otherwise give up without telling anyone.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import socket
 import tempfile
 from pathlib import Path
 
@@ -26,7 +29,7 @@ except ModuleNotFoundError:  # Python 3.10
 
 from testbed.errors import UserError
 
-__all__ = ["parse_toml", "read_toml", "npz_problem", "make_output_dir", "check_writable_file"]
+__all__ = ["parse_toml", "read_toml", "npz_problem", "make_output_dir", "check_writable_file", "check_listen_host"]
 
 _ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header, or an empty archive
 
@@ -112,3 +115,22 @@ def check_writable_file(path: str | Path, what: str = "output file") -> Path:
         except OSError:
             pass
     return path
+
+
+def check_listen_host(host: str, flag: str = "--host") -> str:
+    """UserError unless a TCP server can bind ``host`` on this machine (tried on a free port, then
+    closed). Catches addresses of other machines and names that do not resolve."""
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError, ValueError) as err:
+        raise UserError(f"{flag} {host!r}: cannot resolve this address ({err})") from None
+    problem = None
+    for family, kind, proto, _, address in infos:
+        try:
+            with socket.socket(family, kind, proto) as sock:
+                sock.bind(address)
+            return host
+        except OSError as err:
+            problem = err.strerror or str(err)
+    raise UserError(f"{flag} {host!r}: cannot listen on this address ({problem}); use an address of "
+                    f"this machine, e.g. 127.0.0.1 or 0.0.0.0")

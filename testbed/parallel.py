@@ -201,6 +201,9 @@ _READY = b"ready"
 
 
 def _worker_main(conn) -> None:
+    from testbed._import_root import prefer_package_root
+
+    prefer_package_root()  # the driver's sys.path may start with a folder holding a user's scenes/
     _single_threaded()
     conn.send_bytes(_READY)
     while True:
@@ -263,9 +266,11 @@ def _exit_reason(process) -> str:
     return f"worker exited with code {code}"
 
 
-_PRELOAD = ["numpy", "scipy.ndimage", "scipy.sparse.csgraph", "scipy.spatial", "shapely", "pymunk", "testbed.sim",
+_PRELOAD = ["testbed._import_root", "numpy", "scipy.ndimage", "scipy.sparse.csgraph", "scipy.spatial", "shapely", "pymunk", "testbed.sim",
             "testbed.data.generate", "testbed.data.simulated", "scenes"]
-"""Imported once by the fork server, so a new worker starts in milliseconds instead of a second."""
+"""Imported once by the fork server, so a new worker starts in milliseconds instead of a second.
+The first puts this project's folder first on sys.path, so ``scenes`` below is ours, never a
+``./scenes/`` folder of the user's current directory."""
 
 
 def _context():
@@ -347,6 +352,9 @@ def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, An
 
 # -- ray ------------------------------------------------------------------------------------------
 def _ray_task(fn: Callable, args: tuple) -> tuple[str, str, Any]:
+    from testbed._import_root import prefer_package_root
+
+    prefer_package_root()
     _single_threaded()
     return (runtime_identity(), *_call(fn, args))
 

@@ -183,6 +183,9 @@ from testbed.scene import (
 
 __all__ = [
     "COORD_LIMIT",
+    "MAX_OBSTACLES",
+    "MAX_POLYGON_VERTICES",
+    "MAX_OBSTACLE_CONTACTS",
     "REACH_RESOLUTION",
     "read_scene_file",
     "parse_scene",
@@ -195,6 +198,19 @@ COORD_LIMIT = 1.0e5
 
 REACH_RESOLUTION = 0.1
 """Grid cell size [m] of the reachability check; coarser only for very large bounds."""
+
+MAX_OBSTACLES = 1000
+"""Most obstacles a scene may have. Validation and routing work on the union of all obstacles, whose
+outline grows with the square of the number of crossing obstacles (10,000 crossing walls ran for
+minutes); the procedural families use at most a few dozen."""
+
+MAX_POLYGON_VERTICES = 10_000
+"""Most polygon vertices a scene may have, summed over its polygon obstacles."""
+
+MAX_OBSTACLE_CONTACTS = 2_000
+"""Most pairs of obstacles that touch or overlap. Each crossing adds vertices to the union of all
+obstacles (1,000 walls crossing each other everywhere took minutes to validate); walls meeting at
+the corners of rooms touch a few others each."""
 
 _MAX_REACH_CELLS = 1_000_000
 """Cap on grid cells of the reachability check; larger bounds get coarser cells."""
@@ -507,10 +523,10 @@ class _SceneParser:
         name = self.string(t["name"], "name")
         description = self.string(t.get("description", ""), "description", nonempty=False)
         bounds = self.bounds(t["bounds"])
-        obstacles = tuple(
-            self.shape(v, f"obstacles[{i}]", _OBSTACLE_FIELDS)
-            for i, v in enumerate(self.array(t.get("obstacles", []), "obstacles"))
-        )
+        raw_obstacles = self.array(t.get("obstacles", []), "obstacles")
+        if len(raw_obstacles) > MAX_OBSTACLES:
+            self.fail("obstacles", f"at most {MAX_OBSTACLES} obstacles, got {len(raw_obstacles)}")
+        obstacles = tuple(self.shape(v, f"obstacles[{i}]", _OBSTACLE_FIELDS) for i, v in enumerate(raw_obstacles))
         regions_table = t.get("regions", {})
         if not isinstance(regions_table, dict):
             self.fail("regions", f"expected a table of named regions, got {_typename(regions_table)}")
@@ -616,6 +632,14 @@ class _Validator:
             self._known(name, flows, _join("domain.flow_mix", name), "flow")
 
     def obstacles(self) -> list:
+        obstacles = self.scene.obstacles
+        if len(obstacles) > MAX_OBSTACLES:
+            self.fail("obstacles", f"at most {MAX_OBSTACLES} obstacles, got {len(obstacles)}")
+        vertices = np.cumsum([len(o.vertices) if isinstance(o, Polygon) else 0 for o in obstacles])
+        if len(vertices) and vertices[-1] > MAX_POLYGON_VERTICES:
+            first = int(np.searchsorted(vertices, MAX_POLYGON_VERTICES, side="right"))
+            self.fail(f"obstacles[{first}].vertices", f"the scene's polygons have {int(vertices[-1])} vertices "
+                                                      f"in all, more than the {MAX_POLYGON_VERTICES} allowed")
         box = self.scene.bounds.to_shapely()
         geoms = []
         for i, obstacle in enumerate(self.scene.obstacles):
@@ -635,6 +659,14 @@ class _Validator:
             if geom.intersection(box).area <= 0.0:
                 self.fail(path, "lies entirely outside the bounds")
             geoms.append(geom)
+        if len(geoms) > 1:
+            first, second = shapely.STRtree(geoms).query(geoms, predicate="intersects")
+            pairs = first < second
+            if pairs.sum() > MAX_OBSTACLE_CONTACTS:
+                worst = int(np.bincount(first[pairs], minlength=len(geoms)).argmax())
+                self.fail("obstacles", f"{int(pairs.sum())} pairs of obstacles touch or overlap, more than the "
+                                       f"{MAX_OBSTACLE_CONTACTS} allowed (obstacles[{worst}] touches the most); "
+                                       "merge overlapping obstacles into polygons")
         return geoms
 
     def regions(self, obstacle_geoms: list) -> None:

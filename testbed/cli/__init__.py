@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import testbed._import_root  # noqa: F401 - a ./scenes/ folder of the user's must not shadow ours
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -137,10 +137,10 @@ def run(args) -> int:
     from agents import AGENTS
     from testbed.experiments.eval_nav import run_episode
 
-    if not args.density > 0:
-        raise UserError(f"--density must be > 0, got {args.density}")
-    if not 0 <= args.port <= 65535:
-        raise UserError(f"--port must be in 0..65535, got {args.port}")
+    from testbed.inputs import check_listen_host
+
+    if not args.headless:
+        check_listen_host(args.host)  # before the episode, not after it (--density, --port: see args)
     torch.set_num_threads(1)  # small per-step batches: one thread is fastest and leaves the viewer a core
     agent, note = _choose_agent(args.agent, args.checkpoint)
     if note:

@@ -598,6 +598,9 @@ def _server(host: str, port: int, verbose: bool = True):
     """A viser server; ``verbose=False`` also hides the banner that viser prints unconditionally."""
     import viser
 
+    from testbed.inputs import check_listen_host
+
+    check_listen_host(host)  # viser's server thread gives up on a foreign address and never says so
     if verbose:
         return viser.ViserServer(host=host, port=port)
     with contextlib.redirect_stdout(io.StringIO()):
