@@ -8,7 +8,8 @@ input, and every output check runs *before* the work whose result it would lose:
   too deep for the parser).
 - :func:`npz_problem`: why a file is not an npz archive at all (checked before ``np.load``, which
   would otherwise try to unpickle a non-zip file and talk about ``allow_pickle``).
-- :func:`make_output_dir`: create an output folder or say why it cannot be created.
+- :func:`make_output_dir`: create an output folder or say why it cannot be created;
+  :func:`check_output_dir`: the same check without leaving the folder behind.
 - :func:`check_writable_file`: that a result file (``--json``) can be written, before a long run.
 - :func:`check_listen_host`: that a server can listen on ``--host`` (an address of this machine),
   before a server thread is started that would otherwise give up without telling anyone.
@@ -29,7 +30,7 @@ except ModuleNotFoundError:  # Python 3.10
 
 from testbed.errors import UserError
 
-__all__ = ["parse_toml", "read_toml", "npz_problem", "make_output_dir", "check_writable_file", "check_listen_host"]
+__all__ = ["parse_toml", "read_toml", "npz_problem", "make_output_dir", "check_output_dir", "check_writable_file", "check_listen_host"]
 
 _ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header, or an empty archive
 
@@ -92,28 +93,40 @@ def make_output_dir(path: str | Path, what: str = "output folder") -> Path:
     return path
 
 
+def check_output_dir(path: str | Path, what: str = "output folder") -> Path:
+    """UserError unless folder ``path`` exists and takes new files, or can be created. Folders made
+    for the test are removed again, so a command that fails later leaves nothing behind."""
+    path = Path(path)
+    made = []
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        made.append(probe)
+        probe = probe.parent
+    try:
+        make_output_dir(path, what)
+        fd, tmp = tempfile.mkstemp(prefix=".write-check.", dir=path)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as err:
+        raise UserError(f"{path}: cannot write into the {what}: {err.strerror or err}") from None
+    finally:
+        for folder in made:  # deepest first
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+    return path
+
+
 def check_writable_file(path: str | Path, what: str = "output file") -> Path:
     """UserError unless a file can be written at ``path`` (its folder exists or can be created, and
     accepts a new file). Leaves nothing behind; call it before the work whose result goes there."""
     path = Path(path)
     if path.is_dir():
         raise UserError(f"{path}: {what} is a folder, expected a file name")
-    parent = path.parent
-    existed = parent.exists()
-    make_output_dir(parent, f"folder of the {what}")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".check", dir=parent)
-        os.close(fd)
-        os.unlink(tmp)
-    except OSError as err:
-        raise UserError(f"{path}: cannot write the {what}: {err.strerror or err}") from None
+    check_output_dir(path.parent, f"folder of the {what}")
     if path.exists() and not os.access(path, os.W_OK):
         raise UserError(f"{path}: cannot write the {what}: permission denied")
-    if not existed:
-        try:  # do not leave an empty folder behind for a run that may still fail
-            parent.rmdir()
-        except OSError:
-            pass
     return path
 
 

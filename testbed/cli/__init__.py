@@ -37,6 +37,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+OUTPUT_FOLDERS = ("out",)
+"""Argument names that are output folders in every subcommand that has them."""
+OUTPUT_FILES = ("json", "plot")
+"""Argument names that are output files (written at the end of a run)."""
+
+
+def check_outputs(args) -> None:
+    """Before a command runs: its output folder can be made and written, its result files can be
+    written (so a long run never ends in an error about where to put the result)."""
+    from testbed.inputs import check_output_dir, check_writable_file
+
+    for name in OUTPUT_FOLDERS:
+        if getattr(args, name, None) is not None:
+            check_output_dir(getattr(args, name), f"--{name} folder")
+    for name in OUTPUT_FILES:
+        if getattr(args, name, None) is not None:
+            check_writable_file(getattr(args, name), f"--{name} file")
+
+
 def main(argv: list[str] | None = None) -> int:
     import testbed._import_root  # noqa: F401 - a ./scenes/ folder of the user's must not shadow ours
 
@@ -48,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     from testbed.errors import UserError
 
     try:
+        check_outputs(args)
         return int(args.func(args) or 0)
     except UserError as err:
         print(f"testbed {args.command}: error: {err}", file=sys.stderr)

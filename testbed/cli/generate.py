@@ -43,7 +43,8 @@ def register(sub) -> None:
     p.add_argument("--stride", type=count(1), help="window start stride [steps] (default 2)")
     p.add_argument("--n-max", type=count(1, 1024), help="agents per window, primary included (default 16)")
     p.add_argument("--exports", type=comma_list, help="track exports: eth_ucy,trajnet (default both; 'none' for none)")
-    p.add_argument("--verify", action="store_true", help="on resume, check SHA-256 of finished shards (not only sizes)")
+    p.add_argument("--verify", action="store_true",
+                   help="kept for old scripts: a resume always checks the SHA-256 of finished shards now")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_backend_arguments(p)
     p.set_defaults(func=run)
@@ -113,7 +114,7 @@ def run(args) -> int:
     from testbed.parallel import backend_options
 
     config = config_from_args(args)
-    result = generate_dataset(config, args.out, verify=args.verify, progress=not args.no_progress,
+    result = generate_dataset(config, args.out, verify=True, progress=not args.no_progress,
                               **backend_options(args))
     print(f"{args.out}: {result.planned} scenes planned, {result.skipped} already finished, "
           f"{result.written} written ({result.windows_written:,} windows)")

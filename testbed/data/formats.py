@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import json
 import math
+from decimal import Decimal, InvalidOperation
 import zipfile
 import os
 import tempfile
@@ -31,6 +32,10 @@ __all__ = ["FRAMES_PER_STEP", "eth_ucy_text", "write_eth_ucy", "read_eth_ucy", "
            "read_trajnet", "archive_bytes", "write_bytes_atomic"]
 
 FRAMES_PER_STEP = 10
+MAX_TRACK_CELLS = 20_000_000
+"""Most (step x pedestrian) cells a tracks file may span (320 MB of positions): frames far apart,
+e.g. 0 and 1e9, would otherwise allocate gigabytes for two rows."""
+_INT64_MAX = 2**63 - 1
 NPZ_FORMAT = "testbed.tracks"
 NPZ_VERSION = 1
 WINDOWS_FORMAT = "testbed.windows"
@@ -66,7 +71,7 @@ def eth_ucy_text(tracks: Tracks, decimals: int = 4) -> str:
     ids = tracks.ids[p_idx]
     order = np.lexsort((ids, frames))
     xy = tracks.positions[t_idx, p_idx][order]
-    return "".join(f"{f}\t{float(i):.1f}\t{x:.{decimals}f}\t{y:.{decimals}f}\n"
+    return "".join(f"{f}\t{int(i)}.0\t{x:.{decimals}f}\t{y:.{decimals}f}\n"  # ids exactly, as 1.0
                    for f, i, (x, y) in zip(frames[order], ids[order], xy))
 
 
@@ -75,11 +80,38 @@ def write_eth_ucy(tracks: Tracks, path: str | Path, decimals: int = 4) -> None:
     write_bytes_atomic(Path(path), eth_ucy_text(tracks, decimals).encode())
 
 
+def _exact_int(text: str) -> int | None:
+    """The integer a field spells exactly (``"7"``, ``"7.0"``, ``"7e3"``), or None when it is not
+    integral. Read as a decimal, never through a float, so 2**53 + 1 stays itself."""
+    try:
+        return int(text, 10)
+    except ValueError:
+        pass
+    try:
+        value = Decimal(text)
+    except InvalidOperation:
+        return None
+    if not value.is_finite():
+        return None
+    if value.adjusted() > 40:
+        return 2**64  # far beyond 64 bits (refused by the range check), without building the number
+    if value != value.to_integral_value():
+        return None
+    return int(value)
+
+
+def _check_int64(where: str, name: str, value: int) -> int:
+    if not -_INT64_MAX <= value <= _INT64_MAX:
+        raise UserError(f"{where}: {name} {value} does not fit in a signed 64-bit integer")
+    return value
+
+
 def read_eth_ucy(path: str | Path, dt: float = 0.4) -> Tracks:
     """Read an ETH-UCY text file into Tracks on a grid of ``FRAMES_PER_STEP`` frames.
 
-    Pedestrian ids may be written as floats (``1.0``) but must be integral. Frames of every track
-    must lie on the grid ``frame0 + 10 k``.
+    Pedestrian ids may be written as floats (``1.0``) but must be integral; frames and ids are read
+    exactly (never through a float) and must fit in 64 bits. Frames of every track must lie on the
+    grid ``frame0 + 10 k``.
     """
     path = Path(path)
     text = _read_text(path)
@@ -91,25 +123,36 @@ def read_eth_ucy(path: str | Path, dt: float = 0.4) -> Tracks:
         if len(fields) != 4:
             raise UserError(f"{path}:{lineno}: expected 4 columns 'frame ped x y', got {len(fields)}")
         try:
-            values = [float(v) for v in fields]
+            x, y = float(fields[2]), float(fields[3])
         except ValueError:
-            raise UserError(f"{path}:{lineno}: not a number in {line.strip()!r}") from None
-        if not all(math.isfinite(v) for v in values):
-            raise UserError(f"{path}:{lineno}: non-finite value in {line.strip()!r}")
-        for name, v in (("frame", values[0]), ("ped", values[1])):
-            if v != int(v):
-                raise UserError(f"{path}:{lineno}: {name} must be an integer, got {v}")
-        rows.append(values)
+            raise UserError(f"{path}:{lineno}: not a number in {line.strip()[:80]!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise UserError(f"{path}:{lineno}: non-finite value in {line.strip()[:80]!r}")
+        ints = []
+        for name, text in (("frame", fields[0]), ("ped", fields[1])):
+            v = _exact_int(text)
+            if v is None:
+                raise UserError(f"{path}:{lineno}: {name} must be an integer, got {text[:40]!r}")
+            ints.append(_check_int64(f"{path}:{lineno}", name, v))
+        rows.append((ints[0], ints[1], x, y))
     if not rows:
         raise UserError(f"{path}: no observations")
-    return _tracks_from_rows(path, np.asarray(rows), dt)
+    return _tracks_from_rows(path, rows, dt)
 
 
-def _tracks_from_rows(path: Path, data: np.ndarray, dt: float) -> Tracks:
-    """Rows ``(n, 4)`` of ``frame ped x y`` -> Tracks on the ``FRAMES_PER_STEP`` grid."""
-    frames = data[:, 0].astype(np.int64)
-    peds = data[:, 1].astype(np.int64)
-    frame0 = int(frames.min())
+def _tracks_from_rows(path: Path, rows: list[tuple[int, int, float, float]], dt: float) -> Tracks:
+    """Rows ``(frame, ped, x, y)`` (frame and ped exact ints within int64) -> Tracks on the
+    ``FRAMES_PER_STEP`` grid; UserError when the tracks would span more than MAX_TRACK_CELLS."""
+    frames = np.array([r[0] for r in rows], dtype=np.int64)
+    peds = np.array([r[1] for r in rows], dtype=np.int64)
+    data = np.array([(r[2], r[3]) for r in rows], dtype=np.float64).reshape(-1, 2)
+    lo, hi = int(frames.min()), int(frames.max())
+    n_ids = len(np.unique(peds))
+    span = (hi - lo) // FRAMES_PER_STEP + 1  # Python ints: no overflow
+    if span * n_ids > MAX_TRACK_CELLS:
+        raise UserError(f"{path}: frames run from {lo} to {hi} ({span:,} steps of {FRAMES_PER_STEP} frames) for "
+                        f"{n_ids:,} pedestrian(s), more than {MAX_TRACK_CELLS:,} cells; is a frame number wrong?")
+    frame0 = lo
     offset = frames - frame0
     bad = np.nonzero(offset % FRAMES_PER_STEP)[0]
     if len(bad):
@@ -123,7 +166,7 @@ def _tracks_from_rows(path: Path, data: np.ndarray, dt: float) -> Tracks:
     mask = np.zeros((T, P), dtype=bool)
     if len(np.unique(steps * P + col)) != len(steps):
         raise UserError(f"{path}: a (frame, ped) pair appears twice")
-    positions[steps, col] = data[:, 2:4]
+    positions[steps, col] = data
     mask[steps, col] = True
     return Tracks(positions, mask, ids, dt=dt, frame0=frame0, meta={"source": str(path)})
 
@@ -162,6 +205,11 @@ def _read_archive(path: Path, what: str, fmt: str, version: int, required: set[s
 
     Any failure, including a corrupt or foreign file, is a UserError naming ``path``.
     """
+    from testbed.inputs import npz_problem
+
+    problem = npz_problem(path)
+    if problem:
+        raise UserError(f"{path}: cannot read {what}: {problem}")
     try:
         with np.load(path, allow_pickle=False) as f:
             missing = (required | {"header"}) - set(f.files)
@@ -249,6 +297,8 @@ def read_trajnet(path: str | Path, dt: float = 0.4) -> Tracks:
             obj = json.loads(line)
         except json.JSONDecodeError as err:
             raise UserError(f"{path}:{lineno}: not JSON: {err.msg}") from None
+        except (ValueError, RecursionError) as err:  # integers of > 4300 digits; nesting too deep
+            raise UserError(f"{path}:{lineno}: not readable JSON ({type(err).__name__})") from None
         if not isinstance(obj, dict) or not ({"track", "scene"} & obj.keys()):
             raise UserError(f"{path}:{lineno}: expected an object with 'track' or 'scene'")
         if "track" not in obj:
@@ -256,16 +306,21 @@ def read_trajnet(path: str | Path, dt: float = 0.4) -> Tracks:
         tr = obj["track"]
         try:
             f, p, x, y = tr["f"], tr["p"], float(tr["x"]), float(tr["y"])
-        except (KeyError, TypeError, ValueError):
-            raise UserError(f"{path}:{lineno}: track row needs numeric f, p, x, y, got {tr!r}") from None
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and float(v) == int(v) for v in (f, p)):
-            raise UserError(f"{path}:{lineno}: track f and p must be integers, got f={f!r}, p={p!r}")
+        except (KeyError, TypeError, ValueError, OverflowError):
+            raise UserError(f"{path}:{lineno}: track row needs numeric f, p, x, y, got {str(tr)[:80]}") from None
+        ints = []
+        for name, v in (("f", f), ("p", p)):
+            if isinstance(v, float) and math.isfinite(v) and v.is_integer() and abs(v) <= 2**53:
+                v = int(v)  # 7.0 is 7; larger floats are not exact integers any more
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise UserError(f"{path}:{lineno}: track {name} must be an integer, got {v!r}")
+            ints.append(_check_int64(f"{path}:{lineno}", f"track {name}", v))
         if not (math.isfinite(x) and math.isfinite(y)):
             raise UserError(f"{path}:{lineno}: non-finite position")
-        rows.append((float(f), float(p), x, y))
+        rows.append((ints[0], ints[1], x, y))
     if not rows:
         raise UserError(f"{path}: no track rows")
-    return _tracks_from_rows(path, np.asarray(rows), dt)
+    return _tracks_from_rows(path, rows, dt)
 
 
 def windows_bytes(windows, meta: dict | None = None) -> bytes:

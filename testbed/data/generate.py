@@ -256,13 +256,30 @@ def _write_manifest(path: Path, config: GenerateConfig, specs: list[dict], done:
     write_bytes_atomic(path / MANIFEST, (json.dumps(manifest, indent=1) + "\n").encode())
 
 
+def _shard_problem(path: Path, record: dict, *, checksum: bool) -> str | None:
+    """What is wrong with the files of a finished shard's ``record`` under ``path`` (None: intact)."""
+    try:
+        entries = list(record["files"].values())
+    except (KeyError, AttributeError, TypeError):
+        return "its progress record is malformed"
+    for entry in entries:
+        try:
+            problem = file_problem(path, entry, checksum=checksum)
+        except (KeyError, TypeError):
+            return "its progress record is malformed"
+        if problem:
+            return problem
+    return None
+
+
 def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str = "local", workers: int | None = None,
                      address: str | None = None, retries: int = 2, timeout_s: float | None = None,
-                     verify: bool = False,
+                     verify: bool = True,
                      progress: bool = True) -> GenerateResult:
     """Generate (or finish) the dataset of ``config`` in folder ``path``; see the module docstring.
 
-    verify: on resume, also check the SHA-256 of finished shards (default: size only).
+    verify: on resume, check the SHA-256 of finished shards (default), not only their sizes; a
+    damaged shard is named on stderr and made again, never counted as finished.
     backend, workers, address, retries, timeout_s: see :func:`testbed.parallel.run_jobs`.
     Writes ``manifest.json`` at the end, also when interrupted or when jobs failed.
     """
@@ -270,15 +287,21 @@ def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str =
     from testbed.parallel import Job, check_backend, run_jobs
 
     check_backend(backend, workers=workers, address=address, retries=retries, timeout_s=timeout_s)  # before writing
+    from testbed.inputs import make_output_dir
+
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise UserError(f"{path}: exists and is not a folder")
-    path.mkdir(parents=True, exist_ok=True)
+    if path.is_dir() and not (path / PROGRESS).exists() and any(path.iterdir()):
+        raise UserError(f"{path}: holds files but was not made by `testbed generate` (no {PROGRESS}); "
+                        f"its files would be overwritten. Use a new or empty folder.")
+    make_output_dir(path, "dataset folder")
     config_dict = config.to_dict()
     specs = plan_shards(config)
     done, planned_before = _read_progress(path, config_dict)
-    done = {name: r for name, r in done.items()
-            if not any(file_problem(path, e, checksum=verify) for e in r["files"].values())}
+    damaged = {name: problem for name, r in done.items()
+               if (problem := _shard_problem(path, r, checksum=verify))}
+    for name, problem in damaged.items():
+        print(f"warning: {path}: finished shard {name} is damaged ({problem}); making it again", file=sys.stderr)
+        del done[name]
     todo = [s for s in specs if s["name"] not in done]
     progress_path = path / PROGRESS
     if planned_before != config.scenes:

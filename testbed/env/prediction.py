@@ -16,8 +16,8 @@ Every step, :class:`PredictionWrapper`
 ``info`` gains: ``pred_min_ade`` / ``pred_min_fde`` [m] (means over the predictions scored this step,
 nan when none), ``pred_scored`` (how many), ``pool_windows_added`` (this step), ``pool_windows_total``
 (since the pool was last emptied), ``pred_min_ade_mean`` / ``pred_min_fde_mean`` [m] (running means
-since then). :attr:`PredictionWrapper.error_history` keeps every score with the pool size its
-prediction was made with, for the online error curve.
+since then). :attr:`PredictionWrapper.error_history` keeps the latest scores (at most
+``ERROR_HISTORY_LIMIT``) with the pool size each prediction was made with, for the online error curve.
 
 A predictor with ``set_future`` (the :class:`~testbed.predict.Oracle`) is given the env's
 ``info["privileged_future"]`` before each prediction (steps when a person is absent hold their last
@@ -40,6 +40,10 @@ from testbed.metrics import min_ade, min_fde
 from testbed.predict.protocol import Predictor
 
 __all__ = ["PredictionWrapper"]
+
+
+ERROR_HISTORY_LIMIT = 100_000
+"""Scored predictions kept in :attr:`PredictionWrapper.error_history` (the oldest are dropped)."""
 
 
 class PredictionWrapper(gym.Wrapper):
@@ -76,8 +80,10 @@ class PredictionWrapper(gym.Wrapper):
             **env.observation_space.spaces,
             "ped_future_pred": spaces.Box(-np.inf, np.inf, (n_max, self.k, T_PRED, 2), np.float32),
         })
-        self.error_history: list[tuple[int, float, float]] = []
-        """(pool windows at prediction time, minADE [m], minFDE [m]) of every scored prediction."""
+        self.error_history: deque[tuple[int, float, float]] = deque(maxlen=ERROR_HISTORY_LIMIT)
+        """(pool windows at prediction time, minADE [m], minFDE [m]) of the latest scored predictions
+        (at most ERROR_HISTORY_LIMIT: memory stays bounded over any number of episodes; the running
+        means in ``info`` count every prediction)."""
         self._buffer = TrackHistory(T_OBS + T_PRED)
         self._pending: deque = deque()
         self._clock = 0  # steps since the wrapper was made (the pool windows' t0 clock)
@@ -169,7 +175,7 @@ class PredictionWrapper(gym.Wrapper):
             return float("nan"), float("nan"), 0
         gt = pos[:, col[ok]].transpose(1, 0, 2)  # (n, T_PRED, 2)
         ade, fde = min_ade(pred[ok], gt), min_fde(pred[ok], gt)
-        self.error_history += [(pool_size, float(a), float(f)) for a, f in zip(ade, fde)]
+        self.error_history.extend((pool_size, float(a), float(f)) for a, f in zip(ade, fde))
         self._sums += (len(ade), ade.sum(), fde.sum())
         return float(ade.mean()), float(fde.mean()), int(len(ade))
 

@@ -124,6 +124,18 @@ def paper_reference(path: str | Path) -> str | None:
     return None
 
 
+def usable_windows(tracks: Tracks, file: str = "", frac: float = 0.8, t_obs: int = T_OBS, t_pred: int = T_PRED):
+    """``(pool, queries)`` windows of one scene under the protocol; UserError naming the file when
+    nothing can be scored (no full window, or none of a query identity), instead of a ``nan`` result."""
+    windows = extract_windows(tracks, t_obs=t_obs, t_pred=t_pred, scene=Path(file).stem)
+    pool, queries = split_by_first_appearance(windows, frac)
+    if len(queries) == 0:
+        raise UserError(f"{file}: no usable windows: {len(windows)} full {t_obs}+{t_pred}-step window(s) in "
+                        f"{tracks.num_tracks} track(s), none of a query identity (the latest {1 - frac:.0%}); "
+                        f"nothing to score")
+    return pool, queries
+
+
 def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: str = "", frac: float = 0.8,
                     t_obs: int = T_OBS, t_pred: int = T_PRED, progress: bool = False,
                     query_stride: int = 1) -> list[FileResult]:
@@ -132,8 +144,7 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
     query_stride: keep the queries of every n-th distinct start step only (a cheaper estimate on
     long recordings; 1 keeps all).
     """
-    windows = extract_windows(tracks, t_obs=t_obs, t_pred=t_pred, scene=Path(file).stem)
-    pool, queries = split_by_first_appearance(windows, frac)
+    pool, queries = usable_windows(tracks, file, frac, t_obs, t_pred)
     if query_stride > 1:
         queries = queries.subset(np.isin(queries.t0, np.unique(queries.t0)[::query_stride]))
     col_of = {int(i): c for c, i in enumerate(tracks.ids)}
@@ -200,9 +211,12 @@ def evaluate_files(files, specs, *, seed: int = 0, frac: float = 0.8, query_stri
         raise UserError(f"--frac: {frac} must lie strictly between 0 and 1")
     for spec in specs:
         check_predictor_spec(spec)
+    from testbed.data.formats import read_tracks
+
     for f in files:
         if not Path(f).is_file():
             raise UserError(f"{f}: file not found")
+        usable_windows(read_tracks(f), f, frac)  # a bad file fails here, in one line, before any job
     jobs = [Job(f"{f} {spec}", evaluate_file, (f, spec, seed, frac, query_stride)) for f in files for spec in specs]
     report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
                       timeout_s=timeout_s,
@@ -236,8 +250,9 @@ def write_json(results: list[FileResult], path: str | Path, config: dict | None 
     """Write the results (and the run's configuration) as JSON."""
     payload = {"config": config or {}, "paper": {m: {s: list(v) for s, v in d.items()} for m, d in PAPER_RESULTS.items()},
                "results": [asdict(r) for r in results]}
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(payload, indent=2))
+    from testbed.data.formats import write_bytes_atomic
+
+    write_bytes_atomic(Path(path), json.dumps(payload, indent=2).encode())
 
 
 def plot_results(results: list[FileResult], path: str | Path) -> None:

@@ -452,6 +452,10 @@ def read_recording(path) -> EpisodeRecording:
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, "no such file")
+    from testbed.inputs import npz_problem
+
+    if npz_problem(path) and not _is_npy(path):
+        raise RecordingError(path, npz_problem(path))
     try:
         with np.load(path, allow_pickle=False) as data:
             if not isinstance(data, np.lib.npyio.NpzFile):
@@ -476,6 +480,11 @@ def read_recording(path) -> EpisodeRecording:
     except SceneError as err:
         raise RecordingError(path, f"header.scene: {err.field}: {err.reason}") from None
     return EpisodeRecording(str(path), header, arrays, scene)
+
+
+def _is_npy(path) -> bool:
+    with open(path, "rb") as fh:
+        return fh.read(6) == b"\x93NUMPY"  # a bare .npy: np.load reads it, and the caller names it
 
 
 def _parse_header(path, raw: np.ndarray) -> dict:

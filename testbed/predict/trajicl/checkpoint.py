@@ -102,8 +102,14 @@ def load_checkpoint(path: str | Path, *, expect_config: TrajICLConfig | None = N
         ours, theirs = expect_config.to_dict(), config.to_dict()
         diff = {k: (theirs[k], ours[k]) for k in ours if ours[k] != theirs[k]}
         raise UserError(f"{path}: checkpoint config differs from the expected one (field: (file, expected)): {diff}")
-    model = TrajICL(config)
-    expected = model.state_dict()
+    # Shapes first, on the meta device (no memory): a header asking for d_ffn = 1e12 must fail
+    # here, by comparison with the tensors in the file, not by allocating them.
+    try:
+        with torch.device("meta"):
+            expected = TrajICL(config).state_dict()
+    except (RuntimeError, ValueError, TypeError, OverflowError, MemoryError) as err:
+        raise UserError(f"{path}: its config does not describe a buildable model ({type(err).__name__}: "
+                        f"{str(err).splitlines()[0] if str(err) else ''})") from None
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))
     if missing or unexpected:
@@ -116,6 +122,7 @@ def load_checkpoint(path: str | Path, *, expect_config: TrajICLConfig | None = N
                             f"expected {tuple(value.shape)} {value.dtype}")
         if value.is_floating_point() and not bool(torch.isfinite(tensors[name]).all()):
             raise UserError(f"{path}: tensor {name!r} holds NaN or infinite values")
+    model = TrajICL(config)  # the file's tensors have exactly these shapes: bounded by its size
     model.load_state_dict(tensors)
     model.eval()
     meta = header.get("meta", {})
