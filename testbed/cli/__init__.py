@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 OUTPUT_FOLDERS = ("out",)
 """Argument names that are output folders in every subcommand that has them."""
-OUTPUT_FILES = ("json", "plot")
+OUTPUT_FILES = ("json", "plot", "export_html")
 """Argument names that are output files (written at the end of a run)."""
 
 

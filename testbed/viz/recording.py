@@ -38,6 +38,7 @@ Write with :class:`EpisodeWriter` (``add_step`` per step, then ``save``); read w
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 import zlib
 from dataclasses import dataclass, field
@@ -509,6 +510,20 @@ def _parse_header(path, raw: np.ndarray) -> dict:
 _HEADER_FIELDS = {"scene": dict, "dt": (int, float), "layers": list, "metrics": list}
 
 
+def _finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _unique_per_step(fail, name: str, ids: np.ndarray, offsets: np.ndarray) -> None:
+    """An id appears at most once within each step (the viewer matches steps by id)."""
+    step = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    order = np.lexsort((ids, step))
+    dup = (step[order][1:] == step[order][:-1]) & (ids[order][1:] == ids[order][:-1])
+    if dup.any():
+        k = int(np.argmax(dup))
+        fail(name, f"id {ids[order][k]} appears twice in step {step[order][k]}")
+
+
 def _validate(path, header: dict, a: dict[str, np.ndarray]) -> None:
     """Check the header fields and every array's presence, dtype, shape and offsets."""
 
@@ -523,9 +538,22 @@ def _validate(path, header: dict, a: dict[str, np.ndarray]) -> None:
     unknown = [x for x in header["layers"] if x not in LAYERS]
     if unknown:
         fail("header.layers", f"unknown layer {unknown[0]!r} (known: {', '.join(LAYERS)})")
+    if "robot" not in header:
+        fail("header.robot", "missing (null when the episode had no robot)")
     robot = header.get("robot")
-    if robot is not None and not (isinstance(robot, dict) and isinstance(robot.get("radius"), (int, float))):
-        fail("header.robot", "expected null or an object with a numeric 'radius'")
+    if robot is not None and not (isinstance(robot, dict) and _finite_number(robot.get("radius"))
+                                  and robot["radius"] > 0):
+        fail("header.robot", "expected null or an object with a numeric 'radius' > 0")
+    if robot is not None:
+        goal = robot.get("goal")
+        if goal is not None and not (isinstance(goal, list) and len(goal) == 2 and all(map(_finite_number, goal))):
+            fail("header.robot.goal", f"expected null or [x, y], got {str(goal)[:40]}")
+        for key in ("goal_radius", "sensor_range"):
+            if robot.get(key) is not None and not _finite_number(robot[key]):
+                fail(f"header.robot.{key}", f"expected null or a number, got {str(robot[key])[:40]}")
+    steps = header.get("example_past_steps", 1)
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 10_000:
+        fail("header.example_past_steps", f"expected an integer in 1..10000, got {str(steps)[:40]}")
     if not all(isinstance(m, str) for m in header["metrics"]):
         fail("header.metrics", "expected a list of names")
 
@@ -558,7 +586,7 @@ def _validate(path, header: dict, a: dict[str, np.ndarray]) -> None:
         return int(off[-1])
 
     r = offsets("ped_offsets")
-    need("ped_ids", "iu", (), r)
+    _unique_per_step(fail, "ped_ids", need("ped_ids", "iu", (), r), a["ped_offsets"])
     need("ped_positions", "f", (2,), r)
     need("ped_velocities", "f", (2,), r)
     need("ped_radii", "f", (), r)
@@ -576,7 +604,7 @@ def _validate(path, header: dict, a: dict[str, np.ndarray]) -> None:
         need("plan_points", "f", (2,), offsets("plan_offsets"))
     if "predictions" in layers:
         p = offsets("pred_offsets")
-        need("pred_ids", "iu", (), p)
+        _unique_per_step(fail, "pred_ids", need("pred_ids", "iu", (), p), a["pred_offsets"])
         need("pred_modes", "f", (None, None, 2), p)
     if "examples" in layers:
         e = offsets("ex_offsets")
