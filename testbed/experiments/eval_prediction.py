@@ -73,7 +73,8 @@ SEEDED_BASELINES = ("cvm_s", "knn_stes", "mix")
 def check_predictor_spec(spec: str) -> None:
     """UserError when ``spec`` (see :func:`build_predictor`) names no predictor that can run on files.
 
-    Checks names, the TrajICL variant and that a checkpoint file exists, without building anything.
+    Checks names, the TrajICL variant and that a checkpoint file exists and loads (its shapes are
+    checked before any weights are allocated).
     """
     from testbed.predict import PREDICTORS
 
@@ -85,6 +86,10 @@ def check_predictor_spec(spec: str) -> None:
                             f"known: {', '.join(TRAJICL_VARIANTS)}")
         if arg and not Path(arg).exists():
             raise UserError(f"--predictors: checkpoint {arg} does not exist")
+        if arg:  # a bad checkpoint fails here in one line, not in every job
+            from testbed.predict.trajicl.checkpoint import load_checkpoint
+
+            load_checkpoint(arg)
         return
     if arg:
         raise UserError(f"--predictors: {name!r} takes no ':' argument (got {spec!r})")
