@@ -432,7 +432,7 @@ def _cli_args_case(command: str, flag: str, value: str) -> None:
 
     from unittest import mock
 
-    argv = command.split() + {"view": ["x.npz"], "generate": ["out"], "eval-pred": ["x.txt"]}.get(command, [])
+    argv = command.split() + {"view": ["x.npz"], "generate": ["out"], "eval-pred": ["x.txt"], "scenes show": ["plaza_crossing"]}.get(command, [])
     with workdir() as d, mock.patch("testbed.cli.check_outputs"):
         cwd = os.getcwd()
         os.chdir(d)
