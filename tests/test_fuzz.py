@@ -415,7 +415,7 @@ NUMERIC_FLAGS = {
     "eval-pred": ["--seed", "--frac"], "generate": ["--scenes", "--first-seed", "--duration", "--warmup",
                                                     "--stride", "--n-max", "--workers", "--retries", "--job-timeout"],
     "eval-nav": ["--seeds", "--pool-warmup", "--time-limit"], "train": ["--layouts", "--duration", "--seed"],
-    "view": ["--port", "--speed", "--start"], "realism": ["--duration", "--warmup", "--seed"],
+    "view": ["--port", "--speed", "--start", "--select"], "realism": ["--duration", "--warmup", "--seed"],
     "scenes show": ["--seed"],
 }
 ARG_TEXT = st.one_of(st.sampled_from(["-1", "0", "1", "nan", "inf", "-inf", "1e9", "1e400", "2.5", "x", "",
@@ -451,7 +451,7 @@ def _cli_args_case(command: str, flag: str, value: str) -> None:
     if rc == 0:
         parsed = getattr(captured["args"], flag.lstrip("-").replace("-", "_"))
         assert isinstance(parsed, (int, float)) and math.isfinite(parsed), parsed
-        if "seed" in flag or flag in ("--port", "--start", "--scenes", "--seeds"):
+        if "seed" in flag or flag in ("--port", "--scenes", "--seeds"):
             assert parsed >= 0
     else:
         assert_clean_failure(rc, err, flag)

@@ -45,7 +45,7 @@ def register(sub) -> None:
                              "fewer keeps HTML exports small)")
     parser.add_argument("--speed", type=real(gt=0.0, le=1000.0), default=1.0, help="playback speed, x real time (default 1)")
     parser.add_argument("--paused", action="store_true", help="start paused")
-    parser.add_argument("--start", type=count(0), default=0, metavar="STEP",
+    parser.add_argument("--start", type=count(None), default=0, metavar="STEP",
                         help="step to show first (default 0; negative counts from the end)")
     parser.add_argument("--select", type=count(None), default=None, metavar="ID",
                         help="pedestrian id to pick at start (shows its in-context examples)")

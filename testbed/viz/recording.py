@@ -456,7 +456,7 @@ def read_recording(path) -> EpisodeRecording:
     from testbed.inputs import npz_problem
 
     if npz_problem(path) and not _is_npy(path):
-        raise RecordingError(path, npz_problem(path))
+        raise RecordingError(path, f"not a readable npz file ({npz_problem(path)})")
     try:
         with np.load(path, allow_pickle=False) as data:
             if not isinstance(data, np.lib.npyio.NpzFile):
