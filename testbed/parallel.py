@@ -201,6 +201,9 @@ _READY = b"ready"
 
 
 def _worker_main(conn) -> None:
+    from testbed._import_root import prefer_package_root
+
+    prefer_package_root()  # the driver's sys.path may start with a folder holding a user's scenes/
     _single_threaded()
     conn.send_bytes(_READY)
     while True:
@@ -263,9 +266,11 @@ def _exit_reason(process) -> str:
     return f"worker exited with code {code}"
 
 
-_PRELOAD = ["numpy", "scipy.ndimage", "scipy.sparse.csgraph", "scipy.spatial", "shapely", "pymunk", "testbed.sim",
+_PRELOAD = ["testbed._import_root", "numpy", "scipy.ndimage", "scipy.sparse.csgraph", "scipy.spatial", "shapely", "pymunk", "testbed.sim",
             "testbed.data.generate", "testbed.data.simulated", "scenes"]
-"""Imported once by the fork server, so a new worker starts in milliseconds instead of a second."""
+"""Imported once by the fork server, so a new worker starts in milliseconds instead of a second.
+The first puts this project's folder first on sys.path, so ``scenes`` below is ours, never a
+``./scenes/`` folder of the user's current directory."""
 
 
 def _context():
@@ -347,6 +352,9 @@ def _run_local(jobs: Sequence[Job], workers: int, settle: Callable[[int, str, An
 
 # -- ray ------------------------------------------------------------------------------------------
 def _ray_task(fn: Callable, args: tuple) -> tuple[str, str, Any]:
+    from testbed._import_root import prefer_package_root
+
+    prefer_package_root()
     _single_threaded()
     return (runtime_identity(), *_call(fn, args))
 
@@ -499,15 +507,17 @@ def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None
 # -- CLI wiring shared by the commands that fan out --------------------------------------------------
 def add_backend_arguments(parser, *, default_workers_help: str = "the CPUs of this machine") -> None:
     """``--backend``, ``--workers``, ``--address``, ``--retries`` on an argparse parser."""
+    from testbed.cli.args import MAX_DURATION_S, count, real
+
     g = parser.add_argument_group("parallel execution")
     g.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local: worker processes (default); ray: a Ray cluster; serial: in this process")
-    g.add_argument("--workers", type=int, default=None, help=f"worker processes / concurrent Ray tasks "
+    g.add_argument("--workers", type=count(1, 4096), default=None, help=f"worker processes / concurrent Ray tasks "
                                                              f"(default: {default_workers_help})")
     g.add_argument("--address", default=None,
                    help="Ray cluster to join (e.g. auto, ray://head:10001); default: start a local Ray")
-    g.add_argument("--retries", type=int, default=2, help="attempts after a crashed or failed job (default 2)")
-    g.add_argument("--job-timeout", type=float, default=None, metavar="SECONDS",
+    g.add_argument("--retries", type=count(0, 100), default=2, help="attempts after a crashed or failed job (default 2)")
+    g.add_argument("--job-timeout", type=real(gt=0.0, le=MAX_DURATION_S), default=None, metavar="SECONDS",
                    help="stop a job that runs longer than this and count it as failed (default: no limit)")
 
 

@@ -25,6 +25,7 @@ import argparse
 import sys
 
 from testbed.errors import UserError
+from testbed.cli.args import count, duration, real, seed
 
 
 def register(sub) -> None:
@@ -35,25 +36,25 @@ def register(sub) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
     p.add_argument("--out", default="runs/adapt", help="output folder (adaptation.json/.md/.png)")
-    p.add_argument("--layouts", type=int, default=20,
+    p.add_argument("--layouts", type=count(0), default=20,
                    help="unseen seeds of the training families (default %(default)s)")
-    p.add_argument("--family-layouts", type=int, default=10,
+    p.add_argument("--family-layouts", type=count(0), default=10,
                    help="layouts of the held-out families, or per family name in --scenes (default %(default)s)")
     p.add_argument("--scenes", type=comma_list, default=None,
                    help="comma-separated scene specs instead of the held-out layouts: built-in names, "
                         ".toml paths, procedural:FAMILY?..., or FAMILY for --family-layouts held-out seeds")
-    p.add_argument("--duration", type=float, default=240.0, help="simulated seconds per layout")
-    p.add_argument("--query-stride", type=int, default=3, help="evaluate every n-th query start step")
-    p.add_argument("--curve-layouts", type=int, default=6, help="layouts for the pool-size / M curves")
-    p.add_argument("--finetune-steps", type=int, default=2000,
+    p.add_argument("--duration", type=duration, default=240.0, help="simulated seconds per layout")
+    p.add_argument("--query-stride", type=count(1), default=3, help="evaluate every n-th query start step")
+    p.add_argument("--curve-layouts", type=count(0), default=6, help="layouts for the pool-size / M curves")
+    p.add_argument("--finetune-steps", type=count(0), default=2000,
                    help="at most this many steps of the fine-tuning baselines (default %(default)s)")
-    p.add_argument("--finetune-val-frac", type=float, default=0.2,
+    p.add_argument("--finetune-val-frac", type=real(ge=0.0, le=1.0), default=0.2,
                    help="early stopping on the latest share of the pool's identities (0: none; default %(default)s)")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods (default: all)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--seeds", type=int, default=5,
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--seeds", type=count(1), default=5,
                    help="the sampling methods (cvm_s, knn_stes, mix, random) run at this many seeds, errors averaged")
-    p.add_argument("--threads", type=int, default=1,
+    p.add_argument("--threads", type=count(1, 1024), default=1,
                    help="torch CPU threads per job (default 1: many small calls; more contend with the other workers)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_backend_arguments(p, default_workers_help="the CPUs of this machine; one layout per worker")

@@ -109,7 +109,8 @@ def protocol_split(tracks: Tracks, windows, frac: float = 0.8):
 def check_predictor_spec(spec: str) -> None:
     """UserError when ``spec`` (see :func:`build_predictor`) names no predictor that can run on files.
 
-    Checks names, the TrajICL variant and that a checkpoint file exists, without building anything.
+    Checks names, the TrajICL variant and that a checkpoint file exists and loads (its shapes are
+    checked before any weights are allocated).
     """
     from testbed.predict import PREDICTORS
 
@@ -121,6 +122,10 @@ def check_predictor_spec(spec: str) -> None:
                             f"known: {', '.join(TRAJICL_VARIANTS)}")
         if arg and not Path(arg).exists():
             raise UserError(f"--predictors: checkpoint {arg} does not exist")
+        if arg:  # a bad checkpoint fails here in one line, not in every job
+            from testbed.predict.trajicl.checkpoint import load_checkpoint
+
+            load_checkpoint(arg)
         return
     if arg:
         raise UserError(f"--predictors: {name!r} takes no ':' argument (got {spec!r})")
@@ -160,6 +165,18 @@ def paper_reference(path: str | Path) -> str | None:
     return None
 
 
+def usable_windows(tracks: Tracks, file: str = "", frac: float = 0.8, t_obs: int = T_OBS, t_pred: int = T_PRED):
+    """``(pool, queries)`` windows of one scene under the protocol; UserError naming the file when
+    nothing can be scored (no full window, or none of a query identity), instead of a ``nan`` result."""
+    windows = extract_windows(tracks, t_obs=t_obs, t_pred=t_pred, scene=Path(file).stem)
+    pool, queries = protocol_split(tracks, windows, frac)
+    if len(queries) == 0:
+        raise UserError(f"{file}: no usable windows: {len(windows)} full {t_obs}+{t_pred}-step window(s) in "
+                        f"{tracks.num_tracks} track(s), none of a query identity (the latest {1 - frac:.0%}); "
+                        f"nothing to score")
+    return pool, queries
+
+
 def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: str = "", frac: float = 0.8,
                     t_obs: int = T_OBS, t_pred: int = T_PRED, progress: bool = False,
                     query_stride: int = 1) -> list[FileResult]:
@@ -168,8 +185,7 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
     query_stride: keep the queries of every n-th distinct start step only (a cheaper estimate on
     long recordings; 1 keeps all).
     """
-    windows = extract_windows(tracks, t_obs=t_obs, t_pred=t_pred, scene=Path(file).stem)
-    pool, queries = protocol_split(tracks, windows, frac)
+    pool, queries = usable_windows(tracks, file, frac, t_obs, t_pred)
     if query_stride > 1:
         queries = queries.subset(np.isin(queries.t0, np.unique(queries.t0)[::query_stride]))
     col_of = {int(i): c for c, i in enumerate(tracks.ids)}
@@ -244,9 +260,12 @@ def evaluate_files(files, specs, *, seed: int = 0, seeds: int = 5, frac: float =
         raise UserError(f"--frac: {frac} must lie strictly between 0 and 1")
     for spec in specs:
         check_predictor_spec(spec)
+    from testbed.data.formats import read_tracks
+
     for f in files:
         if not Path(f).is_file():
             raise UserError(f"{f}: file not found")
+        usable_windows(read_tracks(f), f, frac)  # a bad file fails here, in one line, before any job
     if seeds < 1:
         raise UserError(f"--seeds: {seeds} must be >= 1")
     runs = {spec: [seed + i for i in range(seeds)] if is_stochastic(spec) else [seed] for spec in specs}
@@ -370,8 +389,9 @@ def write_json(results: list[FileResult], path: str | Path, config: dict | None 
     """Write the results (and the run's configuration, plus ``extra`` top-level keys) as JSON."""
     payload = {"config": config or {}, "paper": {m: {s: list(v) for s, v in d.items()} for m, d in PAPER_RESULTS.items()},
                **(extra or {}), "results": [asdict(r) for r in results]}
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(payload, indent=2))
+    from testbed.data.formats import write_bytes_atomic
+
+    write_bytes_atomic(Path(path), json.dumps(payload, indent=2).encode())
 
 
 def plot_results(results: list[FileResult], path: str | Path) -> None:
