@@ -19,6 +19,18 @@ nan when none), ``pred_scored`` (how many), ``pool_windows_added`` (this step), 
 since then). :attr:`PredictionWrapper.error_history` keeps every score with the pool size its
 prediction was made with, for the online error curve.
 
+Fast path (``fast=True``): only the people who pass the reach test of :mod:`testbed.env.relevance`
+(those who can matter to a planner within its horizon) are predicted by the predictor, with every
+observed person still available as their neighbour (a predictor whose ``predict`` takes
+``targets``; others predict everyone and the rest is overwritten); the others get constant-velocity
+futures (K identical modes). The reach test is evaluated in both modes, so ``info`` also has
+``pred_relevant`` ``(N_max,)`` bool (who passed it), ``pred_model_count`` / ``pred_cvm_count``
+(people predicted by the predictor / by constant velocity this step) and
+``pred_min_ade_relevant_mean`` / ``pred_min_fde_relevant_mean`` [m] (running means over the scored
+predictions of relevant people only: the ones both paths predict with the predictor).
+:attr:`PredictionWrapper.error_relevant` says for each entry of ``error_history`` whether its
+person was relevant.
+
 A predictor with ``set_future`` (the :class:`~testbed.predict.Oracle`) is given the env's
 ``info["privileged_future"]`` before each prediction (steps when a person is absent hold their last
 position), so it needs an env with ``privileged_future=True`` (``testbed/CrowdNav-invisible-v0``).
@@ -36,6 +48,7 @@ from testbed import T_OBS, T_PRED
 from testbed.data.tracks import Tracks
 from testbed.data.windows import N_MAX, RADIUS, extract_windows
 from testbed.env.perception import TrackHistory
+from testbed.env.relevance import RelevanceConfig, constant_velocity_modes, relevant_people
 from testbed.metrics import min_ade, min_fde
 from testbed.predict.protocol import Predictor
 
@@ -49,6 +62,9 @@ class PredictionWrapper(gym.Wrapper):
     predictor: any :class:`~testbed.predict.Predictor` (its ``k`` sets K).
     reset_pool_per_episode: empty the pool at every reset (default False: it keeps growing).
     window_agents / window_radius: agents per pool window and neighbour radius [m] (as offline).
+    fast: predict only the relevant people with the predictor, the rest by constant velocity.
+    relevance: the reach test's settings (:class:`~testbed.env.relevance.RelevanceConfig`; its
+        ``v_robot`` defaults to the env's ``v_max``).
 
     Example::
 
@@ -62,7 +78,8 @@ class PredictionWrapper(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, predictor: Predictor, *, reset_pool_per_episode: bool = False,
-                 window_agents: int = N_MAX, window_radius: float = RADIUS):
+                 window_agents: int = N_MAX, window_radius: float = RADIUS, fast: bool = False,
+                 relevance: RelevanceConfig | None = None):
         super().__init__(env)
         if not isinstance(env.observation_space, spaces.Dict) or "ped_past" not in env.observation_space.spaces:
             raise TypeError("PredictionWrapper: the env's observation must be a Dict with 'ped_past' and "
@@ -70,6 +87,14 @@ class PredictionWrapper(gym.Wrapper):
         self.predictor = predictor
         self.reset_pool_per_episode = bool(reset_pool_per_episode)
         self.window_agents, self.window_radius = int(window_agents), float(window_radius)
+        self.fast = bool(fast)
+        self.relevance = relevance if relevance is not None else RelevanceConfig()
+        config = getattr(env.unwrapped, "config", None)
+        self.v_robot = (self.relevance.v_robot if self.relevance.v_robot is not None
+                        else float(getattr(config, "v_max", 1.0)))
+        self.error_relevant: list[bool] = []
+        """Whether the person of each ``error_history`` entry passed the reach test."""
+        self._sums_relevant = np.zeros(3)
         n_max = env.observation_space["ped_past"].shape[0]
         self.k = int(predictor.k)
         self.observation_space = spaces.Dict({
@@ -91,6 +116,7 @@ class PredictionWrapper(gym.Wrapper):
             self.predictor.reset()
             self._pool_total = 0
             self._sums[:] = 0.0
+            self._sums_relevant[:] = 0.0
         self._buffer.clear()
         self._pending.clear()
         self._clock += T_OBS + T_PRED  # a gap: windows never span two episodes
@@ -111,7 +137,9 @@ class PredictionWrapper(gym.Wrapper):
         info.update(pred_min_ade=ade, pred_min_fde=fde, pred_scored=scored, pool_windows_added=added,
                     pool_windows_total=self._pool_total,
                     pred_min_ade_mean=self._sums[1] / self._sums[0] if self._sums[0] else float("nan"),
-                    pred_min_fde_mean=self._sums[2] / self._sums[0] if self._sums[0] else float("nan"))
+                    pred_min_fde_mean=self._sums[2] / self._sums[0] if self._sums[0] else float("nan"),
+                    pred_min_ade_relevant_mean=_ratio(self._sums_relevant, 1),
+                    pred_min_fde_relevant_mean=_ratio(self._sums_relevant, 2))
         obs = dict(obs)
         obs["ped_future_pred"] = self._predict(obs, info)
         return obs, info
@@ -124,15 +152,29 @@ class PredictionWrapper(gym.Wrapper):
                 raise RuntimeError("PredictionWrapper: the oracle needs info['privileged_future']; make the env "
                                    "with privileged_future=True (testbed/CrowdNav-invisible-v0)")
             self.predictor.set_future(_held(info["privileged_future"], info["privileged_future_mask"], past, mask))
-        pred = np.asarray(self.predictor.predict(past, mask), np.float64)
+        present = mask.any(axis=1)
+        robot = obs.get("robot_position")
+        relevant = (relevant_people(past, mask, robot, self.v_robot, self.relevance) if robot is not None
+                    else present.copy())
+        fast = self.fast and not relevant[present].all()
+        if fast and getattr(self.predictor, "accepts_targets", False):
+            pred = self.predictor.predict(past, mask, targets=np.nonzero(relevant)[0])
+        else:
+            pred = self.predictor.predict(past, mask)
+        pred = np.asarray(pred, np.float64)
         if pred.shape != (len(past), self.k, T_PRED, 2):
             raise ValueError(f"PredictionWrapper: predictor returned shape {pred.shape}, expected "
                              f"{(len(past), self.k, T_PRED, 2)}")
-        present = mask.any(axis=1)
+        cvm = present & ~relevant if fast else np.zeros(len(past), bool)
+        if cvm.any():
+            pred[cvm] = constant_velocity_modes(past[cvm], mask[cvm], self.k)
         pred = np.where(present[:, None, None, None], pred, 0.0)
+        info["pred_relevant"] = relevant
+        info["pred_model_count"] = int((present & ~cvm).sum())
+        info["pred_cvm_count"] = int(cvm.sum())
         ids = np.asarray(info["ped_ids"], np.int64)
         keep = present & (ids >= 0)
-        self._pending.append((self._clock, self._pool_total, ids[keep], pred[keep]))
+        self._pending.append((self._clock, self._pool_total, ids[keep], pred[keep], relevant[keep]))
         return pred.astype(np.float32)
 
     def _feed_pool(self) -> int:
@@ -159,7 +201,7 @@ class PredictionWrapper(gym.Wrapper):
             return float("nan"), float("nan"), 0
         while self._pending[0][0] < self._clock - T_PRED:  # stale entries (cannot happen: one per step)
             self._pending.popleft()
-        _, pool_size, ids, pred = self._pending.popleft()
+        _, pool_size, ids, pred, relevant = self._pending.popleft()
         seen, pos, mask, _ = self._buffer.stacked(T_PRED)
         if len(ids) == 0 or len(seen) == 0:
             return float("nan"), float("nan"), 0
@@ -171,7 +213,14 @@ class PredictionWrapper(gym.Wrapper):
         ade, fde = min_ade(pred[ok], gt), min_fde(pred[ok], gt)
         self.error_history += [(pool_size, float(a), float(f)) for a, f in zip(ade, fde)]
         self._sums += (len(ade), ade.sum(), fde.sum())
+        rel = relevant[ok]
+        self.error_relevant += [bool(r) for r in rel]
+        self._sums_relevant += (rel.sum(), ade[rel].sum(), fde[rel].sum())
         return float(ade.mean()), float(fde.mean()), int(len(ade))
+
+
+def _ratio(sums: np.ndarray, i: int) -> float:
+    return float(sums[i] / sums[0]) if sums[0] else float("nan")
 
 
 def _held(future: np.ndarray, fmask: np.ndarray, past: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -23,7 +23,26 @@ largest pool, the rest are copies of random simulated windows shifted by a unifo
 random subsets. The queries come from a separate run of the same scene (another seed).
 
 The network is the shipped checkpoint when it exists, else a randomly initialised ``cpu`` preset
-(same shapes and cost; its predictions are meaningless, its timings are not).
+(same shapes and cost; its predictions are meaningless, its timings are not). ``--preset NAME`` or
+``--config FILE.toml`` (a table of :class:`~testbed.predict.trajicl.TrajICLConfig` fields) times a
+randomly initialised network of that shape instead; ``--also-preset NAME ...`` times further
+randomly initialised shapes in the same run (``models`` in the record). ``medium`` is the larger
+shape planned for TrajICL v3 (d=96, 4 heads, FFN 384, 3 + 2 + 4 layers, pre-norm, 16 agents); when
+the preset table has no ``medium`` the bench builds it from :data:`MEDIUM_FIELDS`.
+
+Against the machine's limit (:mod:`testbed.predict.trajicl.flops`), per method and pool size:
+``{method}_gflop`` (FLOPs per call counted from the shapes the network ran at, attention included),
+``{method}_gflops`` (achieved: FLOPs / median call time), ``{method}_network_ms`` (median time inside
+the network's entry points), ``{method}_outside_share`` (median share of the call spent outside
+them: selection, gathering, batching, Python), ``{method}_limit_1t_ms`` / ``_limit_2t_ms`` (the
+products alone at their shapes on 1 / 2 threads, this machine's matmul limit for this work),
+``{method}_gflops_limit_1t`` / ``_2t`` (FLOPs / that time) and ``{method}_of_limit`` (limit at the
+bench's thread count / call time: 1 = the call runs at the machine's matmul speed).
+
+int8 (``--int8``, default on): the same calls at the largest pool <= 10k with dynamic int8 linear
+layers, and minADE/minFDE (K=20) of float32 and int8 side by side on the pedestrians fully observed
+over past and future at 12 instants of the query run (``int8`` in the record, with the relative
+change and whether it stays within 1 %).
 
 Run: ``python -m testbed.experiments.bench_predict [--pool-sizes 1000 10000 100000] [--json PATH]``.
 """
@@ -45,6 +64,11 @@ __all__ = ["run_bench_predict", "add_arguments", "run_from_args", "format_markdo
            "query_pedestrians", "main"]
 
 POOL_SIZES = (1000, 10000, 100000)
+MEDIUM_FIELDS = dict(d_model=96, n_heads=4, d_ffn=384, n_temporal_layers=3, n_social_layers=2, n_icl_layers=4,
+                     norm_first=True, dropout=0.0, rcpe_hidden=32, max_agents=16, coord_scale_m=4.0)
+"""The planned ``medium`` TrajICL shape (used when the preset table has none)."""
+INT8_TOLERANCE = 0.01
+"""Largest relative change of minADE / minFDE for which int8 would be kept."""
 METHODS = ("zero-shot", "stes", "pg_es")
 SHIFT_M, JITTER_M = 2.0, 0.02
 SIM_SECONDS_MAX = 900.0
@@ -107,14 +131,49 @@ def query_pedestrians(n_peds: int, *, scene: str = "plaza_crossing", seed: int =
     return past, np.ones(past.shape[:2], bool)
 
 
-def _load_model(checkpoint):
-    """(model, description): the checkpoint if given or shipped, else a random ``cpu`` preset."""
+def model_config(preset_name: str | None = None, config_path=None):
+    """A TrajICLConfig from a preset name (``medium`` falls back to :data:`MEDIUM_FIELDS`) or a TOML
+    file of config fields; UserError naming the file / preset otherwise."""
+    import tomllib
+
+    from testbed.predict.trajicl.config import PRESETS, TrajICLConfig, preset
+
+    if config_path is not None:
+        path = Path(config_path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except OSError as err:
+            raise UserError(f"bench predict: cannot read --config {path}: {err.strerror}") from None
+        except tomllib.TOMLDecodeError as err:
+            raise UserError(f"bench predict: --config {path} is not valid TOML: {err}") from None
+        return TrajICLConfig.from_dict(data.get("model", data), source=str(path))
+    if preset_name == "medium" and "medium" not in PRESETS:
+        return TrajICLConfig.from_dict(MEDIUM_FIELDS, source="bench predict medium shape")
+    return preset(preset_name)
+
+
+def _random_model(cfg, label: str):
+    import torch
+
+    from testbed.predict.trajicl import TrajICL
+
+    torch.manual_seed(0)
+    return TrajICL(cfg).eval(), f"randomly initialised {label} (d={cfg.d_model}, FFN {cfg.d_ffn}, " \
+        f"{cfg.n_temporal_layers}+{cfg.n_social_layers}+{cfg.n_icl_layers} layers, {cfg.max_agents} agents)"
+
+
+def _load_model(checkpoint, preset_name: str | None = None, config_path=None):
+    """(model, description): ``--config`` / ``--preset`` (random init) when given, else the checkpoint
+    if given or shipped, else a random ``cpu`` preset."""
     import torch
 
     from testbed.predict.trajicl import TrajICL, preset
     from testbed.predict.trajicl.checkpoint import load_checkpoint
     from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
 
+    if config_path is not None or preset_name is not None:
+        label = f"config {config_path}" if config_path is not None else f"{preset_name!r} shape"
+        return _random_model(model_config(preset_name, config_path), label)
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
     if checkpoint is not None or path.exists():
         model, _ = load_checkpoint(path)
@@ -134,6 +193,67 @@ def _median_ms(fn, repeats: int) -> tuple[float, float]:
     return float(np.median(times)), float(np.min(times))
 
 
+def _metered_call(predictor, past, mask, repeats: int, threads: int) -> dict:
+    """Median time of ``predictor.predict`` and its cost against the machine's limit (see the module
+    docstring); keys without the method prefix."""
+    from testbed.predict.trajicl.flops import NetworkMeter, matmul_limit_ms
+
+    meter = NetworkMeter(predictor.model)
+    predictor.predict(past, mask)  # warm-up: fills the feature cache
+    times, inside, flops = [], [], 0
+    with meter.active():
+        for _ in range(repeats):
+            meter.reset()
+            t0 = time.perf_counter()
+            predictor.predict(past, mask)
+            times.append(time.perf_counter() - t0)
+            inside.append(meter.network_s)
+            flops = meter.flops
+    shapes = meter.shapes
+    times, inside = np.asarray(times), np.asarray(inside)
+    med = float(np.median(times))
+    lim1, lim2 = matmul_limit_ms(shapes, 1), matmul_limit_ms(shapes, 2)
+    lim = lim1 if threads == 1 else lim2
+    return {"ms": 1e3 * med, "min_ms": 1e3 * float(times.min()), "gflop": flops / 1e9, "gflops": flops / med / 1e9,
+            "network_ms": 1e3 * float(np.median(inside)), "outside_share": float(np.median(1 - inside / times)),
+            "limit_1t_ms": lim1, "limit_2t_ms": lim2, "gflops_limit_1t": flops / lim1 / 1e6,
+            "gflops_limit_2t": flops / lim2 / 1e6, "of_limit": lim / (1e3 * med)}
+
+
+def accuracy_queries(scene: str = "plaza_crossing", seed: int = 1, instants: int = 12, t_pred: int = 12):
+    """(list of (past, mask) per instant, list of ground-truth futures ``(n, t_pred, 2)``, list of
+    row indices scored): everyone present at an instant goes in as context; those observed over all
+    T_OBS past and ``t_pred`` future steps are scored. Instants evenly spaced over a 60 s run."""
+    from scenes import resolve_scene
+    from testbed.data.simulated import simulate_tracks
+
+    tr = simulate_tracks(resolve_scene(scene, seed=seed), duration_s=60.0, seed=seed, warmup_s=30.0)
+    T = len(tr.mask)
+    out = []
+    for t in np.linspace(T_OBS - 1, T - t_pred - 1, instants).astype(int):
+        past_mask = tr.mask[t - T_OBS + 1 : t + 1].T  # (P, T_OBS)
+        ctx = past_mask.any(1)
+        scored = past_mask.all(1) & tr.mask[t + 1 : t + 1 + t_pred].all(0)
+        past = tr.positions[t - T_OBS + 1 : t + 1].transpose(1, 0, 2)[ctx]
+        fut = tr.positions[t + 1 : t + 1 + t_pred].transpose(1, 0, 2)[scored]
+        out.append((past, past_mask[ctx], fut, np.nonzero(scored[ctx])[0]))
+    return out
+
+
+def _errors(predictor, queries) -> tuple[float, float, int]:
+    from testbed.metrics import min_ade, min_fde
+
+    ade, fde = [], []
+    for past, mask, fut, rows in queries:
+        if len(rows) == 0:
+            continue
+        pred = predictor.predict(past, mask)[rows]
+        ade.append(min_ade(pred, fut))
+        fde.append(min_fde(pred, fut))
+    ade, fde = np.concatenate(ade), np.concatenate(fde)
+    return float(ade.mean()), float(fde.mean()), int(len(ade))
+
+
 def machine_info() -> dict:
     import torch
 
@@ -145,63 +265,26 @@ def machine_info() -> dict:
 
 def run_bench_predict(pool_sizes=POOL_SIZES, n_peds: int = 50, m: int = 8, repeats: int = 7, checkpoint=None,
                       json_path=None, scene: str = "plaza_crossing", seed: int = 0, threads: int = 2,
-                      progress: bool = True) -> dict:
+                      progress: bool = True, preset_name: str | None = None, config_path=None,
+                      also_presets=(), int8: bool = True) -> dict:
     """Time prediction and retrieval at each pool size (see the module docstring); returns a record
     with ``results`` (one row per pool size and method), ``machine``, notes and the ``markdown`` table;
-    writes it as JSON to ``json_path`` when given."""
+    writes it as JSON to ``json_path`` when given. ``also_presets``: further randomly initialised
+    shapes timed in the same run (``models``: one entry per model, the first being the main one)."""
     import torch
 
-    from testbed.predict.baselines import fill_past
-    from testbed.predict.pool import ExamplePool
-    from testbed.predict.selection import stes_scores, top_m
-    from testbed.predict.trajicl.predictor import TrajICLPredictor
-
-    pool_sizes = tuple(int(p) for p in pool_sizes)
-    if not pool_sizes or min(pool_sizes) < 1 or n_peds < 1 or m < 1 or repeats < 1:
-        raise UserError(f"bench predict: pool sizes {pool_sizes}, peds {n_peds}, m {m}, repeats {repeats} "
-                        "must all be >= 1")
     old_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        model, model_note = _load_model(checkpoint)
-        cfg = model.config
-        say = print if progress else (lambda *a, **k: None)
-        say(f"bench predict: simulating pool windows for up to {max(pool_sizes)} entries ...")
-        windows, pool_note = pool_windows(max(pool_sizes), scene=scene, seed=seed, n_agents=cfg.max_agents)
-        past, mask = query_pedestrians(n_peds, scene=scene, seed=seed + 1)
-        queries = fill_past(past, mask)
-        rng = np.random.default_rng(seed)
-        results = []
-        for size in pool_sizes:
-            rows = np.arange(len(windows)) if size == len(windows) else np.sort(rng.choice(len(windows), size, replace=False))
-            pool = ExamplePool(capacity=size, n_agents=cfg.max_agents, t_obs=cfg.t_obs, t_pred=cfg.t_pred)
-            pool.add(windows.subset(rows))
-            bytes_empty_cache = pool.memory_bytes()
-            t0 = time.perf_counter()
-            index = pool.stes_index()
-            build_ms = (time.perf_counter() - t0) * 1e3
-            row = {"pool_size": size, "index_build_ms": build_ms, "index_bytes": index.nbytes,
-                   "pool_bytes": bytes_empty_cache}
-            for method in METHODS:
-                selection = "none" if method == "zero-shot" else method
-                predictor = TrajICLPredictor(model=model, selection=selection, num_examples=m, pool=pool,
-                                             pg_iterations=1, pg_reduce="min_similarity")
-                med, best = _median_ms(lambda: predictor.predict(past, mask), repeats)
-                row[f"{method}_ms"], row[f"{method}_min_ms"] = med, best
-                say(f"  pool {size}: {method} {med:.1f} ms")
-            row["pool_bytes_with_cache"] = pool.memory_bytes()
-            row["retrieval_ms"], row["retrieval_min_ms"] = _median_ms(lambda: index.select(queries, m), repeats)
-            dense = lambda: top_m(stes_scores(queries, pool.past), m)  # noqa: E731
-            row["dense_retrieval_ms"], _ = _median_ms(dense, max(1, min(repeats, 3)))
-            row["retrieval_exact"] = bool(np.array_equal(index.select(queries, m), dense()))
-            results.append(row)
-            say(f"  pool {size}: retrieval {row['retrieval_ms']:.2f} ms (dense {row['dense_retrieval_ms']:.1f} ms), "
-                f"exact={row['retrieval_exact']}")
-        record = {"benchmark": "predict", "unit": "ms per predict() call", "n_peds": n_peds, "m": m,
-                  "repeats": repeats, "scene": scene, "model": model_note, "pool_windows": pool_note,
-                  "pg_es": "1 iteration, min_similarity, 32 STES candidates",
-                  "results": results, "machine": machine_info()}
-        record["markdown"] = format_markdown(record)
+        model, model_note = _load_model(checkpoint, preset_name, config_path)
+        record = _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8)
+        record["models"] = [_model_entry(record)]
+        for name in also_presets:
+            other, note = _load_model(None, name)
+            rec = _bench_model(other, note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8)
+            record["models"].append(_model_entry(rec))
+        record["machine"] = machine_info()
+        record["markdown"] = "\n\n".join(e["markdown"] for e in record["models"]) + "\n\n" + _machine_line(record)
     finally:
         torch.set_num_threads(old_threads)
     if json_path is not None:
@@ -211,8 +294,107 @@ def run_bench_predict(pool_sizes=POOL_SIZES, n_peds: int = 50, m: int = 8, repea
     return record
 
 
-def format_markdown(record: dict) -> str:
-    """Markdown table of the medians, with the model, pool and machine notes under it."""
+def _model_entry(rec: dict) -> dict:
+    keys = ("model", "config", "parameters", "results", "int8", "pool_windows")
+    return {**{k: rec[k] for k in keys if k in rec}, "markdown": format_markdown(rec, machine=False)}
+
+
+def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8) -> dict:
+    """One model's record (see :func:`run_bench_predict`; without ``machine`` and ``markdown``)."""
+    from testbed.predict.baselines import fill_past
+    from testbed.predict.pool import ExamplePool
+    from testbed.predict.selection import stes_scores, top_m
+    from testbed.predict.trajicl.predictor import TrajICLPredictor
+
+    pool_sizes = tuple(int(p) for p in pool_sizes)
+    if not pool_sizes or min(pool_sizes) < 1 or n_peds < 1 or m < 1 or repeats < 1:
+        raise UserError(f"bench predict: pool sizes {pool_sizes}, peds {n_peds}, m {m}, repeats {repeats} "
+                        "must all be >= 1")
+    cfg = model.config
+    say = print if progress else (lambda *a, **k: None)
+    say(f"bench predict: simulating pool windows for up to {max(pool_sizes)} entries ...")
+    windows, pool_note = pool_windows(max(pool_sizes), scene=scene, seed=seed, n_agents=cfg.max_agents)
+    past, mask = query_pedestrians(n_peds, scene=scene, seed=seed + 1)
+    queries = fill_past(past, mask)
+    rng = np.random.default_rng(seed)
+    results = []
+    for size in pool_sizes:
+        rows = np.arange(len(windows)) if size == len(windows) else np.sort(rng.choice(len(windows), size, replace=False))
+        pool = ExamplePool(capacity=size, n_agents=cfg.max_agents, t_obs=cfg.t_obs, t_pred=cfg.t_pred)
+        pool.add(windows.subset(rows))
+        bytes_empty_cache = pool.memory_bytes()
+        t0 = time.perf_counter()
+        index = pool.stes_index()
+        build_ms = (time.perf_counter() - t0) * 1e3
+        row = {"pool_size": size, "index_build_ms": build_ms, "index_bytes": index.nbytes,
+               "pool_bytes": bytes_empty_cache}
+        for method in METHODS:
+            selection = "none" if method == "zero-shot" else method
+            predictor = TrajICLPredictor(model=model, selection=selection, num_examples=m, pool=pool,
+                                         pg_iterations=1, pg_reduce="min_similarity")
+            cost = _metered_call(predictor, past, mask, repeats, threads)
+            row.update({f"{method}_{k}": v for k, v in cost.items()})
+            say(f"  pool {size}: {method} {cost['ms']:.1f} ms, {cost['gflop']:.2f} GFLOP, {cost['gflops']:.1f} "
+                f"GFLOP/s (matmul limit {cost['gflops_limit_1t']:.0f} / {cost['gflops_limit_2t']:.0f} on 1 / 2 "
+                f"threads), {100 * cost['outside_share']:.0f}% outside the network")
+        row["pool_bytes_with_cache"] = pool.memory_bytes()
+        row["retrieval_ms"], row["retrieval_min_ms"] = _median_ms(lambda: index.select(queries, m), repeats)
+        dense = lambda: top_m(stes_scores(queries, pool.past), m)  # noqa: E731
+        row["dense_retrieval_ms"], _ = _median_ms(dense, max(1, min(repeats, 3)))
+        row["retrieval_exact"] = bool(np.array_equal(index.select(queries, m), dense()))
+        results.append(row)
+        say(f"  pool {size}: retrieval {row['retrieval_ms']:.2f} ms (dense {row['dense_retrieval_ms']:.1f} ms), "
+            f"exact={row['retrieval_exact']}")
+    record = {"benchmark": "predict", "unit": "ms per predict() call", "n_peds": n_peds, "m": m,
+              "repeats": repeats, "scene": scene, "model": model_note, "pool_windows": pool_note,
+              "pg_es": "1 iteration, min_similarity, 32 STES candidates", "threads": threads,
+              "config": cfg.to_dict(), "parameters": int(sum(p.numel() for p in model.parameters())),
+              "results": results, "machine": machine_info()}
+    if int8:
+        fitting = [p for p in pool_sizes if p <= 10000]
+        record["int8"] = _int8_check(model, windows, max(fitting) if fitting else min(pool_sizes), past, mask,
+                                     m, repeats, threads, scene, seed, say)
+    return record
+
+
+def _int8_check(model, windows, size, past, mask, m, repeats, threads, scene, seed, say) -> dict:
+    """int8 against float32 at pool ``size``: call times and minADE/minFDE (see the module docstring)."""
+    from testbed.predict.pool import ExamplePool
+    from testbed.predict.trajicl.predictor import TrajICLPredictor, quantize_int8
+
+    cfg = model.config
+    pool = ExamplePool(capacity=size, n_agents=cfg.max_agents, t_obs=cfg.t_obs, t_pred=cfg.t_pred)
+    pool.add(windows.subset(np.arange(size)) if size < len(windows) else windows)
+    qmodel = quantize_int8(model)
+    queries = accuracy_queries(scene, seed + 1, t_pred=cfg.t_pred)
+    out = {"pool_size": size, "tolerance": INT8_TOLERANCE, "methods": {}}
+    for method in METHODS:
+        selection = "none" if method == "zero-shot" else method
+        row = {}
+        for label, net in (("fp32", model), ("int8", qmodel)):
+            pred = TrajICLPredictor(model=net, selection=selection, num_examples=m, pool=pool)
+            row[f"{label}_ms"], _ = _median_ms(lambda: pred.predict(past, mask), repeats)
+            row[f"{label}_min_ade"], row[f"{label}_min_fde"], row["scored"] = _errors(pred, queries)
+        row["speedup"] = row["fp32_ms"] / row["int8_ms"]
+        row["min_ade_change"] = row["int8_min_ade"] / row["fp32_min_ade"] - 1
+        row["min_fde_change"] = row["int8_min_fde"] / row["fp32_min_fde"] - 1
+        row["within_tolerance"] = bool(max(abs(row["min_ade_change"]), abs(row["min_fde_change"])) <= INT8_TOLERANCE)
+        out["methods"][method] = row
+        say(f"  int8 at pool {size}: {method} {row['int8_ms']:.1f} ms vs {row['fp32_ms']:.1f} ms float32, minADE "
+            f"{100 * row['min_ade_change']:+.2f}%, minFDE {100 * row['min_fde_change']:+.2f}%")
+    out["keep"] = all(r["within_tolerance"] for r in out["methods"].values())
+    return out
+
+
+def _machine_line(record: dict) -> str:
+    mach = record["machine"]
+    return (f"machine: {mach['platform']}, {mach['cpu_count']} CPUs, torch {mach['torch']} on {mach['torch_threads']} "
+            f"threads, load average {mach['load_average']}")
+
+
+def format_markdown(record: dict, machine: bool = True) -> str:
+    """Markdown tables of the medians (latency, cost against the machine's limit, int8), with the
+    model, pool and machine notes under them."""
     mb = 1024.0**2
     lines = ["| pool | zero-shot [ms] | STES [ms] | PG-ES [ms] | retrieval [ms] | dense retrieval [ms] | exact "
              "| index build [ms] | pool [MiB] | pool + feature cache [MiB] | index [MiB] |",
@@ -222,14 +404,34 @@ def format_markdown(record: dict) -> str:
                      f"| {r['retrieval_ms']:.2f} | {r['dense_retrieval_ms']:.1f} | {'yes' if r['retrieval_exact'] else 'NO'} "
                      f"| {r['index_build_ms']:.0f} | {r['pool_bytes'] / mb:.1f} | {r['pool_bytes_with_cache'] / mb:.1f} "
                      f"| {r['index_bytes'] / mb:.1f} |")
-    mach = record["machine"]
+    if "zero-shot_gflop" in record["results"][0]:
+        lines += ["", "| pool | method | GFLOP per call | ms | GFLOP/s | matmul limit 1 / 2 threads [GFLOP/s] "
+                  "| limit [ms] 1 / 2 threads | of limit | outside network |",
+                  "|---:|:---|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in record["results"]:
+            for mth in METHODS:
+                lines.append(f"| {r['pool_size']} | {mth} | {r[mth + '_gflop']:.2f} | {r[mth + '_ms']:.1f} "
+                             f"| {r[mth + '_gflops']:.1f} | {r[mth + '_gflops_limit_1t']:.0f} / {r[mth + '_gflops_limit_2t']:.0f} "
+                             f"| {r[mth + '_limit_1t_ms']:.1f} / {r[mth + '_limit_2t_ms']:.1f} "
+                             f"| {100 * r[mth + '_of_limit']:.0f}% | {100 * r[mth + '_outside_share']:.0f}% |")
+    if record.get("int8"):
+        q = record["int8"]
+        lines += ["", f"int8 dynamic quantisation of the linear layers, pool {q['pool_size']} "
+                  f"(kept only if minADE and minFDE change by at most {100 * q['tolerance']:g}%): "
+                  f"{'kept' if q['keep'] else 'not kept'}",
+                  "| method | float32 [ms] | int8 [ms] | speed-up | minADE f32 / int8 [m] | minFDE f32 / int8 [m] "
+                  "| change ADE / FDE | scored |", "|:---|---:|---:|---:|---:|---:|---:|---:|"]
+        for mth, r in q["methods"].items():
+            lines.append(f"| {mth} | {r['fp32_ms']:.1f} | {r['int8_ms']:.1f} | {r['speedup']:.2f}x "
+                         f"| {r['fp32_min_ade']:.4f} / {r['int8_min_ade']:.4f} | {r['fp32_min_fde']:.4f} / {r['int8_min_fde']:.4f} "
+                         f"| {100 * r['min_ade_change']:+.2f}% / {100 * r['min_fde_change']:+.2f}% | {r['scored']} |")
     lines += ["",
               f"{record['n_peds']} pedestrians per call, M={record['m']}; medians of {record['repeats']} calls after a "
               f"warm-up; PG-ES: {record['pg_es']}; retrieval = exact STES top-{record['m']} of all queries.",
               f"model: {record['model']}",
-              f"pool windows: {record['pool_windows']}",
-              f"machine: {mach['platform']}, {mach['cpu_count']} CPUs, torch {mach['torch']} on {mach['torch_threads']} "
-              f"threads, load average {mach['load_average']}"]
+              f"pool windows: {record['pool_windows']}"]
+    if machine and "machine" in record:
+        lines.append(_machine_line(record))
     return "\n".join(lines)
 
 
@@ -242,6 +444,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=7, help="timed calls per measurement, median reported (default 7)")
     parser.add_argument("--checkpoint", type=Path, default=None,
                         help="TrajICL checkpoint (default: the shipped one, else a random 'cpu' preset)")
+    parser.add_argument("--preset", default=None,
+                        help="time a randomly initialised network of this preset's shape (e.g. cpu, medium, paper)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="time a randomly initialised network of this shape (TOML: TrajICLConfig fields, "
+                             "top level or a [model] table)")
+    parser.add_argument("--also-preset", nargs="+", default=[], metavar="NAME",
+                        help="also time randomly initialised networks of these shapes in the same run (e.g. medium)")
+    parser.add_argument("--no-int8", action="store_true",
+                        help="skip the int8 dynamic quantisation comparison")
     parser.add_argument("--scene", default="plaza_crossing", help="scene spec for pool and queries (default plaza_crossing)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
@@ -253,13 +464,17 @@ def run_from_args(args: argparse.Namespace) -> int:
     """Run with parsed :func:`add_arguments` options, print the markdown table; exit code 0."""
     record = run_bench_predict(tuple(args.pool_sizes), args.peds, args.m, args.repeats, args.checkpoint, args.json,
                                scene=args.scene, seed=args.seed, threads=args.threads,
-                               progress=not args.quiet)
+                               progress=not args.quiet, preset_name=args.preset, config_path=args.config,
+                               also_presets=tuple(args.also_preset), int8=not args.no_int8)
     print(record["markdown"])
-    by = {r["pool_size"]: r for r in record["results"]}
-    if 10000 in by:
-        print(f"\ntargets at pool 10k: STES {by[10000]['stes_ms']:.1f} ms (< 50), PG-ES {by[10000]['pg_es_ms']:.1f} ms (< 100)")
-    if 100000 in by:
-        print(f"target at pool 100k: exact retrieval {by[100000]['retrieval_ms']:.2f} ms (< 10)")
+    for entry in record["models"]:
+        by = {r["pool_size"]: r for r in entry["results"]}
+        if 10000 in by:
+            r = by[10000]
+            print(f"\n{entry['model']}: targets at pool 10k: zero-shot {r['zero-shot_ms']:.1f} ms (<= 30), "
+                  f"STES {r['stes_ms']:.1f} ms (<= 45), PG-ES {r['pg_es_ms']:.1f} ms (<= 60)")
+        if 100000 in by:
+            print(f"target at pool 100k: exact retrieval {by[100000]['retrieval_ms']:.2f} ms (<= 5)")
     if args.json is not None:
         print(f"wrote {args.json}")
     return 0

@@ -151,8 +151,8 @@ class PrefilledPredictor:
             raise AttributeError(name)
         return getattr(self.predictor, name)
 
-    def predict(self, past, mask):
-        return self.predictor.predict(past, mask)
+    def predict(self, past, mask, **kw):
+        return self.predictor.predict(past, mask, **kw)
 
     def observe(self, windows) -> None:
         self.predictor.observe(windows)
@@ -485,11 +485,12 @@ class _TimedPredictor:
 
     def __init__(self, predictor):
         self.predictor, self.k = predictor, predictor.k
+        self.accepts_targets = getattr(predictor, "accepts_targets", False)
         self.predict_s = self.observe_s = 0.0
 
-    def predict(self, past, mask):
+    def predict(self, past, mask, **kw):
         t = time.perf_counter()
-        out = self.predictor.predict(past, mask)
+        out = self.predictor.predict(past, mask, **kw)
         self.predict_s += time.perf_counter() - t
         return out
 
@@ -505,7 +506,7 @@ class _TimedPredictor:
 def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str | None = None,
                           scene: str = "plaza_crossing", density: float = 2.0, selection: str = "pg_es",
                           pool_warmup_s: float = 60.0, seed: int = 0, threads: int | None = 1,
-                          warmup_steps: int = 2) -> dict:
+                          warmup_steps: int = 2, fast: bool = True, quantize: str = "none") -> dict:
     """Time closed-loop steps with ``n_peds`` observed people: simulation (env step incl. perception),
     TrajICL prediction (``selection``, default PG-ES), pool update, and planning (``mpc_trajicl``).
 
@@ -514,6 +515,15 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
     first (they fill the pool's feature cache); torch uses ``threads`` threads (None: unchanged). Without a checkpoint (none given
     and none shipped) a randomly initialised ``cpu``-preset TrajICL is timed (same cost). Returns
     steps_per_s, ms per part and their shares, mean people observed, and what was timed.
+
+    fast: the wrapper's fast path (TrajICL for the people who pass the reach test of
+    :mod:`testbed.env.relevance`, constant velocity for the rest); False predicts everyone with
+    TrajICL. The record also has the mean people predicted by each (``people_model_mean``,
+    ``people_cvm_mean``) and the online errors over the timed steps: ``online_min_ade`` /
+    ``online_min_fde`` [m] (everyone scored), ``online_min_ade_relevant`` / ``online_min_fde_relevant``
+    (people who passed the reach test), each with ``*_n`` scores and a 95 % interval half-width
+    ``*_ci`` (1.96 standard errors over the scored predictions).
+    quantize: the predictor's ``quantize`` (``"none"`` or ``"int8"``).
     """
     import torch
 
@@ -525,19 +535,20 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
         torch.set_num_threads(int(threads))
     path = checkpoint or (DEFAULT_CHECKPOINT if DEFAULT_CHECKPOINT.exists() else None)
     if path is not None:
-        predictor, model_note = TrajICLPredictor(path, selection=selection), f"checkpoint {path}"
+        predictor = TrajICLPredictor(path, selection=selection, quantize=quantize)
+        model_note = f"checkpoint {path}"
     else:
         from testbed.predict.trajicl.config import preset
         from testbed.predict.trajicl.model import TrajICL
 
         torch.manual_seed(0)
-        predictor = TrajICLPredictor(model=TrajICL(preset("cpu")), selection=selection)
+        predictor = TrajICLPredictor(model=TrajICL(preset("cpu")), selection=selection, quantize=quantize)
         model_note = "random-init cpu preset (no checkpoint shipped yet)"
     timed = _TimedPredictor(predictor)
     windows = _pool_windows(scene, float(density), float(pool_warmup_s)) if pool_warmup_s > 0 else None
     env = CrowdNavEnv(scene=scene, density=density, n_max=n_peds, time_limit=1e4,
                       perception=PerceptionConfig(sensor_range=1e3, occlusion=False))
-    env = PredictionWrapper(env, PrefilledPredictor(timed, windows))
+    env = PredictionWrapper(env, PrefilledPredictor(timed, windows), fast=fast)
     agent = make_agent("mpc_trajicl", env=env)
     obs, info = env.reset(seed=seed)
     agent.reset(seed)
@@ -545,7 +556,8 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
         obs, *_ = env.step(agent.act(obs))
     timed.predict_s = timed.observe_s = 0.0
     t_step = t_act = 0.0
-    observed = []
+    observed, n_model, n_cvm = [], [], []
+    scored_from = len(env.error_history)
     done_steps = 0
     for _ in range(steps):
         t = time.perf_counter()
@@ -555,6 +567,8 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
         obs, _, term, trunc, info = env.step(action)
         t_step += time.perf_counter() - t
         observed.append(int((np.asarray(obs["ped_mask"]).max(axis=1) > 0).sum()))
+        n_model.append(info["pred_model_count"])
+        n_cvm.append(info["pred_cvm_count"])
         done_steps += 1
         if term or trunc:
             obs, info = env.reset(seed=seed + done_steps)
@@ -567,4 +581,21 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
             "share": {k: v / total for k, v in parts.items()},
             "people_observed_mean": float(np.mean(observed)), "n_max": n_peds, "scene": scene, "density": density,
             "selection": selection, "model": model_note, "torch_threads": torch.get_num_threads(),
-            "pool_windows": len(predictor.pool)}
+            "pool_windows": len(predictor.pool), "fast": bool(fast), "quantize": quantize,
+            "people_model_mean": float(np.mean(n_model)), "people_cvm_mean": float(np.mean(n_cvm)),
+            **_online_errors(env.error_history[scored_from:], env.error_relevant[scored_from:])}
+
+
+def _online_errors(history: list, relevant: list) -> dict:
+    """Mean online minADE / minFDE [m] of scored predictions (all, and relevant people only), with
+    counts and 95 % half-widths (1.96 standard errors)."""
+    out = {}
+    errs = np.asarray([(a, f) for _, a, f in history], np.float64).reshape(-1, 2)
+    rel = np.asarray(relevant, bool)
+    for suffix, rows in (("", np.ones(len(errs), bool)), ("_relevant", rel)):
+        for j, name in enumerate(("online_min_ade", "online_min_fde")):
+            x = errs[rows, j]
+            out[name + suffix] = float(x.mean()) if len(x) else float("nan")
+            out[name + suffix + "_ci"] = float(1.96 * x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+        out["online_scored" + suffix] = int(rows.sum())
+    return out

@@ -52,10 +52,17 @@ class TransformerLayer(nn.Module):
     def _attention(self, x: torch.Tensor, valid: torch.Tensor | None, n_out: int) -> torch.Tensor:
         B, L, D = x.shape
         H = self.n_heads
-        w_q, w_kv = self.qkv.weight.split([D, 2 * D])
-        b_q, b_kv = self.qkv.bias.split([D, 2 * D])
-        q = F.linear(x[:, :n_out], w_q, b_q).view(B, n_out, H, D // H).transpose(1, 2)  # (B, H, Lq, D/H)
-        k, v = F.linear(x, w_kv, b_kv).view(B, L, 2, H, D // H).permute(2, 0, 3, 1, 4)  # (B, H, L, D/H) each
+        weight = getattr(self.qkv, "weight", None)
+        if isinstance(weight, torch.Tensor) and n_out < L:  # project queries of the kept tokens only
+            w_q, w_kv = weight.split([D, 2 * D])
+            b_q, b_kv = self.qkv.bias.split([D, 2 * D])
+            q = F.linear(x[:, :n_out], w_q, b_q)  # (B, Lq, D)
+            kv = F.linear(x, w_kv, b_kv)  # (B, L, 2D)
+        else:  # one product (also the path of a quantised self.qkv, which has no weight tensor)
+            qkv = self.qkv(x)
+            q, kv = qkv[:, :n_out, :D], qkv[:, :, D:]
+        q = q.reshape(B, n_out, H, D // H).transpose(1, 2)  # (B, H, Lq, D/H)
+        k, v = kv.reshape(B, L, 2, H, D // H).permute(2, 0, 3, 1, 4)  # (B, H, L, D/H) each
         mask = None if valid is None else valid[:, None, None, :]  # (B, 1, 1, L), True = attend
         p = self.dropout if self.training else 0.0
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)  # (B, H, Lq, D/H)

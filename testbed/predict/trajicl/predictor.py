@@ -12,7 +12,18 @@ predict(past, mask) for everyone observed now:
    - ``"random"``: M uniform pool windows (a baseline);
    - ``"none"``, or an empty pool: zero-shot (no examples);
 3. the network, with encoder features of pool windows cached in the pool (computed once per entry
-   and model; the query is encoded once per call and reused across PG-ES iterations).
+   and model, keyed by a fingerprint of the weights; the query is encoded once per call and its
+   encoding reused by the STES pass and every PG-ES pass). All queries of a call go through the
+   network as one batch (up to ``batch_size``), under ``torch.inference_mode``.
+
+``predict(past, mask, targets=idx)`` predicts only the pedestrians ``idx`` (the others get zeros);
+their queries still see every observed pedestrian as a neighbour, so each predicted row is the same
+as in a call without ``targets`` (the fast closed loop predicts only the people who can matter to
+the planner, see :mod:`testbed.env.relevance`).
+
+``quantize="int8"``: dynamic int8 quantisation of the linear layers (``torch.ao`` dynamic
+quantisation; weights int8, activations quantised per call). Off by default: ``testbed bench
+predict`` measures its speed and its minADE/minFDE change against float32 side by side.
 
 Pedestrians with no observed step get zeros (as the baselines). Output is in the world frame [m].
 """
@@ -34,9 +45,10 @@ from testbed.predict.selection import PGS_REDUCTIONS, pgs_select, random_select
 from testbed.predict.trajicl.checkpoint import load_checkpoint
 from testbed.predict.trajicl.model import TrajICL
 
-__all__ = ["TrajICLPredictor", "SELECTIONS", "DEFAULT_CHECKPOINT"]
+__all__ = ["TrajICLPredictor", "SELECTIONS", "QUANTIZE", "DEFAULT_CHECKPOINT", "quantize_int8", "weights_fingerprint"]
 
 SELECTIONS = ("pg_es", "stes", "random", "none")
+QUANTIZE = ("none", "int8")
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "trajicl_cpu.safetensors"
 """Packaged checkpoint used when none is given (may be absent in a fresh checkout)."""
 
@@ -52,19 +64,27 @@ class TrajICLPredictor:
     pool: an ExamplePool to share (default: a new one of ``pool_capacity`` entries).
     radius: neighbour radius [m] for the queries. batch_size: queries per network call.
     seed: for ``"random"`` selection (re-seeded by ``reset``).
+    quantize: ``"none"`` (float32) or ``"int8"`` (dynamic int8 linear layers, see the module docstring).
     """
+
+    accepts_targets = True
+    """``predict`` takes ``targets`` (see the module docstring)."""
 
     def __init__(self, checkpoint: str | Path | None = None, *, model: TrajICL | None = None,
                  selection: str = "pg_es", num_examples: int = 8, pg_reduce: str = "min_similarity",
                  pg_iterations: int = 1, pg_candidates: int = 32, pool: ExamplePool | None = None,
                  pool_capacity: int = 20_000, radius: float = 5.0, batch_size: int = 256, seed: int = 0,
-                 device: str = "cpu"):
+                 device: str = "cpu", quantize: str = "none"):
         if selection not in SELECTIONS:
             raise UserError(f"TrajICLPredictor: selection must be one of {SELECTIONS}, got {selection!r}")
         if pg_reduce not in PGS_REDUCTIONS:
             raise UserError(f"TrajICLPredictor: pg_reduce must be one of {PGS_REDUCTIONS}, got {pg_reduce!r}")
         if not 1 <= pg_iterations <= 3:
             raise UserError(f"TrajICLPredictor: pg_iterations must be 1, 2 or 3, got {pg_iterations}")
+        if quantize not in QUANTIZE:
+            raise UserError(f"TrajICLPredictor: quantize must be one of {QUANTIZE}, got {quantize!r}")
+        if quantize != "none" and device != "cpu":
+            raise UserError(f"TrajICLPredictor: quantize={quantize!r} runs on the CPU only, got device={device!r}")
         if num_examples < 0 or batch_size < 1:
             raise UserError("TrajICLPredictor: num_examples must be >= 0 and batch_size >= 1")
         if pg_candidates < num_examples:
@@ -80,6 +100,10 @@ class TrajICLPredictor:
             self.meta, self.checkpoint = {}, None
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
+        self.quantize = quantize
+        fingerprint = weights_fingerprint(self.model)  # of the float weights the cache is derived from
+        if quantize == "int8":
+            self.model = quantize_int8(self.model)
         cfg = model.config
         self.k = cfg.k_modes if cfg.k_modes else K_MODES
         self.t_obs, self.t_pred = cfg.t_obs, cfg.t_pred
@@ -88,7 +112,7 @@ class TrajICLPredictor:
         self.radius, self.batch_size, self.seed = radius, batch_size, seed
         self.pool = pool if pool is not None else ExamplePool(capacity=pool_capacity, n_agents=cfg.max_agents,
                                                               t_obs=cfg.t_obs, t_pred=cfg.t_pred)
-        self._feature_key = ("trajicl", id(self.model), str(self.checkpoint))
+        self._feature_key = ("trajicl", fingerprint, quantize)
         self._rng = np.random.default_rng(seed)
 
     # -- protocol --------------------------------------------------------------------------------
@@ -101,12 +125,29 @@ class TrajICLPredictor:
         self.pool.reset()
         self._rng = np.random.default_rng(self.seed)
 
-    def predict(self, past: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """past ``(N, T_OBS, 2)`` world [m], mask ``(N, T_OBS)`` -> ``(N, K, T_PRED, 2)`` world [m]."""
+    def predict(self, past: np.ndarray, mask: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
+        """past ``(N, T_OBS, 2)`` world [m], mask ``(N, T_OBS)`` -> ``(N, K, T_PRED, 2)`` world [m].
+
+        targets: indices (or an ``(N,)`` bool mask) of the pedestrians to predict (default: all); the
+        rest get zeros, and every observed pedestrian still counts as a neighbour.
+        """
         past, mask = check_inputs(past, mask, self.t_obs)
         N = len(past)
         out = np.zeros((N, self.k, self.t_pred, 2))
-        targets = np.nonzero(mask.any(axis=1))[0]
+        observed = mask.any(axis=1)
+        if targets is not None:
+            sel = np.asarray(targets)
+            if sel.dtype == bool:
+                if sel.shape != (N,):
+                    raise ValueError(f"TrajICLPredictor.predict: targets mask has shape {sel.shape}, expected ({N},)")
+                sel = np.nonzero(sel)[0]
+            sel = sel.astype(np.int64).ravel()
+            if len(sel) and (sel.min() < 0 or sel.max() >= N):
+                raise ValueError(f"TrajICLPredictor.predict: target index outside [0, {N})")
+            keep = np.zeros(N, bool)
+            keep[sel] = True
+            observed = observed & keep
+        targets = np.nonzero(observed)[0]
         if len(targets) == 0:
             return out
         queries = observed_batch(past, mask, n_max=self.model.config.max_agents, radius=self.radius,
@@ -122,7 +163,7 @@ class TrajICLPredictor:
     def _predict_queries(self, query: np.ndarray, query_mask: np.ndarray, origin: np.ndarray,
                          filled: np.ndarray) -> np.ndarray:
         """One chunk of queries -> ``(B, K, T_PRED, 2)`` world [m]."""
-        with torch.no_grad():
+        with torch.inference_mode():
             q = torch.from_numpy(np.ascontiguousarray(query, np.float32)).to(self.device)
             qm = torch.from_numpy(np.ascontiguousarray(query_mask)).to(self.device)
             q_feat, q_tok_mask = self.model.encode_query(q, qm)
@@ -177,3 +218,28 @@ class TrajICLPredictor:
             self.pool.store_features(self._feature_key, missing, np.concatenate(feats))
             cached, have = self.pool.cached_features(self._feature_key, unique)
         return cached[inverse]
+
+
+def weights_fingerprint(model: torch.nn.Module) -> str:
+    """A short digest of a model's parameters and buffers (names, shapes, values): the key of cached
+    example features, so that features of one set of weights are never used with another."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=12)
+    with torch.no_grad():
+        for name, t in list(model.named_parameters()) + list(model.named_buffers()):
+            h.update(name.encode())
+            h.update(str(tuple(t.shape)).encode())
+            h.update(t.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def quantize_int8(model: TrajICL) -> TrajICL:
+    """A copy of ``model`` with every ``nn.Linear`` dynamically quantised to int8 (CPU inference)."""
+    import copy
+    import warnings
+
+    with warnings.catch_warnings():  # torch.ao's deprecation notices are not the user's concern
+        warnings.simplefilter("ignore")
+        return torch.ao.quantization.quantize_dynamic(copy.deepcopy(model).eval(), {torch.nn.Linear},
+                                                      dtype=torch.qint8)
