@@ -60,6 +60,11 @@ def register(sub) -> None:
                    help="instead of the sweep: time closed-loop steps (sim + TrajICL PG-ES + planning) with 50 people")
     p.add_argument("--bench-steps", type=int, default=40, help="steps timed by --bench (default 40)")
     p.add_argument("--bench-people", type=int, default=50, help="people observed in --bench (default 50)")
+    p.add_argument("--bench-threads", type=int, default=1, help="torch threads in --bench (default 1)")
+    p.add_argument("--bench-quantize", choices=("none", "int8"), default="none",
+                   help="--bench: TrajICL linear layers in float32 (none, default) or dynamic int8")
+    p.add_argument("--bench-fast-only", action="store_true",
+                   help="--bench: time only the fast path (default: the fast and the full path side by side)")
     p.add_argument("--json", default=None, help="--bench: also write the result to this JSON file")
     add_backend_arguments(p)
     p.set_defaults(func=run)
@@ -123,15 +128,34 @@ def _check_layouts(cfg) -> None:
 def run_bench(args) -> int:
     from testbed.experiments.eval_nav import closed_loop_benchmark
 
-    if args.bench_steps < 1 or args.bench_people < 1:
-        raise UserError("--bench-steps and --bench-people must be >= 1")
-    res = closed_loop_benchmark(n_peds=args.bench_people, steps=args.bench_steps, checkpoint=args.checkpoint)
-    print(f"closed-loop step, {res['people_observed_mean']:.1f} people observed (n_max {res['n_max']}), "
-          f"{res['scene']} density {res['density']:g}, TrajICL {res['selection']} ({res['model']}), "
-          f"pool {res['pool_windows']} windows, torch threads {res['torch_threads']}:")
-    print(f"  {res['steps_per_s']:.2f} steps/s ({res['ms_per_step']:.1f} ms per step; target >= 5 steps/s)")
-    for k, ms in res["ms"].items():
-        print(f"  {k:15s} {ms:7.1f} ms  {100 * res['share'][k]:5.1f}%")
+    if args.bench_steps < 1 or args.bench_people < 1 or args.bench_threads < 1:
+        raise UserError("--bench-steps, --bench-people and --bench-threads must be >= 1")
+    kw = dict(n_peds=args.bench_people, steps=args.bench_steps, checkpoint=args.checkpoint,
+              threads=args.bench_threads, quantize=args.bench_quantize)
+    paths = {"fast": closed_loop_benchmark(fast=True, **kw)}
+    if not args.bench_fast_only:
+        paths["full"] = closed_loop_benchmark(fast=False, **kw)
+    res = dict(paths["fast"])  # the record's top level is the fast path; "full" sits beside it
+    for name, r in paths.items():
+        print(f"{name} path: closed-loop step, {r['people_observed_mean']:.1f} people observed (n_max {r['n_max']}), "
+              f"{r['people_model_mean']:.1f} predicted by TrajICL, {r['people_cvm_mean']:.1f} by constant velocity; "
+              f"{r['scene']} density {r['density']:g}, TrajICL {r['selection']} ({r['model']}), "
+              f"pool {r['pool_windows']} windows, torch threads {r['torch_threads']}:")
+        print(f"  {r['steps_per_s']:.2f} steps/s ({r['ms_per_step']:.1f} ms per step; target >= 10 steps/s)")
+        for k, ms in r["ms"].items():
+            print(f"  {k:15s} {ms:7.1f} ms  {100 * r['share'][k]:5.1f}%")
+        print(f"  online minADE / minFDE {r['online_min_ade']:.3f} / {r['online_min_fde']:.3f} m "
+              f"(+-{r['online_min_fde_ci']:.3f}, {r['online_scored']} scored); relevant people "
+              f"{r['online_min_ade_relevant']:.3f} / {r['online_min_fde_relevant']:.3f} m ({r['online_scored_relevant']} scored)")
+    if "full" in paths:
+        full, fast = paths["full"], paths["fast"]
+        res["full"] = full
+        res["fast_over_full_min_fde"] = fast["online_min_fde"] / full["online_min_fde"]
+        res["fast_over_full_min_fde_relevant"] = fast["online_min_fde_relevant"] / full["online_min_fde_relevant"]
+        res["speedup_over_full"] = fast["steps_per_s"] / full["steps_per_s"]
+        print(f"fast / full: {res['speedup_over_full']:.2f}x steps/s; online minFDE fast / full "
+              f"{res['fast_over_full_min_fde_relevant']:.4f} on the people both predict with TrajICL "
+              f"(target <= 1.02), {res['fast_over_full_min_fde']:.4f} over everyone (the rest get constant velocity)")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=1)

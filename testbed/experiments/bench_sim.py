@@ -7,7 +7,13 @@ sized for 0.5 ped/m^2 above that, about 45 x 45 m at N = 1000), three steppers a
 - ``full``: :class:`testbed.sim.Simulator` (routing, social force, wall guard, spawning, physics);
 - ``raw``: the floor: the same discs and obstacles in pymunk, one batch read, a goal force and one
   batch write per substep, 4 substeps (no neighbours, no routing, no spawning);
-- ``pysocialforce``: the pysocialforce package at the same N (skipped if it is not installed).
+- ``pysocialforce``: the pysocialforce package at the same N (skipped if it is not installed);
+- ``jupedsim``: JuPedSim (``pip install jupedsim``, the ``bench`` extra; skipped with a note when
+  it is not installed) at the same room and N: its collision-free speed model at its default
+  0.01 s step (40 iterations per 0.4 s observation step), the walkable area being the room minus
+  the pillars, half the people walking back and forth between the west and east regions and half
+  between south and north (waypoints, so the population stays N); radius 0.2 m, desired speed
+  1.34 m/s. It runs fewer steps per repeat from N = 200 (and at most 3 repeats above).
 
 Each stepper warms up, then runs ``steps`` observation steps per repeat; the reported number is
 the median over repeats of the mean time per step. ``full`` and ``raw`` repeats alternate, so on a
@@ -188,11 +194,53 @@ def _bench_pysocialforce(scene: Scene, steps: int, repeats: int, warmup: int, se
     return BenchResult("pysocialforce", n, ms, float(n))
 
 
+def _bench_jupedsim(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> BenchResult:
+    n = scene.sim.max_population
+    try:
+        import jupedsim as jps
+    except ImportError:
+        return BenchResult("jupedsim", n, None, note="not installed (pip install jupedsim, or the 'bench' extra)")
+    from shapely.geometry import box
+
+    b = scene.bounds
+    walkable = box(b.xmin, b.ymin, b.xmax, b.ymax)
+    if scene.obstacles:
+        walkable = walkable.difference(scene.obstacle_union())
+    try:
+        sim = jps.Simulation(model=jps.CollisionFreeSpeedModel(), geometry=walkable)
+        centre = {r.name: tuple(float(c) for c in r.shape.center) for r in scene.regions}
+        journeys = []
+        for a, c in (("west", "east"), ("south", "north")):
+            wa, wc = sim.add_waypoint_stage(centre[a], 1.0), sim.add_waypoint_stage(centre[c], 1.0)
+            journey = jps.JourneyDescription([wa, wc])
+            journey.set_transition_for_stage(wa, jps.Transition.create_fixed_transition(wc))
+            journey.set_transition_for_stage(wc, jps.Transition.create_fixed_transition(wa))
+            journeys.append((sim.add_journey(journey), wa, wc))
+        start = jps.distribute_by_number(polygon=walkable, number_of_agents=n, distance_to_agents=0.45,
+                                         distance_to_polygon=0.3, seed=seed)
+        for i, xy in enumerate(start):
+            jid, wa, wc = journeys[i % 2]
+            sim.add_agent(jps.CollisionFreeSpeedModelAgentParameters(
+                position=tuple(xy), journey_id=jid, stage_id=wc if (i // 2) % 2 else wa, radius=0.2,
+                desired_speed=1.34))
+    except Exception as err:  # an API or geometry this bench does not know
+        return BenchResult("jupedsim", n, None, note=f"jupedsim {getattr(jps, '__version__', '?')}: could not set up: {err}")
+    per_step = max(1, int(round(0.4 / sim.delta_time())))
+
+    def step():
+        for _ in range(per_step):
+            sim.iterate()
+
+    ms = _time_steps(step, steps, repeats, warmup)
+    return BenchResult("jupedsim", n, ms, float(sim.agent_count()),
+                       note=f"jupedsim {jps.__version__}, collision-free speed model, dt {sim.delta_time():g} s")
+
+
 def run_bench(sizes=SIZES, repeats: int = 5, steps: int = 20, warmup: int = 5, seed: int = 0,
               progress: bool = True) -> list[BenchResult]:
     """Time all steppers at all sizes; returns one :class:`BenchResult` per (stepper, N)."""
     results = []
-    jobs = [(n, name) for n in sizes for name in ("full+raw", "pysocialforce")]
+    jobs = [(n, name) for n in sizes for name in ("full+raw", "pysocialforce", "jupedsim")]
     it = jobs
     if progress:
         from tqdm import tqdm
@@ -202,9 +250,12 @@ def run_bench(sizes=SIZES, repeats: int = 5, steps: int = 20, warmup: int = 5, s
         scene = bench_scene(n)
         if name == "full+raw":
             results.extend(_bench_full_and_raw(scene, steps, repeats, warmup, seed))
-        else:  # pysocialforce is slow at large N: fewer steps there
+        elif name == "pysocialforce":  # slow at large N: fewer steps there
             k = steps if n <= 200 else max(3, steps // 5)
             results.append(_bench_pysocialforce(scene, k, repeats, 1, seed))
+        else:  # JuPedSim with pillars is slower still: fewer steps (and above N = 200 repeats) there
+            k = steps if n < 200 else max(2, steps // 10)
+            results.append(_bench_jupedsim(scene, k, repeats if n <= 200 else min(repeats, 3), 1, seed))
     return results
 
 
@@ -215,27 +266,29 @@ def machine_info() -> dict:
 
 
 def format_markdown(results: list[BenchResult]) -> str:
-    """Markdown table of ms per step and the ratios full/raw and pysocialforce/full."""
+    """Markdown table of ms per step and the ratios full/raw, pysocialforce/full and jupedsim/full."""
     by = {(r.stepper, r.n): r for r in results}
     sizes = sorted({r.n for r in results})
-    lines = ["| N | full [ms/step] | raw pymunk [ms/step] | pysocialforce [ms/step] | full / raw | "
-             "full / raw (CPU time) | pysocialforce / full |",
-             "|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| N | full [ms/step] | raw pymunk [ms/step] | pysocialforce [ms/step] | JuPedSim [ms/step] | full / raw | "
+             "full / raw (CPU time) | pysocialforce / full | JuPedSim / full |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def fmt(x):
         return "skipped" if x is None else f"{x:.2f}"
 
     for n in sizes:
-        full, raw, psf = (by.get((s, n)) for s in ("full", "raw", "pysocialforce"))
-        f, r_, p = (x.ms_per_step if x else None for x in (full, raw, psf))
+        full, raw, psf, jps = (by.get((s, n)) for s in ("full", "raw", "pysocialforce", "jupedsim"))
+        f, r_, p, j = (x.ms_per_step if x else None for x in (full, raw, psf, jps))
         ratio_raw = f"{f / r_:.2f}" if f and r_ else "-"
         fc, rc = (x.cpu_ms_per_step if x else None for x in (full, raw))
         ratio_cpu = f"{fc / rc:.2f}" if fc and rc else "-"
         ratio_psf = f"{p / f:.1f}" if f and p else "-"
-        lines.append(f"| {n} | {fmt(f)} | {fmt(r_)} | {fmt(p)} | {ratio_raw} | {ratio_cpu} | {ratio_psf} |")
-    notes = sorted({r.note for r in results if r.note})
-    for note in notes:
-        lines.append(f"\npysocialforce: {note}")
+        ratio_jps = f"{j / f:.1f}" if f and j else "-"
+        lines.append(f"| {n} | {fmt(f)} | {fmt(r_)} | {fmt(p)} | {fmt(j)} | {ratio_raw} | {ratio_cpu} | {ratio_psf} "
+                     f"| {ratio_jps} |")
+    notes = sorted({(r.stepper, r.note) for r in results if r.note})
+    for stepper, note in notes:
+        lines.append(f"\n{stepper}: {note}")
     pops = [f"N={r.n}: {r.mean_population:.0f}" for r in results if r.stepper == "full" and r.mean_population]
     if pops:
         lines.append("\nmean population during the full runs: " + ", ".join(pops))
