@@ -1,0 +1,198 @@
+"""The fast closed loop: predicting a subset (targets), the reach test, the wrapper's fast path, the
+FLOP meter against an independent count, int8, the weight-keyed feature cache, bench options."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from env_scenes import GALLERY, write_scene
+from testbed.env import CrowdNavEnv, PredictionWrapper
+from testbed.env.relevance import RelevanceConfig, constant_velocity_modes, relevant_people
+from testbed.errors import UserError
+from testbed.predict.pool import ExamplePool
+from testbed.predict.trajicl import TrajICL, preset
+from testbed.predict.trajicl.flops import NetworkMeter, matmul_limit_ms
+from testbed.predict.trajicl.predictor import TrajICLPredictor, weights_fingerprint
+from trajicl_synthetic import synthetic_windows
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return TrajICL(preset("tiny")).eval()
+
+
+@pytest.fixture(scope="module")
+def windows():
+    return synthetic_windows(seed=5, n_scenes=2)[1]
+
+
+def _crowd(n=9, seed=0):
+    """Pasts of ``n`` people walking in a 6 x 6 m square (everyone a neighbour of someone)."""
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(0, 6, (n, 2))
+    vel = rng.normal(0, 0.5, (n, 2))
+    past = start[:, None] + vel[:, None] * np.arange(9)[None, :, None]
+    return past, np.ones((n, 9), bool)
+
+
+@pytest.mark.parametrize("selection", ["none", "stes", "pg_es"])
+def test_targets_rows_equal_the_full_call(model, windows, selection):
+    pool = ExamplePool(capacity=500, n_agents=model.config.max_agents)
+    pool.add(windows)
+    pred = TrajICLPredictor(model=model, selection=selection, pool=pool)
+    past, mask = _crowd()
+    full = pred.predict(past, mask)
+    some = np.array([1, 4, 7])
+    part = pred.predict(past, mask, targets=some)
+    np.testing.assert_allclose(part[some], full[some], atol=1e-5)  # neighbours still seen
+    others = np.setdiff1d(np.arange(len(past)), some)
+    assert (part[others] == 0).all()
+    as_mask = np.zeros(len(past), bool)
+    as_mask[some] = True
+    np.testing.assert_array_equal(pred.predict(past, mask, targets=as_mask), part)
+    assert (pred.predict(past, mask, targets=np.zeros(0, np.int64)) == 0).all()
+    with pytest.raises(ValueError):
+        pred.predict(past, mask, targets=np.array([len(past)]))
+
+
+def test_feature_cache_key_follows_the_weights(model):
+    same = TrajICL(model.config).eval()
+    same.load_state_dict(model.state_dict())
+    assert weights_fingerprint(same) == weights_fingerprint(model)
+    with torch.no_grad():
+        same.decoder.heads.bias.add_(1e-3)
+    assert weights_fingerprint(same) != weights_fingerprint(model)
+    a = TrajICLPredictor(model=model, selection="stes")
+    b = TrajICLPredictor(model=same, selection="stes", pool=a.pool)
+    assert a._feature_key != b._feature_key
+    assert TrajICLPredictor(model=model, quantize="int8")._feature_key != a._feature_key
+
+
+def test_int8_predicts_close_to_float32(model, windows):
+    pool = ExamplePool(capacity=500, n_agents=model.config.max_agents)
+    pool.add(windows)
+    past, mask = _crowd()
+    f32 = TrajICLPredictor(model=model, selection="stes", pool=pool).predict(past, mask)
+    q = TrajICLPredictor(model=model, selection="stes", pool=pool, quantize="int8")
+    i8 = q.predict(past, mask)
+    assert i8.shape == f32.shape and np.isfinite(i8).all()
+    assert np.abs(i8 - f32).max() < 0.5  # same model, rounded weights: metres apart would be a bug
+    assert isinstance(model.decoder.heads, torch.nn.Linear)  # the caller's model is left as it was
+    with pytest.raises(UserError):
+        TrajICLPredictor(model=model, quantize="int4")
+
+
+def test_flop_meter_matches_torch_count_of_the_linear_layers(model, windows):
+    """The meter's linear products equal torch's own count (FlopCounterMode, from the aten calls);
+    attention adds 2 x 2 B H n_out L (D/H) per layer on top."""
+    pool = ExamplePool(capacity=500, n_agents=model.config.max_agents)
+    pool.add(windows)
+    pred = TrajICLPredictor(model=model, selection="pg_es", pool=pool)
+    past, mask = _crowd()
+    pred.predict(past, mask)  # fill the feature cache
+    meter = NetworkMeter(pred.model)
+    with meter.active(), FlopCounterMode(display=False) as counter:
+        pred.predict(past, mask)
+    linear = sum(2 * k[1] * k[2] * k[3] * c for k, c in meter.shapes.items() if k[0] == "linear")
+    attention = sum(2 * k[1] * k[2] * k[3] * k[4] * c for k, c in meter.shapes.items() if k[0] == "bmm")
+    assert meter.flops == linear + attention and attention > 0
+    assert counter.get_total_flops() in (linear, linear + attention)
+    assert 0 < meter.network_s
+    assert not hasattr(pred.model, "__dict__") or "encode_query" not in pred.model.__dict__  # unpatched
+    assert matmul_limit_ms(meter.shapes, 1, repeats=1) > 0
+
+
+def test_reach_test():
+    cfg = RelevanceConfig(deviation=1.0, margin=1.5)
+    robot = np.array([0.0, 0.0])
+    t = np.arange(9)[None, :, None] * 0.4
+    towards = np.array([15.0, 0.0]) + np.array([-1.3, 0.0]) * t[0]  # walking at the robot
+    away = np.array([15.0, 0.0]) + np.array([1.3, 0.0]) * t[0]
+    still_near = np.array([[1.0, 0.0]] * 9)
+    far_still = np.array([[12.0, 0.0]] * 9)
+    past = np.stack([towards, away, still_near, far_still, still_near])
+    mask = np.ones((5, 9), bool)
+    mask[4] = False  # never observed
+    rel = relevant_people(past, mask, robot, 1.0, cfg)
+    np.testing.assert_array_equal(rel, [True, False, True, False, False])
+    # the documented radius: (v_robot + deviation) * 4.8 s + margin = 11.1 m for a standing person
+    edge = np.array([[[11.0, 0.0]] * 9, [[11.2, 0.0]] * 9])
+    np.testing.assert_array_equal(relevant_people(edge, np.ones((2, 9), bool), robot, 1.0, cfg), [True, False])
+    cv = constant_velocity_modes(past[:1], mask[:1], k=3)
+    assert cv.shape == (1, 3, 12, 2)
+    np.testing.assert_allclose(cv[0, 0, -1], towards[-1] + np.array([-1.3 * 0.4 * 12, 0.0]), atol=1e-9)
+    with pytest.raises(ValueError):
+        RelevanceConfig(horizon=0)
+
+
+def test_wrapper_fast_path(tmp_path, model):
+    scene = write_scene(tmp_path, GALLERY)
+    base = TrajICLPredictor(model=model, selection="none")
+    tight = RelevanceConfig(deviation=0.0, margin=2.0, horizon=2)  # few people pass
+    env = PredictionWrapper(CrowdNavEnv(scene=scene, n_max=16), base, fast=True, relevance=tight)
+    ref = PredictionWrapper(CrowdNavEnv(scene=scene, n_max=16), base, fast=False, relevance=tight)
+    obs, info = env.reset(seed=3)
+    obs_ref, info_ref = ref.reset(seed=3)
+    for _ in range(3):
+        a = np.zeros(2)
+        nxt = env.step(a)
+        nxt_ref = ref.step(a)
+        if nxt[2] or nxt[3]:  # ended (e.g. someone walked into the standing robot): keep the last one
+            break
+        (obs, _, _, _, info), (obs_ref, _, _, _, info_ref) = nxt, nxt_ref
+    present = np.asarray(obs["ped_mask"]).max(axis=1) > 0
+    rel = info["pred_relevant"]
+    assert info["pred_model_count"] + info["pred_cvm_count"] == present.sum()
+    assert info["pred_cvm_count"] == (present & ~rel).sum() > 0
+    assert info_ref["pred_cvm_count"] == 0 and info_ref["pred_model_count"] == present.sum()
+    np.testing.assert_array_equal(rel, info_ref["pred_relevant"])
+    fast, full = obs["ped_future_pred"], obs_ref["ped_future_pred"]
+    np.testing.assert_allclose(fast[rel], full[rel], atol=1e-4)  # TrajICL rows: as in the full path
+    cvm = present & ~rel
+    expect = constant_velocity_modes(obs["ped_past"][cvm], obs["ped_mask"][cvm] > 0.5, base.k)
+    np.testing.assert_allclose(fast[cvm], expect, atol=1e-4)
+    assert len(env.error_relevant) == len(env.error_history)
+
+
+def test_bench_predict_fields_and_medium_shape(tmp_path):
+    from testbed.experiments.bench_predict import model_config, run_bench_predict
+
+    medium = model_config("medium")
+    assert (medium.d_model, medium.n_heads, medium.d_ffn, medium.max_agents) == (96, 4, 384, 16)
+    assert (medium.n_temporal_layers, medium.n_social_layers, medium.n_icl_layers) == (3, 2, 4)
+    rec = run_bench_predict(pool_sizes=(300,), n_peds=4, repeats=1, preset_name="tiny", threads=1, progress=False,
+                            json_path=tmp_path / "b.json")
+    row = rec["results"][0]
+    for key in ("pool_size", "zero-shot_ms", "stes_ms", "pg_es_ms", "retrieval_ms", "retrieval_exact",
+                "zero-shot_min_ms", "index_build_ms", "pool_bytes_with_cache"):  # the old keys stay
+        assert key in row
+    for m in ("zero-shot", "stes", "pg_es"):
+        assert row[f"{m}_gflop"] > 0 and 0 <= row[f"{m}_outside_share"] <= 1
+        assert row[f"{m}_limit_1t_ms"] > 0 and row[f"{m}_gflops"] > 0
+    assert row["pg_es_gflop"] > row["stes_gflop"] > row["zero-shot_gflop"]  # two passes > one > none
+    q = rec["int8"]
+    assert set(q["methods"]) == {"zero-shot", "stes", "pg_es"} and isinstance(q["keep"], bool)
+    assert (tmp_path / "b.json").exists() and len(rec["models"]) == 1
+    with pytest.raises(UserError, match="nope.toml"):
+        model_config(config_path=tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("d_model = 96\nwidth = 3\n")
+    with pytest.raises(UserError, match="width"):
+        model_config(config_path=bad)
+
+
+def test_bench_sim_jupedsim_row():
+    from testbed.experiments.bench_sim import _bench_jupedsim, bench_scene, format_markdown
+
+    res = _bench_jupedsim(bench_scene(20), 1, 1, 0, 0)
+    try:
+        import jupedsim  # noqa: F401
+    except ImportError:
+        assert res.ms_per_step is None and "not installed" in res.note
+    else:
+        assert res.ms_per_step > 0 and res.mean_population == 20
+    assert "JuPedSim" in format_markdown([res])
