@@ -196,3 +196,31 @@ def test_bench_sim_jupedsim_row():
     else:
         assert res.ms_per_step > 0 and res.mean_population == 20
     assert "JuPedSim" in format_markdown([res])
+
+
+def test_encode_pool_and_memo_across_resets(model, windows):
+    pred = TrajICLPredictor(model=model, selection="stes", pool_capacity=500)
+    pred.observe(windows)
+    calls = []
+    encode = pred.model.encode_examples
+
+    def counting(traj, mask):
+        calls.append(len(traj))
+        return encode(traj, mask)
+
+    pred.model.encode_examples = counting
+    try:
+        assert pred.encode_pool() == len(windows) and sum(calls) == len(windows)
+        assert pred.encode_pool() == 0  # all cached now
+        past, mask = _crowd()
+        first = pred.predict(past, mask)
+        assert sum(calls) == len(windows)  # predict found every example cached
+        pred.reset()
+        pred.observe(windows)  # the same windows again: the memo has them
+        assert pred.encode_pool() == len(windows) and sum(calls) == len(windows)
+        np.testing.assert_array_equal(pred.predict(past, mask), first)
+        cold = TrajICLPredictor(model=model, selection="stes", pool_capacity=500, memo_size=0)
+        cold.observe(windows)
+        np.testing.assert_allclose(cold.predict(past, mask), first, atol=1e-5)  # lazily encoded: same result
+    finally:
+        del pred.model.encode_examples

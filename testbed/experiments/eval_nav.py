@@ -137,11 +137,13 @@ class PrefilledPredictor:
     """A predictor whose ``reset`` refills its pool with fixed windows (the scene's earlier history).
 
     Delegates everything (``predict``, ``observe``, ``k``, an oracle's ``set_future``) to ``predictor``;
-    ``windows`` go in at construction and after every ``reset``.
+    ``windows`` go in at construction and after every ``reset``. ``encode``: a predictor with
+    ``encode_pool`` (TrajICL) encodes them then, before the episode's first step (as the authors
+    precompute pool features); otherwise it encodes the examples it uses as it goes.
     """
 
-    def __init__(self, predictor, windows):
-        self.predictor, self.windows = predictor, windows
+    def __init__(self, predictor, windows, encode: bool = False):
+        self.predictor, self.windows, self.encode = predictor, windows, bool(encode)
         self.k = predictor.k
         self.prefill = len(windows) if windows is not None else 0
         self.reset()
@@ -161,6 +163,9 @@ class PrefilledPredictor:
         self.predictor.reset()
         if self.prefill:
             self.predictor.observe(self.windows)
+            encode = getattr(self.predictor, "encode_pool", None) if self.encode else None
+            if encode is not None:
+                encode()
 
 
 @lru_cache(maxsize=16)
@@ -502,6 +507,11 @@ class _TimedPredictor:
     def reset(self) -> None:
         self.predictor.reset()
 
+    def __getattr__(self, name):  # anything else (encode_pool, pool, ...) is the predictor's
+        if name == "predictor":
+            raise AttributeError(name)
+        return getattr(self.predictor, name)
+
 
 def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str | None = None,
                           scene: str = "plaza_crossing", density: float = 2.0, selection: str = "pg_es",
@@ -512,7 +522,8 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
 
     The env observes up to ``n_peds`` people (``n_max``) with an unlimited sensor range in a dense
     scene; the pool is prefilled with ``pool_warmup_s`` of the scene; ``warmup_steps`` untimed steps
-    first (they fill the pool's feature cache); torch uses ``threads`` threads (None: unchanged). Without a checkpoint (none given
+    first; the prefilled pool's example features are computed at the reset (``reset_s``, untimed
+    otherwise: the steps time the steady state); torch uses ``threads`` threads (None: unchanged). Without a checkpoint (none given
     and none shipped) a randomly initialised ``cpu``-preset TrajICL is timed (same cost). Returns
     steps_per_s, ms per part and their shares, mean people observed, and what was timed.
 
@@ -548,9 +559,11 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
     windows = _pool_windows(scene, float(density), float(pool_warmup_s)) if pool_warmup_s > 0 else None
     env = CrowdNavEnv(scene=scene, density=density, n_max=n_peds, time_limit=1e4,
                       perception=PerceptionConfig(sensor_range=1e3, occlusion=False))
-    env = PredictionWrapper(env, PrefilledPredictor(timed, windows), fast=fast)
+    env = PredictionWrapper(env, PrefilledPredictor(timed, windows, encode=True), fast=fast)
     agent = make_agent("mpc_trajicl", env=env)
+    t = time.perf_counter()
     obs, info = env.reset(seed=seed)
+    reset_s = time.perf_counter() - t
     agent.reset(seed)
     for _ in range(warmup_steps):
         obs, *_ = env.step(agent.act(obs))
@@ -582,6 +595,7 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
             "people_observed_mean": float(np.mean(observed)), "n_max": n_peds, "scene": scene, "density": density,
             "selection": selection, "model": model_note, "torch_threads": torch.get_num_threads(),
             "pool_windows": len(predictor.pool), "fast": bool(fast), "quantize": quantize,
+            "reset_s": reset_s,
             "people_model_mean": float(np.mean(n_model)), "people_cvm_mean": float(np.mean(n_cvm)),
             **_online_errors(env.error_history[scored_from:], env.error_relevant[scored_from:])}
 

@@ -12,7 +12,9 @@ predict(past, mask) for everyone observed now:
    - ``"random"``: M uniform pool windows (a baseline);
    - ``"none"``, or an empty pool: zero-shot (no examples);
 3. the network, with encoder features of pool windows cached in the pool (computed once per entry
-   and model, keyed by a fingerprint of the weights; the query is encoded once per call and its
+   and model, keyed by a fingerprint of the weights; ``encode_pool()`` computes them all ahead, and
+   the predictor remembers features by window content, so a pool emptied and refilled with the same
+   windows, as at every episode of ``eval-nav``, is not encoded again; the query is encoded once per call and its
    encoding reused by the STES pass and every PG-ES pass). All queries of a call go through the
    network as one batch (up to ``batch_size``), under ``torch.inference_mode``.
 
@@ -65,6 +67,9 @@ class TrajICLPredictor:
     radius: neighbour radius [m] for the queries. batch_size: queries per network call.
     seed: for ``"random"`` selection (re-seeded by ``reset``).
     quantize: ``"none"`` (float32) or ``"int8"`` (dynamic int8 linear layers, see the module docstring).
+    memo_size: example windows whose features the predictor remembers by content across pool
+        resets (default ``pool_capacity``; 0 disables), so a pool refilled with the same windows is
+        not encoded again.
     """
 
     accepts_targets = True
@@ -74,7 +79,7 @@ class TrajICLPredictor:
                  selection: str = "pg_es", num_examples: int = 8, pg_reduce: str = "min_similarity",
                  pg_iterations: int = 1, pg_candidates: int = 32, pool: ExamplePool | None = None,
                  pool_capacity: int = 20_000, radius: float = 5.0, batch_size: int = 256, seed: int = 0,
-                 device: str = "cpu", quantize: str = "none"):
+                 device: str = "cpu", quantize: str = "none", memo_size: int | None = None):
         if selection not in SELECTIONS:
             raise UserError(f"TrajICLPredictor: selection must be one of {SELECTIONS}, got {selection!r}")
         if pg_reduce not in PGS_REDUCTIONS:
@@ -113,6 +118,8 @@ class TrajICLPredictor:
         self.pool = pool if pool is not None else ExamplePool(capacity=pool_capacity, n_agents=cfg.max_agents,
                                                               t_obs=cfg.t_obs, t_pred=cfg.t_pred)
         self._feature_key = ("trajicl", fingerprint, quantize)
+        self.memo_size = int(memo_size if memo_size is not None else self.pool.capacity)
+        self._memo: dict[bytes, np.ndarray] = {}
         self._rng = np.random.default_rng(seed)
 
     # -- protocol --------------------------------------------------------------------------------
@@ -203,22 +210,57 @@ class TrajICLPredictor:
             torch.from_numpy(valid).to(self.device))
         return pred.cpu().numpy().astype(np.float64) + origin[:, None, None, :]
 
+    def encode_pool(self) -> int:
+        """Encode every pool entry whose features are not cached yet (e.g. right after the pool was
+        refilled, before the first prediction); returns how many entries were looked at."""
+        idx = np.arange(len(self.pool))
+        _, have = self.pool.cached_features(self._feature_key, idx)
+        missing = idx[~have]
+        if len(missing):
+            self._encode_into_cache(missing)
+        return int(len(missing))
+
     def _pool_features(self, index: np.ndarray) -> np.ndarray:
         """Encoder features ``(n, T, D)`` of pool entries ``index`` ``(n,)``, computed once per entry."""
         unique, inverse = np.unique(index, return_inverse=True)
         cached, have = self.pool.cached_features(self._feature_key, unique)
-        missing = unique[~have]
-        if len(missing):
-            ex = self.pool.gather(missing)
-            feats = []
-            for s in range(0, len(missing), self.batch_size * 4):
-                traj = torch.from_numpy(ex.ex_traj[s:s + self.batch_size * 4]).to(self.device)
-                emask = torch.from_numpy(ex.ex_mask[s:s + self.batch_size * 4]).to(self.device)
-                feats.append(self.model.encode_examples(traj, emask).cpu().numpy())
-            self.pool.store_features(self._feature_key, missing, np.concatenate(feats))
+        if not have.all():
+            self._encode_into_cache(unique[~have])
             cached, have = self.pool.cached_features(self._feature_key, unique)
         return cached[inverse]
 
+    def _encode_into_cache(self, missing: np.ndarray) -> None:
+        """Features of pool entries ``missing`` into the pool's cache: from the predictor's memo of
+        windows it has encoded before (by content: a refilled pool holds the same windows again),
+        else through the encoder, in batches."""
+        ex = self.pool.gather(missing)
+        digests = [_digest(ex.ex_traj[i], ex.ex_mask[i]) for i in range(len(missing))]
+        feats = [self._memo.get(d) for d in digests]
+        todo = [i for i, f in enumerate(feats) if f is None]
+        step = self.batch_size * 4
+        for s in range(0, len(todo), step):
+            rows = np.asarray(todo[s:s + step])
+            traj = torch.from_numpy(ex.ex_traj[rows]).to(self.device)
+            emask = torch.from_numpy(ex.ex_mask[rows]).to(self.device)
+            with torch.inference_mode():
+                out = self.model.encode_examples(traj, emask).cpu().numpy()
+            for r, f in zip(rows, out):
+                feats[r] = f
+                self._remember(digests[r], f)
+        self.pool.store_features(self._feature_key, missing, np.stack(feats))
+
+    def _remember(self, digest: bytes, feature: np.ndarray) -> None:
+        if self.memo_size <= 0:
+            return
+        if len(self._memo) >= self.memo_size:
+            self._memo.pop(next(iter(self._memo)))  # the oldest
+        self._memo[digest] = feature
+
+
+def _digest(traj: np.ndarray, mask: np.ndarray) -> bytes:
+    import hashlib
+
+    return hashlib.blake2b(traj.tobytes() + mask.tobytes(), digest_size=16).digest()
 
 def weights_fingerprint(model: torch.nn.Module) -> str:
     """A short digest of a model's parameters and buffers (names, shapes, values): the key of cached
