@@ -224,3 +224,18 @@ def test_encode_pool_and_memo_across_resets(model, windows):
         np.testing.assert_allclose(cold.predict(past, mask), first, atol=1e-5)  # lazily encoded: same result
     finally:
         del pred.model.encode_examples
+
+
+def test_closed_loop_benchmark_fast_and_full_agree_on_relevant_people():
+    from testbed.experiments.eval_nav import closed_loop_benchmark
+
+    kw = dict(n_peds=10, steps=14, pool_warmup_s=10.0, density=0.5, warmup_steps=0)
+    fast, full = closed_loop_benchmark(fast=True, **kw), closed_loop_benchmark(fast=False, **kw)
+    assert fast["fast"] and not full["fast"] and full["people_cvm_mean"] == 0
+    assert fast["people_model_mean"] + fast["people_cvm_mean"] == pytest.approx(fast["people_observed_mean"])
+    for r in (fast, full):
+        assert r["steps"] == 14 and r["steps_per_s"] > 0 and r["reset_s"] >= 0
+        assert r["online_scored"] >= r["online_scored_relevant"]
+    if fast["online_scored_relevant"] and full["online_scored_relevant"]:
+        # same robot, same crowd, the same TrajICL rows: the relevant people's errors agree
+        assert fast["online_min_fde_relevant"] == pytest.approx(full["online_min_fde_relevant"], rel=0.02)
