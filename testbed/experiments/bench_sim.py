@@ -262,7 +262,8 @@ def run_bench(sizes=SIZES, repeats: int = 5, steps: int = 20, warmup: int = 5, s
 def machine_info() -> dict:
     return {"platform": platform.platform(), "processor": platform.processor(), "machine": platform.machine(),
             "python": platform.python_version(), "cpu_count": os.cpu_count(),
-            "numpy": np.__version__, "pymunk": __import__("pymunk").version}
+            "numpy": np.__version__, "pymunk": __import__("pymunk").version,
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
 def format_markdown(results: list[BenchResult]) -> str:

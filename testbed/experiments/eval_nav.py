@@ -28,6 +28,7 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -595,7 +596,7 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
             "people_observed_mean": float(np.mean(observed)), "n_max": n_peds, "scene": scene, "density": density,
             "selection": selection, "model": model_note, "torch_threads": torch.get_num_threads(),
             "pool_windows": len(predictor.pool), "fast": bool(fast), "quantize": quantize,
-            "reset_s": reset_s,
+            "reset_s": reset_s, "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
             "people_model_mean": float(np.mean(n_model)), "people_cvm_mean": float(np.mean(n_cvm)),
             **_online_errors(env.error_history[scored_from:], env.error_relevant[scored_from:])}
 

@@ -20,12 +20,12 @@ from testbed.predict.trajicl.config import TrajICLConfig
 __all__ = ["TransformerLayer", "TransformerStack"]
 
 
-def _activation(name: str):
+def _activation(name: str, inplace: bool = False):
     if name == "leaky_relu":
-        return F.leaky_relu
+        return F.leaky_relu_ if inplace else F.leaky_relu
     if name == "relu":
-        return F.relu
-    return F.gelu
+        return F.relu_ if inplace else F.relu
+    return (lambda x: x.copy_(F.gelu(x))) if inplace else F.gelu
 
 
 class TransformerLayer(nn.Module):
@@ -48,6 +48,7 @@ class TransformerLayer(nn.Module):
         self.norm_attn = nn.LayerNorm(d)
         self.norm_ffn = nn.LayerNorm(d)
         self.act = _activation(config.activation)
+        self.act_ = _activation(config.activation, inplace=True)
 
     def _attention(self, x: torch.Tensor, valid: torch.Tensor | None, n_out: int) -> torch.Tensor:
         B, L, D = x.shape
@@ -69,10 +70,25 @@ class TransformerLayer(nn.Module):
         return self.out(y.transpose(1, 2).reshape(B, n_out, D))
 
     def _ffn(self, x: torch.Tensor) -> torch.Tensor:
+        if not torch.is_grad_enabled():  # inference: the activation in place (one buffer fewer)
+            return self.ffn_out(self.act_(self.ffn_in(x)))
         return self.ffn_out(F.dropout(self.act(self.ffn_in(x)), self.dropout, self.training))
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor | None = None, n_out: int | None = None) -> torch.Tensor:
         n_out = x.shape[1] if n_out is None else n_out
+        if not torch.is_grad_enabled() and not self.training:  # inference: residual sums in place (same bits)
+            if self.norm_first:
+                h = self._attention(self.norm_attn(x), valid, n_out)
+                h += x[:, :n_out]
+                out = self._ffn(self.norm_ffn(h))
+                out += h
+                return out
+            h = self._attention(x, valid, n_out)
+            h += x[:, :n_out]
+            h = self.norm_attn(h)
+            out = self._ffn(h)
+            out += h
+            return self.norm_ffn(out)
         drop = lambda y: F.dropout(y, self.dropout, self.training)  # noqa: E731
         if self.norm_first:
             h = x[:, :n_out] + drop(self._attention(self.norm_attn(x), valid, n_out))
