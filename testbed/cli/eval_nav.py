@@ -63,6 +63,12 @@ def register(sub) -> None:
     p.add_argument("--bench-threads", type=int, default=1, help="torch threads in --bench (default 1)")
     p.add_argument("--bench-quantize", choices=("none", "int8"), default="none",
                    help="--bench: TrajICL linear layers in float32 (none, default) or dynamic int8")
+    p.add_argument("--bench-reach-deviation", type=float, default=1.0,
+                   help="--bench fast path: how far [m/s] a person may deviate from constant velocity (default 1)")
+    p.add_argument("--bench-reach-margin", type=float, default=1.5,
+                   help="--bench fast path: radii + comfort margin [m] of the reach test (default 1.5)")
+    p.add_argument("--bench-reach-horizon", type=int, default=12,
+                   help="--bench fast path: lead steps of the reach test, the planner's horizon (default 12)")
     p.add_argument("--bench-fast-only", action="store_true",
                    help="--bench: time only the fast path (default: the fast and the full path side by side)")
     p.add_argument("--json", default=None, help="--bench: also write the result to this JSON file")
@@ -130,8 +136,15 @@ def run_bench(args) -> int:
 
     if args.bench_steps < 1 or args.bench_people < 1 or args.bench_threads < 1:
         raise UserError("--bench-steps, --bench-people and --bench-threads must be >= 1")
+    from testbed.env.relevance import RelevanceConfig
+
+    try:
+        reach = RelevanceConfig(deviation=args.bench_reach_deviation, margin=args.bench_reach_margin,
+                                horizon=args.bench_reach_horizon)
+    except ValueError as err:
+        raise UserError(f"--bench-reach-*: {err}") from None
     kw = dict(n_peds=args.bench_people, steps=args.bench_steps, checkpoint=args.checkpoint,
-              threads=args.bench_threads, quantize=args.bench_quantize)
+              threads=args.bench_threads, quantize=args.bench_quantize, relevance=reach)
     paths = {"fast": closed_loop_benchmark(fast=True, **kw)}
     if not args.bench_fast_only:
         paths["full"] = closed_loop_benchmark(fast=False, **kw)

@@ -517,7 +517,8 @@ class _TimedPredictor:
 def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str | None = None,
                           scene: str = "plaza_crossing", density: float = 2.0, selection: str = "pg_es",
                           pool_warmup_s: float = 60.0, seed: int = 0, threads: int | None = 1,
-                          warmup_steps: int = 2, fast: bool = True, quantize: str = "none") -> dict:
+                          warmup_steps: int = 2, fast: bool = True, quantize: str = "none",
+                          relevance=None) -> dict:
     """Time closed-loop steps with ``n_peds`` observed people: simulation (env step incl. perception),
     TrajICL prediction (``selection``, default PG-ES), pool update, and planning (``mpc_trajicl``).
 
@@ -535,7 +536,8 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
     ``online_min_fde`` [m] (everyone scored), ``online_min_ade_relevant`` / ``online_min_fde_relevant``
     (people who passed the reach test), each with ``*_n`` scores and a 95 % interval half-width
     ``*_ci`` (1.96 standard errors over the scored predictions).
-    quantize: the predictor's ``quantize`` (``"none"`` or ``"int8"``).
+    quantize: the predictor's ``quantize`` (``"none"`` or ``"int8"``). relevance: the reach test's
+    :class:`~testbed.env.relevance.RelevanceConfig` (default settings when None).
     """
     import torch
 
@@ -560,7 +562,7 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
     windows = _pool_windows(scene, float(density), float(pool_warmup_s)) if pool_warmup_s > 0 else None
     env = CrowdNavEnv(scene=scene, density=density, n_max=n_peds, time_limit=1e4,
                       perception=PerceptionConfig(sensor_range=1e3, occlusion=False))
-    env = PredictionWrapper(env, PrefilledPredictor(timed, windows, encode=True), fast=fast)
+    env = PredictionWrapper(env, PrefilledPredictor(timed, windows, encode=True), fast=fast, relevance=relevance)
     agent = make_agent("mpc_trajicl", env=env)
     t = time.perf_counter()
     obs, info = env.reset(seed=seed)
@@ -596,6 +598,7 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
             "people_observed_mean": float(np.mean(observed)), "n_max": n_peds, "scene": scene, "density": density,
             "selection": selection, "model": model_note, "torch_threads": torch.get_num_threads(),
             "pool_windows": len(predictor.pool), "fast": bool(fast), "quantize": quantize,
+            "relevance": dataclasses.asdict(env.relevance) | {"v_robot": env.v_robot},
             "reset_s": reset_s, "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
             "people_model_mean": float(np.mean(n_model)), "people_cvm_mean": float(np.mean(n_cvm)),
             **_online_errors(env.error_history[scored_from:], env.error_relevant[scored_from:])}
