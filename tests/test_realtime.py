@@ -227,10 +227,14 @@ def test_encode_pool_and_memo_across_resets(model, windows):
 
 
 def test_closed_loop_benchmark_fast_and_full_agree_on_relevant_people():
-    from testbed.experiments.eval_nav import closed_loop_benchmark
+    from testbed.experiments.eval_nav import closed_loop_benchmark, closed_loop_pair
 
-    kw = dict(n_peds=10, steps=14, pool_warmup_s=10.0, density=0.5, warmup_steps=0)
-    fast, full = closed_loop_benchmark(fast=True, **kw), closed_loop_benchmark(fast=False, **kw)
+    kw = dict(n_peds=10, pool_warmup_s=10.0, density=0.5, warmup_steps=0)
+    pair = closed_loop_pair(14, **kw)
+    fast, full = pair["fast"], pair["full"]
+    alone = closed_loop_benchmark(fast=True, steps=14, **kw)  # the same loop on its own
+    assert alone["people_model_mean"] == fast["people_model_mean"]
+    assert alone["online_min_fde"] == pytest.approx(fast["online_min_fde"], rel=1e-6)
     assert fast["fast"] and not full["fast"] and full["people_cvm_mean"] == 0
     assert fast["people_model_mean"] + fast["people_cvm_mean"] == pytest.approx(fast["people_observed_mean"])
     for r in (fast, full):

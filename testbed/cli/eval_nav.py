@@ -132,7 +132,7 @@ def _check_layouts(cfg) -> None:
 
 
 def run_bench(args) -> int:
-    from testbed.experiments.eval_nav import closed_loop_benchmark
+    from testbed.experiments.eval_nav import closed_loop_benchmark, closed_loop_pair
 
     if args.bench_steps < 1 or args.bench_people < 1 or args.bench_threads < 1:
         raise UserError("--bench-steps, --bench-people and --bench-threads must be >= 1")
@@ -145,9 +145,11 @@ def run_bench(args) -> int:
         raise UserError(f"--bench-reach-*: {err}") from None
     kw = dict(n_peds=args.bench_people, steps=args.bench_steps, checkpoint=args.checkpoint,
               threads=args.bench_threads, quantize=args.bench_quantize, relevance=reach)
-    paths = {"fast": closed_loop_benchmark(fast=True, **kw)}
-    if not args.bench_fast_only:
-        paths["full"] = closed_loop_benchmark(fast=False, **kw)
+    if args.bench_fast_only:
+        paths = {"fast": closed_loop_benchmark(fast=True, **kw)}
+    else:  # in lockstep, one step of each in turn: both see the same load
+        steps = kw.pop("steps")
+        paths = closed_loop_pair(steps, **kw)
     res = dict(paths["fast"])  # the record's top level is the fast path; "full" sits beside it
     for name, r in paths.items():
         print(f"{name} path: closed-loop step, {r['people_observed_mean']:.1f} people observed (n_max {r['n_max']}), "

@@ -55,6 +55,7 @@ __all__ = [
     "targets_check",
     "write_outputs",
     "closed_loop_benchmark",
+    "closed_loop_pair",
 ]
 
 DEFAULT_LAYOUTS = ("plaza_pillars", "obstacle_field", "station_concourse", "corridor_bidirectional",
@@ -539,69 +540,105 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
     quantize: the predictor's ``quantize`` (``"none"`` or ``"int8"``). relevance: the reach test's
     :class:`~testbed.env.relevance.RelevanceConfig` (default settings when None).
     """
-    import torch
-
-    from agents import make_agent
-    from testbed.env import CrowdNavEnv, PerceptionConfig, PredictionWrapper
-    from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT, TrajICLPredictor
-
-    if threads is not None:
-        torch.set_num_threads(int(threads))
-    path = checkpoint or (DEFAULT_CHECKPOINT if DEFAULT_CHECKPOINT.exists() else None)
-    if path is not None:
-        predictor = TrajICLPredictor(path, selection=selection, quantize=quantize)
-        model_note = f"checkpoint {path}"
-    else:
-        from testbed.predict.trajicl.config import preset
-        from testbed.predict.trajicl.model import TrajICL
-
-        torch.manual_seed(0)
-        predictor = TrajICLPredictor(model=TrajICL(preset("cpu")), selection=selection, quantize=quantize)
-        model_note = "random-init cpu preset (no checkpoint shipped yet)"
-    timed = _TimedPredictor(predictor)
-    windows = _pool_windows(scene, float(density), float(pool_warmup_s)) if pool_warmup_s > 0 else None
-    env = CrowdNavEnv(scene=scene, density=density, n_max=n_peds, time_limit=1e4,
-                      perception=PerceptionConfig(sensor_range=1e3, occlusion=False))
-    env = PredictionWrapper(env, PrefilledPredictor(timed, windows, encode=True), fast=fast, relevance=relevance)
-    agent = make_agent("mpc_trajicl", env=env)
-    t = time.perf_counter()
-    obs, info = env.reset(seed=seed)
-    reset_s = time.perf_counter() - t
-    agent.reset(seed)
-    for _ in range(warmup_steps):
-        obs, *_ = env.step(agent.act(obs))
-    timed.predict_s = timed.observe_s = 0.0
-    t_step = t_act = 0.0
-    observed, n_model, n_cvm = [], [], []
-    scored_from = len(env.error_history)
-    done_steps = 0
+    loop = _ClosedLoop(n_peds, checkpoint=checkpoint, scene=scene, density=density, selection=selection,
+                       pool_warmup_s=pool_warmup_s, seed=seed, threads=threads, warmup_steps=warmup_steps, fast=fast,
+                       quantize=quantize, relevance=relevance)
     for _ in range(steps):
+        loop.step()
+    return loop.result()
+
+
+def closed_loop_pair(steps: int = 40, **kw) -> dict[str, dict]:
+    """The fast and the full path of :func:`closed_loop_benchmark` (same arguments but ``fast``) in
+    lockstep: one step of each in turn (which goes first alternates), so both see the same load.
+    Returns ``{"fast": record, "full": record}``."""
+    loops = {"fast": _ClosedLoop(fast=True, **kw), "full": _ClosedLoop(fast=False, **kw)}
+    order = list(loops)
+    for i in range(steps):
+        for name in (order if i % 2 == 0 else order[::-1]):
+            loops[name].step()
+    return {name: loop.result() for name, loop in loops.items()}
+
+
+class _ClosedLoop:
+    """One timed closed loop of :func:`closed_loop_benchmark` (set up and warmed up at construction)."""
+
+    def __init__(self, n_peds: int = 50, *, checkpoint=None, scene: str = "plaza_crossing", density: float = 2.0,
+                 selection: str = "pg_es", pool_warmup_s: float = 60.0, seed: int = 0, threads: int | None = 1,
+                 warmup_steps: int = 2, fast: bool = True, quantize: str = "none", relevance=None):
+        import torch
+
+        from agents import make_agent
+        from testbed.env import CrowdNavEnv, PerceptionConfig, PredictionWrapper
+        from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT, TrajICLPredictor
+
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        path = checkpoint or (DEFAULT_CHECKPOINT if DEFAULT_CHECKPOINT.exists() else None)
+        if path is not None:
+            predictor = TrajICLPredictor(path, selection=selection, quantize=quantize)
+            model_note = f"checkpoint {path}"
+        else:
+            from testbed.predict.trajicl.config import preset
+            from testbed.predict.trajicl.model import TrajICL
+
+            torch.manual_seed(0)
+            predictor = TrajICLPredictor(model=TrajICL(preset("cpu")), selection=selection, quantize=quantize)
+            model_note = "random-init cpu preset (no checkpoint shipped yet)"
+        self.predictor, self.timed = predictor, _TimedPredictor(predictor)
+        windows = _pool_windows(scene, float(density), float(pool_warmup_s)) if pool_warmup_s > 0 else None
+        env = CrowdNavEnv(scene=scene, density=density, n_max=n_peds, time_limit=1e4,
+                          perception=PerceptionConfig(sensor_range=1e3, occlusion=False))
+        self.env = env = PredictionWrapper(env, PrefilledPredictor(self.timed, windows, encode=True), fast=fast,
+                                           relevance=relevance)
+        self.agent = make_agent("mpc_trajicl", env=env)
         t = time.perf_counter()
-        action = agent.act(obs)
-        t_act += time.perf_counter() - t
+        self.obs, _ = env.reset(seed=seed)
+        self.reset_s = time.perf_counter() - t
+        self.agent.reset(seed)
+        for _ in range(warmup_steps):
+            self.obs, *_ = env.step(self.agent.act(self.obs))
+        self.timed.predict_s = self.timed.observe_s = 0.0
+        self.t_step = self.t_act = 0.0
+        self.observed, self.n_model, self.n_cvm = [], [], []
+        self.scored_from = len(env.error_history)
+        self.done_steps, self.seed = 0, seed
+        self.meta = {"n_max": n_peds, "scene": scene, "density": density, "selection": selection, "model": model_note,
+                     "fast": bool(fast), "quantize": quantize}
+
+    def step(self) -> None:
+        env, agent = self.env, self.agent
         t = time.perf_counter()
-        obs, _, term, trunc, info = env.step(action)
-        t_step += time.perf_counter() - t
-        observed.append(int((np.asarray(obs["ped_mask"]).max(axis=1) > 0).sum()))
-        n_model.append(info["pred_model_count"])
-        n_cvm.append(info["pred_cvm_count"])
-        done_steps += 1
+        action = agent.act(self.obs)
+        self.t_act += time.perf_counter() - t
+        t = time.perf_counter()
+        self.obs, _, term, trunc, info = env.step(action)
+        self.t_step += time.perf_counter() - t
+        self.observed.append(int((np.asarray(self.obs["ped_mask"]).max(axis=1) > 0).sum()))
+        self.n_model.append(info["pred_model_count"])
+        self.n_cvm.append(info["pred_cvm_count"])
+        self.done_steps += 1
         if term or trunc:
-            obs, info = env.reset(seed=seed + done_steps)
-            agent.reset(seed)
-    sim = t_step - timed.predict_s - timed.observe_s
-    parts = {"simulation_env": sim, "prediction": timed.predict_s, "pool_update": timed.observe_s, "planning": t_act}
-    total = sum(parts.values())
-    return {"steps": done_steps, "steps_per_s": done_steps / total, "ms_per_step": 1e3 * total / done_steps,
-            "ms": {k: 1e3 * v / done_steps for k, v in parts.items()},
-            "share": {k: v / total for k, v in parts.items()},
-            "people_observed_mean": float(np.mean(observed)), "n_max": n_peds, "scene": scene, "density": density,
-            "selection": selection, "model": model_note, "torch_threads": torch.get_num_threads(),
-            "pool_windows": len(predictor.pool), "fast": bool(fast), "quantize": quantize,
-            "relevance": dataclasses.asdict(env.relevance) | {"v_robot": env.v_robot},
-            "reset_s": reset_s, "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-            "people_model_mean": float(np.mean(n_model)), "people_cvm_mean": float(np.mean(n_cvm)),
-            **_online_errors(env.error_history[scored_from:], env.error_relevant[scored_from:])}
+            self.obs, _ = env.reset(seed=self.seed + self.done_steps)
+            agent.reset(self.seed)
+
+    def result(self) -> dict:
+        import torch
+
+        env, timed, n = self.env, self.timed, self.done_steps
+        sim = self.t_step - timed.predict_s - timed.observe_s
+        parts = {"simulation_env": sim, "prediction": timed.predict_s, "pool_update": timed.observe_s,
+                 "planning": self.t_act}
+        total = sum(parts.values())
+        return {"steps": n, "steps_per_s": n / total, "ms_per_step": 1e3 * total / n,
+                "ms": {k: 1e3 * v / n for k, v in parts.items()},
+                "share": {k: v / total for k, v in parts.items()},
+                "people_observed_mean": float(np.mean(self.observed)), **self.meta,
+                "torch_threads": torch.get_num_threads(), "pool_windows": len(self.predictor.pool),
+                "relevance": dataclasses.asdict(env.relevance) | {"v_robot": env.v_robot},
+                "reset_s": self.reset_s, "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+                "people_model_mean": float(np.mean(self.n_model)), "people_cvm_mean": float(np.mean(self.n_cvm)),
+                **_online_errors(env.error_history[self.scored_from:], env.error_relevant[self.scored_from:])}
 
 
 def _online_errors(history: list, relevant: list) -> dict:
