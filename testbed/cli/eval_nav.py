@@ -150,7 +150,9 @@ def run_bench(args) -> int:
     else:  # in lockstep, one step of each in turn: both see the same load
         steps = kw.pop("steps")
         paths = closed_loop_pair(steps, **kw)
-    res = dict(paths["fast"])  # the record's top level is the fast path; "full" sits beside it
+    # the record's top level is the full path, as before the fast path existed; the fast one sits in
+    # "fast_path" (or at the top level with --bench-fast-only)
+    res = dict(paths["full"] if "full" in paths else paths["fast"])
     for name, r in paths.items():
         print(f"{name} path: closed-loop step, {r['people_observed_mean']:.1f} people observed (n_max {r['n_max']}), "
               f"{r['people_model_mean']:.1f} predicted by TrajICL, {r['people_cvm_mean']:.1f} by constant velocity; "
@@ -164,7 +166,7 @@ def run_bench(args) -> int:
               f"{r['online_min_ade_relevant']:.3f} / {r['online_min_fde_relevant']:.3f} m ({r['online_scored_relevant']} scored)")
     if "full" in paths:
         full, fast = paths["full"], paths["fast"]
-        res["full"] = full
+        res["fast_path"] = fast
         res["fast_over_full_min_fde"] = fast["online_min_fde"] / full["online_min_fde"]
         res["fast_over_full_min_fde_relevant"] = fast["online_min_fde_relevant"] / full["online_min_fde_relevant"]
         res["speedup_over_full"] = fast["steps_per_s"] / full["steps_per_s"]

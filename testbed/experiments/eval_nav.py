@@ -518,7 +518,7 @@ class _TimedPredictor:
 def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str | None = None,
                           scene: str = "plaza_crossing", density: float = 2.0, selection: str = "pg_es",
                           pool_warmup_s: float = 60.0, seed: int = 0, threads: int | None = 1,
-                          warmup_steps: int = 2, fast: bool = True, quantize: str = "none",
+                          warmup_steps: int = 2, fast: bool = False, quantize: str = "none",
                           relevance=None) -> dict:
     """Time closed-loop steps with ``n_peds`` observed people: simulation (env step incl. perception),
     TrajICL prediction (``selection``, default PG-ES), pool update, and planning (``mpc_trajicl``).
@@ -531,8 +531,8 @@ def closed_loop_benchmark(n_peds: int = 50, steps: int = 40, *, checkpoint: str 
     steps_per_s, ms per part and their shares, mean people observed, and what was timed.
 
     fast: the wrapper's fast path (TrajICL for the people who pass the reach test of
-    :mod:`testbed.env.relevance`, constant velocity for the rest); False predicts everyone with
-    TrajICL. The record also has the mean people predicted by each (``people_model_mean``,
+    :mod:`testbed.env.relevance`, constant velocity for the rest); False (default, as before)
+    predicts everyone with TrajICL. The record also has the mean people predicted by each (``people_model_mean``,
     ``people_cvm_mean``) and the online errors over the timed steps: ``online_min_ade`` /
     ``online_min_fde`` [m] (everyone scored), ``online_min_ade_relevant`` / ``online_min_fde_relevant``
     (people who passed the reach test), each with ``*_n`` scores and a 95 % interval half-width
@@ -565,7 +565,7 @@ class _ClosedLoop:
 
     def __init__(self, n_peds: int = 50, *, checkpoint=None, scene: str = "plaza_crossing", density: float = 2.0,
                  selection: str = "pg_es", pool_warmup_s: float = 60.0, seed: int = 0, threads: int | None = 1,
-                 warmup_steps: int = 2, fast: bool = True, quantize: str = "none", relevance=None):
+                 warmup_steps: int = 2, fast: bool = False, quantize: str = "none", relevance=None):
         import torch
 
         from agents import make_agent
