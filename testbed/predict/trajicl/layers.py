@@ -20,12 +20,12 @@ from testbed.predict.trajicl.config import TrajICLConfig
 __all__ = ["TransformerLayer", "TransformerStack"]
 
 
-def _activation(name: str):
+def _activation(name: str, inplace: bool = False):
     if name == "leaky_relu":
-        return F.leaky_relu
+        return F.leaky_relu_ if inplace else F.leaky_relu
     if name == "relu":
-        return F.relu
-    return F.gelu
+        return F.relu_ if inplace else F.relu
+    return (lambda x: x.copy_(F.gelu(x))) if inplace else F.gelu
 
 
 class TransformerLayer(nn.Module):
@@ -48,24 +48,47 @@ class TransformerLayer(nn.Module):
         self.norm_attn = nn.LayerNorm(d)
         self.norm_ffn = nn.LayerNorm(d)
         self.act = _activation(config.activation)
+        self.act_ = _activation(config.activation, inplace=True)
 
     def _attention(self, x: torch.Tensor, valid: torch.Tensor | None, n_out: int) -> torch.Tensor:
         B, L, D = x.shape
         H = self.n_heads
-        w_q, w_kv = self.qkv.weight.split([D, 2 * D])
-        b_q, b_kv = self.qkv.bias.split([D, 2 * D])
-        q = F.linear(x[:, :n_out], w_q, b_q).view(B, n_out, H, D // H).transpose(1, 2)  # (B, H, Lq, D/H)
-        k, v = F.linear(x, w_kv, b_kv).view(B, L, 2, H, D // H).permute(2, 0, 3, 1, 4)  # (B, H, L, D/H) each
+        weight = getattr(self.qkv, "weight", None)
+        if isinstance(weight, torch.Tensor) and n_out < L:  # project queries of the kept tokens only
+            w_q, w_kv = weight.split([D, 2 * D])
+            b_q, b_kv = self.qkv.bias.split([D, 2 * D])
+            q = F.linear(x[:, :n_out], w_q, b_q)  # (B, Lq, D)
+            kv = F.linear(x, w_kv, b_kv)  # (B, L, 2D)
+        else:  # one product (also the path of a quantised self.qkv, which has no weight tensor)
+            qkv = self.qkv(x)
+            q, kv = qkv[:, :n_out, :D], qkv[:, :, D:]
+        q = q.reshape(B, n_out, H, D // H).transpose(1, 2)  # (B, H, Lq, D/H)
+        k, v = kv.reshape(B, L, 2, H, D // H).permute(2, 0, 3, 1, 4)  # (B, H, L, D/H) each
         mask = None if valid is None else valid[:, None, None, :]  # (B, 1, 1, L), True = attend
         p = self.dropout if self.training else 0.0
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)  # (B, H, Lq, D/H)
         return self.out(y.transpose(1, 2).reshape(B, n_out, D))
 
     def _ffn(self, x: torch.Tensor) -> torch.Tensor:
+        if not torch.is_grad_enabled():  # inference: the activation in place (one buffer fewer)
+            return self.ffn_out(self.act_(self.ffn_in(x)))
         return self.ffn_out(F.dropout(self.act(self.ffn_in(x)), self.dropout, self.training))
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor | None = None, n_out: int | None = None) -> torch.Tensor:
         n_out = x.shape[1] if n_out is None else n_out
+        if not torch.is_grad_enabled() and not self.training:  # inference: residual sums in place (same bits)
+            if self.norm_first:
+                h = self._attention(self.norm_attn(x), valid, n_out)
+                h += x[:, :n_out]
+                out = self._ffn(self.norm_ffn(h))
+                out += h
+                return out
+            h = self._attention(x, valid, n_out)
+            h += x[:, :n_out]
+            h = self.norm_attn(h)
+            out = self._ffn(h)
+            out += h
+            return self.norm_ffn(out)
         drop = lambda y: F.dropout(y, self.dropout, self.training)  # noqa: E731
         if self.norm_first:
             h = x[:, :n_out] + drop(self._attention(self.norm_attn(x), valid, n_out))
