@@ -21,6 +21,9 @@ Names (:data:`AGENTS`):
 - ``mpc_trajicl_zs``: MPC on TrajICL zero-shot (no in-context examples).
 - ``mpc_trajicl``: MPC on TrajICL with online in-context examples (PG-ES selection).
 - ``mpc_oracle``: MPC on the true future (needs ``privileged_future``: testbed/CrowdNav-invisible-v0).
+- ``orca``: ORCA through the ``pyrvo`` binding of RVO2 (optional extra ``orca``; :class:`ORCARobot`).
+- ``ppo``: a CrowdNav-style MLP policy trained with Stable-Baselines3 PPO, shipped as safetensors
+  weights (:class:`LearnedPolicy`; holonomic robots).
 
 Agents that use the static map (``social_force``, ``mpc_*``) get it from ``env`` as map knowledge
 (:class:`MapKnowledge`: a floor plan a service robot would have; never the people); pass
@@ -96,8 +99,24 @@ AGENTS: dict[str, AgentSpec] = {
                              description="sampling MPC on TrajICL with online in-context examples (PG-ES)"),
     "mpc_oracle": AgentSpec(_mpc(True), "oracle", privileged_future=True,
                             description="sampling MPC on the true future (invisible robot only)"),
+    "orca": AgentSpec(lambda robot, map_knowledge, **kw: _orca(robot, map_knowledge, **kw),
+                      description="ORCA (RVO2 via the pyrvo binding; optional extra 'orca')"),
+    "ppo": AgentSpec(lambda robot, map_knowledge, **kw: _ppo(robot, map_knowledge, **kw),
+                     description="CrowdNav-style MLP policy trained with SB3 PPO (shipped safetensors weights)"),
 }
 """Agent name -> :class:`AgentSpec`."""
+
+
+def _orca(robot, map_knowledge, **kw) -> Agent:
+    from agents.orca import ORCARobot  # imports pyrvo (optional): a one-line error when missing
+
+    return ORCARobot(robot, map_knowledge=map_knowledge, **kw)
+
+
+def _ppo(robot, map_knowledge, **kw) -> Agent:
+    from agents.learned import LearnedPolicy
+
+    return LearnedPolicy(robot, map_knowledge=map_knowledge, **kw)
 
 
 def _spec(name: str) -> AgentSpec:
