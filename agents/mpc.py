@@ -6,7 +6,10 @@ Every decision step (:meth:`PredictiveMPC.act`):
    a lattice of constant controls (holonomic: speeds x headings; unicycle: speeds x turn rates,
    i.e. straight lines and arcs, the dynamic-window family), two-segment sequences (a lattice
    control for ``switch_steps`` steps, then following the goal field), pure goal-field followers,
-   and the previous best plan shifted by one step with Gaussian perturbations (warm start).
+   the previous best plan shifted by one step with Gaussian perturbations (warm start), and
+   evasive samples (holonomic): for the ``evade_people`` people predicted closest over the next
+   ``near_steps`` steps, moving straight away from them and perpendicular to their motion on either
+   side, at full and half speed, for ``switch_steps`` steps then following the goal field, or held.
 2. **Rolls them out** to positions ``X (S, H+1, 2)`` [m] (unicycle: the env's chord-of-arc motion).
 3. **Scores** them, vectorised over samples x pedestrians x modes per horizon step:
 
@@ -20,7 +23,13 @@ Every decision step (:meth:`PredictiveMPC.act`):
      (the fraction of modes with c < ``ped_margin``, summed over people: an expected number of
      collisions, the K modes weighted equally) +
      ``w_proximity`` x (mean over modes of max(0, ``comfort`` - c)^2, summed over people), each
-     step weighted ``discount``^(h-1) and only while the goal has not been reached;
+     step weighted ``discount``^(h-1) and only while the goal has not been reached; plus the
+     safety tier ``w_near`` x (the same expected collisions over the first ``near_steps`` steps,
+     undiscounted weights 1, 1/2, 1/3, ...): a collision the robot could still avoid now outweighs
+     any progress, so the planner yields, stops or steps aside (the stop-and-yield fallback is the
+     standing-still sample and the evasive samples below, chosen by this tier when everything else
+     collides). With ``substeps=0`` (default) c is exact: the closest approach of the two linear
+     motions within the step (the env's own collision check), for every mode of every person;
    - obstacles: clearance to static obstacles at each step's midpoint and end: ``w_obstacle``
      per step closer than ``radius + obstacle_margin``, ``w_obstacle_soft`` x max(0, radius +
      ``obstacle_comfort`` - clearance)^2;
@@ -62,14 +71,16 @@ class MPCConfig:
     ped_margin / comfort [m]: clearance counted as a collision / below which proximity costs.
     obstacle_margin / obstacle_comfort [m]: the same for static obstacles (beyond the robot radius).
     discount: weight decay per step of the people costs (later predictions are less certain).
+    near_steps / w_near: the safety tier (expected collisions in the first steps, see the module
+    docstring). evade_people: people whose threat generates evasive samples (0: none).
     max_modes: modes used per person (the first ones). patch_resolution: cell [m] of the
     observation's occupancy patch (for the observation-only field). substeps: instants per step at
-    which clearance to people is checked (2: every 0.2 s).
+    which clearance to people is checked (0: exact closest approach along the step).
     """
 
     horizon: int = 12
     speed_levels: int = 4
-    headings: int = 16
+    headings: int = 24
     turn_rates: int = 9
     switch_steps: int = 3
     perturbed: int = 32
@@ -86,8 +97,11 @@ class MPCConfig:
     w_obstacle_soft: float = 10.0
     w_smooth: float = 0.1
     discount: float = 0.85
+    near_steps: int = 3
+    w_near: float = 300.0
+    evade_people: int = 3
     max_modes: int = 20
-    substeps: int = 2
+    substeps: int = 0
     patch_resolution: float = 0.25
 
     def __post_init__(self) -> None:
@@ -99,6 +113,9 @@ class MPCConfig:
         if not 0 <= self.switch_steps <= self.horizon or self.perturbed < 0:
             raise ValueError(f"MPCConfig: need 0 <= switch_steps <= horizon and perturbed >= 0, got "
                              f"{self.switch_steps}, {self.perturbed}")
+        if self.substeps < 0 or self.near_steps < 0 or self.evade_people < 0:
+            raise ValueError(f"MPCConfig: substeps, near_steps and evade_people must be >= 0, got "
+                             f"{self.substeps}, {self.near_steps}, {self.evade_people}")
         if not 0 < self.discount <= 1:
             raise ValueError(f"MPCConfig.discount: expected a value in (0, 1], got {self.discount!r}")
 
@@ -134,9 +151,9 @@ class PredictiveMPC(Agent):
         robot = self.robot
         pos, vel, heading, goal = self._robot_state(observation)
         field = self._field(observation, pos, goal)
-        controls, track = self._samples()
-        X, V, U = self._rollout(controls, track, pos, heading, goal, field)
         people, radii = self._people(observation, pos)
+        controls, track = self._samples(pos, people, radii)
+        X, V, U = self._rollout(controls, track, pos, heading, goal, field)
         terms = self._costs(X, V, vel, goal, field, people, radii)
         total = sum(terms.values())
         best = int(np.argmin(total))
@@ -158,9 +175,11 @@ class PredictiveMPC(Agent):
             return self.map.field(goal)
         return PatchField(observation["occupancy"], pos, goal, self.config.patch_resolution, self.robot.radius)
 
-    def _samples(self) -> tuple[np.ndarray, np.ndarray]:
+    def _samples(self, pos: np.ndarray | None = None, people: np.ndarray | None = None,
+                 radii: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Controls ``(S, H, 2)`` and follow-the-field flags ``(S, H)`` (where True, the control is
-        decided during the rollout; controls[..., 0] then holds the speed to follow it at)."""
+        decided during the rollout; controls[..., 0] then holds the speed to follow it at).
+        pos / people ``(n, K, H+1, 2)`` / radii: for the evasive samples (none when omitted)."""
         cfg, robot = self.config, self.robot
         H = cfg.horizon
         speeds = robot.v_max * np.arange(1, cfg.speed_levels + 1) / cfg.speed_levels
@@ -188,12 +207,42 @@ class PredictiveMPC(Agent):
         follow = np.zeros((len(speeds), H, 2))
         follow[..., 0] = speeds[:, None]
         parts.append(follow), flags.append(np.ones((len(speeds), H), bool))
+        if people is not None and len(people) and cfg.evade_people and robot.kinematics == "holonomic":
+            dirs = self._evasive_directions(pos, people, radii)
+            if len(dirs):
+                u = np.concatenate([dirs * robot.v_max, dirs * 0.5 * robot.v_max])  # (E, 2)
+                held = np.repeat(u[:, None], H, axis=1)
+                parts.append(held), flags.append(np.zeros((len(u), H), bool))
+                if 0 < sw < H:
+                    two = held.copy()
+                    two[:, sw:] = [robot.v_max, 0.0]
+                    f = np.zeros((len(u), H), bool)
+                    f[:, sw:] = True
+                    parts.append(two), flags.append(f)
         if self._warm is not None:
             scale = np.array([robot.v_max, robot.v_max if robot.kinematics == "holonomic" else robot.omega_max])
             noise = self._rng.normal(0.0, cfg.perturb_std, (cfg.perturbed, H, 2)) * scale
             warm = np.concatenate([self._warm[None], self._warm[None] + noise])
             parts.append(warm), flags.append(np.zeros((len(warm), H), bool))
         return np.concatenate(parts), np.concatenate(flags)
+
+    def _evasive_directions(self, pos: np.ndarray, people: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Unit directions ``(E, 2)``: away from, and perpendicular to the motion of, each of the
+        ``evade_people`` people predicted closest to ``pos`` over the first ``near_steps`` steps."""
+        cfg = self.config
+        near = max(1, min(cfg.near_steps, people.shape[2] - 1))
+        gap = (np.linalg.norm(people[:, :, :near + 1] - pos, axis=-1) - radii[:, None, None]).min(axis=(1, 2))
+        order = np.argsort(gap, kind="stable")[:cfg.evade_people]
+        order = order[gap[order] < self.robot.v_max * self.robot.dt * near + cfg.comfort + self.robot.radius]
+        out = []
+        for i in order:
+            away = pos - people[i, :, 0].mean(axis=0)
+            motion = (people[i, :, near] - people[i, :, 0]).mean(axis=0)
+            for d in (away, np.array([-motion[1], motion[0]]), np.array([motion[1], -motion[0]])):
+                n = float(np.hypot(*d))
+                if n > 1e-6:
+                    out.append(d / n)
+        return np.array(out).reshape(-1, 2)
 
     def _rollout(self, controls: np.ndarray, track: np.ndarray, pos: np.ndarray, heading: float,
                  goal: np.ndarray, field: NavigationField) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -265,13 +314,15 @@ class PredictiveMPC(Agent):
         return P[keep], radii[keep]
 
     def _people_costs(self, X: np.ndarray, alive: np.ndarray, people: np.ndarray,
-                      radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(discounted expected collisions ``(S,)``, discounted proximity ``(S,)``) of the samples.
+                      radii: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(discounted expected collisions ``(S,)``, discounted proximity ``(S,)``, near-term expected
+        collisions ``(S,)``: steps h <= ``near_steps`` weighted 1/h) of the samples.
 
-        Per step h, the clearance of every sample to every (person, mode) at ``substeps`` instants
-        along the step (both moving linearly), minimised over them; squared distances come from one
-        matrix product per instant, (S, 2) x (2, M). Only (person, mode) pairs that can come within
-        ``comfort`` of the robot's reach by the end of the step take part.
+        Per step h, the clearance of every sample to every (person, mode): with ``substeps=0`` the
+        exact closest approach while both move linearly over the step, else the smallest centre
+        distance at ``substeps`` instants along it (squared distances from one matrix product per
+        instant, (S, 2) x (2, M)). Only (person, mode) pairs that can come within ``comfort`` of the
+        robot's reach by the end of the step take part.
         """
         cfg, robot = self.config, self.robot
         S, H1, _ = X.shape
@@ -283,6 +334,7 @@ class PredictiveMPC(Agent):
         stride = np.linalg.norm(np.diff(P, axis=1), axis=-1)  # (M, H)
         collision = np.zeros(S)
         proximity = np.zeros(S)
+        near = np.zeros(S)
         subs = (np.arange(1, cfg.substeps + 1) / cfg.substeps)
         for h in range(1, H1):
             reach = robot.v_max * robot.dt * h + cfg.comfort
@@ -290,17 +342,30 @@ class PredictiveMPC(Agent):
             if len(cols) == 0:
                 continue
             p0, p1, r = P[cols, h - 1], P[cols, h], rr[cols]
-            dmin = None
-            for a in subs:
-                x = (1 - a) * X[:, h - 1] + a * X[:, h]  # (S, 2)
-                p = (1 - a) * p0 + a * p1  # (m, 2)
-                d2 = (x * x).sum(1)[:, None] + (p * p).sum(1)[None, :] - 2.0 * (x @ p.T)  # (S, m)
-                dmin = d2 if dmin is None else np.minimum(dmin, d2)
-            c = np.sqrt(np.maximum(dmin, 0.0)) - r  # (S, m) clearance [m]
+            if cfg.substeps == 0:
+                # relative position rel = x0 - p0 and its change d = dx - dp over the step, as (S, m)
+                # dot products from matrix products (S, 2) x (2, m); closest approach at t in [0, 1]
+                x0, dx, dp = X[:, h - 1], X[:, h] - X[:, h - 1], p1 - p0
+                rr_ = (x0 * x0).sum(1)[:, None] + (p0 * p0).sum(1)[None] - 2.0 * (x0 @ p0.T)
+                rd = ((x0 * dx).sum(1)[:, None] - x0 @ dp.T - (dx @ p0.T) + (p0 * dp).sum(1)[None])
+                dd = (dx * dx).sum(1)[:, None] + (dp * dp).sum(1)[None] - 2.0 * (dx @ dp.T)
+                t = np.clip(-rd / np.maximum(dd, 1e-12), 0.0, 1.0)
+                c = np.sqrt(np.maximum(rr_ + t * (2.0 * rd + t * dd), 0.0)) - r  # (S, m) clearance [m]
+            else:
+                dmin = None
+                for a in subs:
+                    x = (1 - a) * X[:, h - 1] + a * X[:, h]  # (S, 2)
+                    p = (1 - a) * p0 + a * p1  # (m, 2)
+                    d2 = (x * x).sum(1)[:, None] + (p * p).sum(1)[None, :] - 2.0 * (x @ p.T)  # (S, m)
+                    dmin = d2 if dmin is None else np.minimum(dmin, d2)
+                c = np.sqrt(np.maximum(dmin, 0.0)) - r  # (S, m) clearance [m]
+            hits = (c < cfg.ped_margin).sum(axis=1)
             weight = alive[:, h - 1] * cfg.discount ** (h - 1) / K
-            collision += weight * (c < cfg.ped_margin).sum(axis=1)
+            collision += weight * hits
             proximity += weight * (np.maximum(cfg.comfort - c, 0.0) ** 2).sum(axis=1)
-        return collision, proximity
+            if h <= cfg.near_steps:
+                near += alive[:, h - 1] * hits / (K * h)
+        return collision, proximity, near
 
     def _costs(self, X: np.ndarray, V: np.ndarray, vel: np.ndarray, goal: np.ndarray, field: NavigationField,
                people: np.ndarray, radii: np.ndarray) -> dict[str, np.ndarray]:
@@ -326,13 +391,14 @@ class PredictiveMPC(Agent):
         # people: clearance at `substeps` instants per step, per person and mode (pruned to those in reach)
         collision = np.zeros(S)
         proximity = np.zeros(S)
+        near = np.zeros(S)
         if len(people):
-            collision, proximity = self._people_costs(X, alive, people, radii)
+            collision, proximity, near = self._people_costs(X, alive, people, radii)
         # smoothness
         dv = np.concatenate([V[:, :1] - vel, np.diff(V, axis=1)], axis=1)
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
         return {"goal": goal_cost, "obstacle": obstacle_cost, "collision": cfg.w_collision * collision,
-                "proximity": cfg.w_proximity * proximity, "smooth": smooth}
+                "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near}
 
 
 def _descent_direction(field: NavigationField, points: np.ndarray, goal: np.ndarray, h: float = 0.1) -> np.ndarray:

@@ -93,36 +93,65 @@ def test_mpc_plans_around_a_person_walking_at_it():
     assert (np.linalg.norm(gs.plan[1:] - future, axis=1) - 0.55).min() < 0
 
 
-def test_people_cost_matches_a_brute_force_loop():
+def _closest_approach(x0, x1, p0, p1):
+    """Brute force: the smallest distance of two linear motions over a step, on a fine grid of instants."""
+    a = np.linspace(0.0, 1.0, 4001)[:, None]
+    return np.linalg.norm((1 - a) * (x0 - p0) + a * (x1 - p1), axis=1).min()
+
+
+@pytest.mark.parametrize("substeps", [0, 3])
+def test_people_cost_matches_a_brute_force_loop(substeps):
     rng = np.random.default_rng(3)
-    cfg = MPCConfig(horizon=5, substeps=3)
+    cfg = MPCConfig(horizon=5, substeps=substeps, near_steps=2)
     mpc = PredictiveMPC(RobotModel(), cfg)
     S, n, K, H = 7, 4, 3, cfg.horizon
-    X = np.cumsum(rng.normal(0, 0.4, (S, H + 1, 2)), axis=1)
-    X[:, 0] = 0.0
-    X = np.cumsum(np.concatenate([np.zeros((S, 1, 2)), rng.normal(0, 0.4, (S, H, 2))], axis=1), axis=1)
+    steps = rng.normal(0, 0.4, (S, H, 2))
+    steps *= np.minimum(1.0, 0.4 / np.linalg.norm(steps, axis=-1, keepdims=True))  # feasible: <= v_max dt per step
+    X = np.cumsum(np.concatenate([np.zeros((S, 1, 2)), steps], axis=1), axis=1)
     people = rng.uniform(-1.5, 1.5, (n, 1, 1, 2)) + np.cumsum(rng.normal(0, 0.3, (n, K, H + 1, 2)), axis=2)
     radii = rng.uniform(0.2, 0.3, n)
     alive = rng.random((S, H)) > 0.2
-    col, prox = mpc._people_costs(X, alive, people, radii)
-    ref_c, ref_p = np.zeros(S), np.zeros(S)
+    col, prox, near = mpc._people_costs(X, alive, people, radii)
+    ref_c, ref_p, ref_n = np.zeros(S), np.zeros(S), np.zeros(S)
     for s in range(S):
         for h in range(1, H + 1):
             w = alive[s, h - 1] * cfg.discount ** (h - 1) / K
             for i in range(n):
                 for k in range(K):
-                    ds = []
-                    for j in range(1, cfg.substeps + 1):
-                        a = j / cfg.substeps
-                        x = (1 - a) * X[s, h - 1] + a * X[s, h]
-                        p = (1 - a) * people[i, k, h - 1] + a * people[i, k, h]
-                        ds.append(np.linalg.norm(x - p))
-                    c = min(ds) - radii[i] - mpc.robot.radius
+                    if substeps == 0:
+                        d = _closest_approach(X[s, h - 1], X[s, h], people[i, k, h - 1], people[i, k, h])
+                    else:
+                        ds = []
+                        for j in range(1, cfg.substeps + 1):
+                            a = j / cfg.substeps
+                            x = (1 - a) * X[s, h - 1] + a * X[s, h]
+                            p = (1 - a) * people[i, k, h - 1] + a * people[i, k, h]
+                            ds.append(np.linalg.norm(x - p))
+                        d = min(ds)
+                    c = d - radii[i] - mpc.robot.radius
                     ref_c[s] += w * (c < cfg.ped_margin)
                     ref_p[s] += w * max(cfg.comfort - c, 0.0) ** 2
+                    if h <= cfg.near_steps:
+                        ref_n[s] += alive[s, h - 1] * (c < cfg.ped_margin) / (K * h)
     # the vectorised version skips (person, mode) pairs out of reach: they cost nothing in the loop either
     np.testing.assert_allclose(col, ref_c, atol=1e-9)
-    np.testing.assert_allclose(prox, ref_p, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(prox, ref_p, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(near, ref_n, atol=1e-9)
+
+
+def test_mpc_steps_aside_when_a_person_walks_into_a_standing_robot():
+    """A person 1.4 m ahead walks straight at the robot (which is invisible to them) at 1.3 m/s:
+    standing still collides in the second step; the plan must keep clear along every step's motion."""
+    obs = _head_on_observation()
+    start, step = np.array([1.4, 0.0]), np.array([-1.3 * 0.4, 0.0])
+    obs["ped_future_pred"][0, :] = start + step * np.arange(1, T_PRED + 1)[:, None]
+    obs["ped_past"][0] = start - step * np.arange(T_OBS - 1, -1, -1)[:, None]
+    mpc = PredictiveMPC(RobotModel(), use_predictions=True)
+    mpc.act(obs)
+    fut = np.concatenate([start[None], obs["ped_future_pred"][0, 0]])
+    clear = [_closest_approach(mpc.plan[h - 1], mpc.plan[h], fut[h - 1], fut[h]) - 0.55 for h in range(1, 5)]
+    assert min(clear) > 0.0, clear
+    assert _closest_approach(np.zeros(2), np.zeros(2), fut[1], fut[2]) < 0.55  # standing still collides
 
 
 def test_decision_time_with_50_people_and_20_modes():

@@ -3,6 +3,7 @@
 Examples::
 
     testbed eval-nav --out runs/nav                                   # defaults: 6 layouts x 3 densities x 100 seeds
+    testbed eval-nav --preset standard --out runs/standard            # the standard sweep (see nav_compare)
     testbed eval-nav --seeds 10 --layouts plaza_pillars,obstacle_field \\
         --agents goal_seeker,social_force,mpc_cv,mpc_oracle --out runs/nav_small
     testbed eval-nav --seeds 100 --backend ray --address auto          # episodes as tasks on a Ray cluster
@@ -24,6 +25,8 @@ from testbed.errors import UserError
 
 EXAMPLES = """examples:
   testbed eval-nav --out runs/nav
+  testbed eval-nav --preset standard --out runs/standard
+  testbed eval-nav --preset standard --layouts t_junction,procedural:crossing?seed=1000002 --seeds 30 --workers 1
   testbed eval-nav --seeds 10 --layouts plaza_pillars,obstacle_field --agents goal_seeker,social_force,mpc_cv,mpc_oracle
   testbed eval-nav --agents mpc_cv,mpc_trajicl,mpc_oracle --densities 1.0 --seeds 50 --workers 2
   testbed eval-nav --seeds 100 --backend ray --address auto
@@ -40,20 +43,26 @@ def register(sub) -> None:
                        description=__doc__.split("\n\n")[0] + " Each episode is seeded and reproducible; "
                        "results go to --out as summary.md/.csv, episodes.csv, results.json and PNG plots.",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--layouts", type=comma_list, default=DEFAULT_LAYOUTS,
+    from testbed.experiments.nav_compare import PRESETS
+
+    p.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                   help="a named sweep (standard: 6 layouts incl. held-out procedural ones x 2 high densities x "
+                        "100 seeds x 7 agents, robot visible and invisible; testbed.experiments.nav_compare); "
+                        "--layouts/--densities/--seeds/--agents/--visibility given explicitly slice it")
+    p.add_argument("--layouts", type=comma_list, default=None,
                    help="comma-separated scene specs (default: %s)" % ",".join(DEFAULT_LAYOUTS))
-    p.add_argument("--densities", type=comma_list, default=tuple(str(d) for d in DEFAULT_DENSITIES),
+    p.add_argument("--densities", type=comma_list, default=None,
                    help="comma-separated density multipliers (default 0.5,1.0,2.0; 1.0 is 'medium')")
-    p.add_argument("--seeds", type=int, default=100, help="episodes per layout x density x agent (default 100)")
-    p.add_argument("--agents", type=comma_list, default=DEFAULT_AGENTS, help="comma-separated agent names (default: %s)"
+    p.add_argument("--seeds", type=int, default=None, help="episodes per layout x density x agent (default 100)")
+    p.add_argument("--agents", type=comma_list, default=None, help="comma-separated agent names (default: %s)"
                    % ",".join(DEFAULT_AGENTS))
-    p.add_argument("--visibility", choices=VISIBILITY, default="auto",
-                   help="robot visible to the crowd: auto = invisible for all when mpc_oracle runs (fair "
-                        "comparison), else visible; both = each non-oracle agent both ways")
-    p.add_argument("--pool-warmup", type=float, default=60.0, metavar="SECONDS",
+    p.add_argument("--visibility", choices=VISIBILITY, default=None,
+                   help="robot visible to the crowd: auto (default) = invisible for all when mpc_oracle runs "
+                        "(fair comparison), else visible; both = each non-oracle agent both ways")
+    p.add_argument("--pool-warmup", type=float, default=None, metavar="SECONDS",
                    help="seconds of the scene's history prefilled into the example pool (default 60; 0: empty)")
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
-    p.add_argument("--time-limit", type=float, default=50.0, help="episode time limit [s] (default 50)")
+    p.add_argument("--time-limit", type=float, default=None, help="episode time limit [s] (default 50)")
     p.add_argument("--out", default="runs/eval_nav", help="output folder (default runs/eval_nav)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--bench", action="store_true",
@@ -71,20 +80,14 @@ def run(args) -> int:
 
     if args.bench:
         return run_bench(args)
-    try:
-        densities = tuple(float(d) for d in args.densities)
-    except ValueError:
-        raise UserError(f"--densities: expected comma-separated numbers, got {','.join(args.densities)!r}") from None
-    cfg = eval_nav.EvalNavConfig(layouts=args.layouts, densities=densities, seeds=args.seeds, agents=args.agents,
-                                 visibility=args.visibility, pool_warmup_s=args.pool_warmup,
-                                 checkpoint=args.checkpoint, time_limit=args.time_limit)
+    cfg = sweep_config(args)
     _check_checkpoint(cfg)
     _check_layouts(cfg)
     records, report = eval_nav.run_episodes(cfg, progress=not args.no_progress, **backend_options(args))
     if records:
         summary = eval_nav.write_outputs(records, cfg, args.out)
         print(eval_nav.markdown_table(summary["by_density"]))
-        print(f"\ntargets at density {eval_nav.MEDIUM_DENSITY:g}:")
+        print(f"\ntargets at density {eval_nav.target_density(cfg):g}:")
         for line in summary["targets"]:
             print(f"  {line}")
         print(f"\nwrote {args.out}/summary.md, summary.csv, episodes.csv, results.json, collision_rate.png, "
@@ -96,6 +99,29 @@ def run(args) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+def sweep_config(args):
+    """The :class:`EvalNavConfig` of the parsed options: the preset's values (or the defaults) where an
+    option was not given."""
+    from testbed.experiments import eval_nav
+    from testbed.experiments.nav_compare import PRESETS, Preset
+
+    base = PRESETS[args.preset] if args.preset else Preset(
+        eval_nav.DEFAULT_LAYOUTS, eval_nav.DEFAULT_DENSITIES, 100, eval_nav.DEFAULT_AGENTS, "auto", 60.0, 50.0)
+
+    def pick(value, default):
+        return default if value is None else value
+
+    try:
+        densities = tuple(float(d) for d in pick(args.densities, base.densities))
+    except ValueError:
+        raise UserError(f"--densities: expected comma-separated numbers, got {','.join(args.densities)!r}") from None
+    return eval_nav.EvalNavConfig(layouts=tuple(pick(args.layouts, base.layouts)), densities=densities,
+                                  seeds=pick(args.seeds, base.seeds), agents=tuple(pick(args.agents, base.agents)),
+                                  visibility=pick(args.visibility, base.visibility),
+                                  pool_warmup_s=pick(args.pool_warmup, base.pool_warmup_s),
+                                  checkpoint=args.checkpoint, time_limit=pick(args.time_limit, base.time_limit))
 
 
 def _check_checkpoint(cfg) -> None:

@@ -133,6 +133,13 @@ def _true_crowd(sim: Simulator) -> PeopleFrame:
 def _swept_clearance(r0: np.ndarray, r1: np.ndarray, robot_radius: float, c0: PeopleFrame, c1: PeopleFrame) -> float:
     """Smallest robot-pedestrian clearance [m] while the robot moves r0 -> r1 and everyone present at
     both instants moves linearly between their positions (people who just appeared: at the end)."""
+    return min(_swept_clearance_parts(r0, r1, robot_radius, c0, c1))
+
+
+def _swept_clearance_parts(r0: np.ndarray, r1: np.ndarray, robot_radius: float, c0: PeopleFrame,
+                           c1: PeopleFrame) -> tuple[float, float]:
+    """(clearance to the people present at both instants, to those who just appeared) [m], as
+    :func:`_swept_clearance` (inf where nobody)."""
     both, i0, i1 = np.intersect1d(c0.ids, c1.ids, assume_unique=True, return_indices=True)
     best = np.inf
     if len(both):
@@ -143,9 +150,10 @@ def _swept_clearance(r0: np.ndarray, r1: np.ndarray, robot_radius: float, c0: Pe
         closest = np.linalg.norm(d0 + t[:, None] * dd, axis=1)
         best = float(np.min(closest - c1.radii[i1]))
     new = np.setdiff1d(np.arange(len(c1.ids)), i1, assume_unique=True)
+    appeared = np.inf
     if len(new):
-        best = min(best, float(np.min(np.linalg.norm(c1.positions[new] - r1, axis=1) - c1.radii[new])))
-    return best - robot_radius
+        appeared = float(np.min(np.linalg.norm(c1.positions[new] - r1, axis=1) - c1.radii[new]))
+    return best - robot_radius, appeared - robot_radius
 
 
 class CrowdNavEnv(gym.Env):
@@ -229,7 +237,8 @@ class CrowdNavEnv(gym.Env):
     - Truncation: ``time_limit`` [s] reached (``ceil(time_limit / dt)`` steps), outcome "timeout".
 
     ``info``: outcome ("running" | "success" | "collision" | "timeout"), collision_kind ("human" |
-    "obstacle" | ""), time [s], step, clearance_human / clearance_obstacle [m] (smallest along the
+    "obstacle" | ""), collision_appeared (a human collision only with people who were not present at
+    the step's start: spawned onto an invisible robot, unforeseeable), time [s], step, clearance_human / clearance_obstacle [m] (smallest along the
     step's motion), goal_distance [m], geodesic_distance [m], discomfort (bool), reward_progress,
     reward_discomfort, reward_terminal, robot_position (2,) [m] (unclipped), ped_ids (N,) (each slot's
     person id, -1 empty), detections (a :class:`~testbed.env.perception.PeopleFrame`: everything
@@ -351,7 +360,7 @@ class CrowdNavEnv(gym.Env):
         c_h = _swept_clearance(start, start, cfg.robot_radius, now, now)
         c_o = self.static_map.segment_clearance(start, start) - cfg.robot_radius
         info = self._info("running", "", c_h, c_o, slots, {"progress": 0.0, "discomfort": 0.0, "terminal": 0.0})
-        info.update(start=start.copy(), goal=goal.copy(),
+        info.update(start=start.copy(), goal=goal.copy(), collision_appeared=False,
                     shortest_path_length=self.static_map.shortest_length(start, self.goal_field))
         return obs, info
 
@@ -379,7 +388,8 @@ class CrowdNavEnv(gym.Env):
         self.steps += 1
         self.tracks.push(self._detect(r1, c1))
 
-        c_h = _swept_clearance(r0, r1, cfg.robot_radius, c0, c1)
+        c_both, c_new = _swept_clearance_parts(r0, r1, cfg.robot_radius, c0, c1)
+        c_h = min(c_both, c_new)
         c_o = self.static_map.segment_clearance(r0, r1) - cfg.robot_radius
         collided = c_h < 0 or c_o < 0
         kind = ("human" if c_h <= c_o else "obstacle") if collided else ""
@@ -398,7 +408,11 @@ class CrowdNavEnv(gym.Env):
         reward = float(sum(terms.values()))
         self._done = terminated or truncated
         obs, slots = self._observation()
-        return obs, reward, terminated, truncated, self._info(outcome, kind, c_h, c_o, slots, terms)
+        info = self._info(outcome, kind, c_h, c_o, slots, terms)
+        # a human collision only with people who appeared this very step (spawned onto the robot):
+        # no planner could have seen them coming
+        info["collision_appeared"] = bool(kind == "human" and c_both >= 0 and c_new < 0)
+        return obs, reward, terminated, truncated, info
 
     # -- helpers --------------------------------------------------------------------------------
     @staticmethod

@@ -231,10 +231,11 @@ def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: 
         if terminated or truncated:
             break
     m = log.metrics()
+    appeared = bool(info.get("collision_appeared", False))
     prefill = getattr(getattr(env, "predictor", None), "prefill", 0)
     errors = [[p + prefill, a, f] for p, a, f in getattr(env, "error_history", [])]
     return {"layout": layout, "density": float(density), "seed": int(seed), "agent": agent, "visible": bool(visible),
-            **m.to_dict(), "act_ms_mean": 1e3 * float(np.mean(act_times)), "act_ms_max": 1e3 * float(np.max(act_times)),
+            **m.to_dict(), "collision_appeared": appeared, "act_ms_mean": 1e3 * float(np.mean(act_times)), "act_ms_max": 1e3 * float(np.max(act_times)),
             "wall_s": time.perf_counter() - t0, "pool_prefill": int(prefill), "errors": errors}
 
 
@@ -298,7 +299,7 @@ def summarise(records: list[dict]) -> dict:
     """Aggregates: ``by_density`` (agent label x density, over layouts) and ``by_cell`` (agent label x
     layout x density), each a list of dicts of :func:`~testbed.metrics.aggregate_navigation` fields
     plus agent, density (and layout), act_ms_mean / act_ms_max."""
-    from testbed.metrics import NavEpisodeMetrics, aggregate_navigation
+    from testbed.metrics import NavEpisodeMetrics, aggregate_navigation, wilson_interval
 
     names = [f.name for f in dataclasses.fields(NavEpisodeMetrics)]
     both = len({r["visible"] for r in records}) > 1
@@ -312,6 +313,12 @@ def summarise(records: list[dict]) -> dict:
     def agg(rs: list[dict]) -> dict:
         eps = [NavEpisodeMetrics(**{n: r[n] for n in names}) for r in rs]
         out = aggregate_navigation(eps)
+        n = len(rs)
+        appeared = sum(bool(r.get("collision_appeared", False)) and r["outcome"] == "collision" for r in rs)
+        foreseeable = sum(r["outcome"] == "collision" for r in rs) - appeared
+        for name, k in (("collision_appeared", appeared), ("collision_foreseeable", foreseeable)):
+            lo, hi = wilson_interval(int(k), n)
+            out[name], out[f"{name}_lo"], out[f"{name}_hi"] = k / n, lo, hi
         out["act_ms_mean"] = float(np.mean([r["act_ms_mean"] for r in rs]))
         out["act_ms_max"] = float(np.max([r["act_ms_max"] for r in rs]))
         return out
@@ -326,6 +333,9 @@ def targets_check(summary: dict, density: float = MEDIUM_DENSITY, agent: str = "
     collision(mpc_cv) and <= collision(mpc_oracle) + 1 pp; success(agent) >= 95 %; time to goal
     within 15 % of the oracle-planner's; and whether mpc_cv collides in >= 5 % (the targets' premise)."""
     rows = {r["agent"]: r for r in summary["by_density"] if abs(r["density"] - density) < 1e-9}
+    for label in list(rows):  # with both visibilities the targets are checked with the invisible robot
+        if label.endswith("@invisible"):
+            rows.setdefault(label[:-len("@invisible")], rows[label])
     me, cv, orc = rows.get(agent), rows.get("mpc_cv"), rows.get("mpc_oracle")
     lines = []
 
@@ -354,11 +364,24 @@ def targets_check(summary: dict, density: float = MEDIUM_DENSITY, agent: str = "
         line(None, "mpc_oracle not in the sweep")
     line(me["success"] >= 0.95, f"{agent} success {pct(me['success'])} >= 95% "
                                 f"[{pct(me['success_lo'])}, {pct(me['success_hi'])}]")
+    for other in ("orca", "ppo"):
+        o = rows.get(other)
+        if o is not None:
+            line(me["collision"] < o["collision"] and me["success"] >= o["success"],
+                 f"{agent} collides less than {other} ({pct(me['collision'])} vs {pct(o['collision'])}) at equal or "
+                 f"better success ({pct(me['success'])} vs {pct(o['success'])})")
+    for r in summary["by_density"]:
+        if r["agent"] in ("mpc_oracle", "mpc_oracle@invisible"):
+            interval = f" [{pct(r['collision_lo'])}, {pct(r['collision_hi'])}]" if "collision_lo" in r else ""
+            line(r["collision"] <= 0.02, f"mpc_oracle collision {pct(r['collision'])}{interval} <= 2% at density "
+                 f"{r['density']:g}"
+                 + (f" (spawned onto the robot: {pct(r['collision_appeared'])})" if "collision_appeared" in r else ""))
     return lines
 
 
 TABLE_COLUMNS = [("success", "success"), ("collision", "collision"), ("collision_human", "coll. human"),
-                 ("collision_obstacle", "coll. obstacle"), ("timeout", "timeout"), ("stalled", "stalled")]
+                 ("collision_obstacle", "coll. obstacle"), ("collision_appeared", "coll. spawned onto robot"),
+                 ("timeout", "timeout"), ("stalled", "stalled")]
 MEAN_COLUMNS = [("time_to_goal", "time to goal [s]"), ("path_efficiency", "path eff."), ("spl", "SPL"),
                 ("min_clearance", "min clear. [m]"), ("discomfort", "discomfort"),
                 ("intrusion_intimate", "intimate"), ("intrusion_personal", "personal"),
@@ -373,7 +396,8 @@ def markdown_table(rows: list[dict], keys: tuple[str, ...] = ("agent", "density"
     for r in rows:
         cells = [str(r[k]) if not isinstance(r[k], float) else f"{r[k]:g}" for k in keys]
         cells.append(str(int(r["episodes"])))
-        cells += [f"{100 * r[k]:.1f}% [{100 * r[k + '_lo']:.1f}, {100 * r[k + '_hi']:.1f}]" for k, _ in TABLE_COLUMNS]
+        cells += [f"{100 * r[k]:.1f}% [{100 * r[k + '_lo']:.1f}, {100 * r[k + '_hi']:.1f}]" if k in r else "-"
+                  for k, _ in TABLE_COLUMNS]
         cells += [f"{r[k]:.3g}" if math.isfinite(r[k]) else "-" for k, _ in MEAN_COLUMNS]
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
@@ -383,8 +407,11 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
     """Write the tables, JSON and plots to ``out``; returns the summary (with ``targets``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    from testbed.experiments.nav_compare import comparison_table, paired_comparisons
+
     summary = summarise(records)
-    summary["targets"] = targets_check(summary)
+    summary["targets"] = targets_check(summary, density=target_density(cfg))
+    summary["comparisons"] = paired_comparisons(records)
     plain = [{k: v for k, v in r.items() if k != "errors"} for r in records]
     with open(out / "episodes.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(plain[0]))
@@ -403,7 +430,12 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
           f"{'/'.join(sorted({'visible' if r['visible'] else 'invisible' for r in records}))}); "
           f"pool warm-up {cfg.pool_warmup_s:g} s. Rates: % [Wilson 95 % interval].", "",
           "## Per agent and density (all layouts)", "", markdown_table(summary["by_density"]), "",
-          f"## Targets at density {MEDIUM_DENSITY:g}", ""] + [f"- {t}" for t in summary["targets"]] + [
+          f"## Targets at density {target_density(cfg):g}", ""] + [f"- {t}" for t in summary["targets"]] + [
+          "", "## Paired comparisons (same layouts, densities and seeds)", "",
+          "Collision-rate difference A - B with a paired bootstrap 95 % interval; discordant episodes "
+          "(A collides and B not / B collides and A not) with McNemar's exact p; time to goal over the "
+          "episodes both reached.", "", comparison_table(summary["comparisons"]) if summary["comparisons"] else
+          "(no pair of compared agents in this sweep)",
           "", "## Per layout", "", markdown_table(summary["by_cell"], ("agent", "layout", "density")), ""]
     (out / "summary.md").write_text("\n".join(md))
     curve = error_curve(records)
@@ -413,6 +445,11 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
                    "episodes": plain}, fh, indent=1, default=float)
     plot_results(summary, curve, out)
     return summary
+
+
+def target_density(cfg: EvalNavConfig) -> float:
+    """The density the targets are checked at: medium (1.0) when swept, else the highest swept."""
+    return MEDIUM_DENSITY if MEDIUM_DENSITY in cfg.densities else max(cfg.densities)
 
 
 def error_curve(records: list[dict], bins: int = 8) -> dict:
