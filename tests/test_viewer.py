@@ -95,8 +95,8 @@ def test_update_draws_every_layer(server, recording):
     np.testing.assert_allclose(peds.batched_positions[:n, :2], frame.positions, atol=1e-5)
     np.testing.assert_allclose(peds.batched_scales[:n, 0], frame.radii, atol=1e-6)
     assert not peds.batched_scales[n:].any()  # unused instances are invisible
-    p, _, t, _ = frame.predictions.modes.shape
-    assert viewer._predictions.handle.points.shape == (p * 3 * t, 2, 3)
+    p, K, t, _ = frame.predictions.modes.shape
+    assert viewer._predictions.handle.points.shape == (p * t, 2, 3)  # the most likely mode of each
     assert viewer._trails.handle.visible and len(viewer._trails.handle.points) > 0
     assert viewer._robot.visible and np.allclose(viewer._robot.position[:2], frame.robot_position)
     assert np.allclose(viewer._sensor.position[:2], frame.robot_position)
@@ -113,6 +113,10 @@ def test_update_draws_every_layer(server, recording):
     assert tuple(peds.batched_colors[sel_row]) == (255, 215, 0)
     assert viewer._gui["pick"].value == str(ped) and "4 examples" in viewer._gui["pick_info"].content
     assert "min_fde_m" in viewer._gui["metrics"].content
+    assert viewer._predictions.handle.points.shape == (((p - 1) + K) * t, 2, 3)  # all K of the picked one
+    viewer._gui["all_modes"].value = True
+    viewer._apply_gui()
+    assert viewer._predictions.handle.points.shape == (((p - 1) * 3 + K) * t, 2, 3)
 
     viewer._gui["examples"].value = False
     viewer._gui["predictions"].value = False
@@ -169,6 +173,24 @@ def test_two_hundred_people_with_predictions_update_quickly(server):
     ms = 1000 * float(np.median(times))
     print(f"update with 200 people, 20 modes each: {ms:.1f} ms median")
     assert ms < 400  # 2.5 Hz replay needs < 400 ms; measured ~20-40 ms on an idle 2-core machine
+
+
+def test_mode_likelihoods_favour_the_mode_most_others_agree_with():
+    from testbed.viz.viewer import mode_likelihoods, prediction_segments
+
+    rng = np.random.default_rng(0)
+    line = np.cumsum(np.full((12, 2), 0.4), axis=0)
+    modes = np.stack([line + rng.normal(0, 0.05, line.shape) for _ in range(5)] + [line * [1, -1]])[None]  # (1, 6, 12, 2)
+    like = mode_likelihoods(modes)
+    assert like.shape == (1, 6) and np.isclose(like.sum(), 1.0)
+    assert like[0, 5] < like[0, :5].min()  # the outlier mode is the least likely
+    segs, cols = prediction_segments(modes, np.zeros((1, 2)), np.array([[10, 20, 30]]), np.array([False]))
+    assert segs.shape == (12, 2, 3) and cols.dtype == np.uint8
+    np.testing.assert_allclose(segs[:, 1, :2], modes[0, np.argmax(like[0])], atol=1e-6)
+    segs, cols = prediction_segments(modes, np.zeros((1, 2)), np.array([[10, 20, 30]]), np.array([False]),
+                                     all_modes=True, max_modes=6)
+    first = cols.reshape(6, 12, 2, 3)[:, 0, 0].astype(int).sum(axis=1)  # fainter (closer to white) = less likely
+    assert first[5] > first[:5].max()
 
 
 def test_metrics_markdown_lists_metrics_and_outcome(recording):

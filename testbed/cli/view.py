@@ -39,8 +39,11 @@ def register(sub) -> None:
     parser.add_argument("--export-html", type=Path, default=None, metavar="OUT.html",
                         help="write a standalone HTML player to OUT.html and exit (no server is left running)")
     parser.add_argument("--color-by", choices=("flow", "speed"), default="flow", help="pedestrian colours (default flow)")
+    parser.add_argument("--all-modes", action="store_true",
+                        help="draw every pedestrian's predicted modes at start (default: each one's most likely "
+                             "mode, all K for the picked pedestrian; a layer toggle in the GUI)")
     parser.add_argument("--max-modes", type=int, default=None,
-                        help="predicted modes drawn per pedestrian at start (default 6, up to K=20 in the GUI; "
+                        help="modes drawn per pedestrian with --all-modes (default 6, up to K=20 in the GUI; "
                              "fewer keeps HTML exports small)")
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed, x real time (default 1)")
     parser.add_argument("--paused", action="store_true", help="start paused")
@@ -66,7 +69,7 @@ def run(args) -> int:
     if args.max_modes is not None and args.max_modes < 0:
         raise UserError(f"--max-modes must be >= 0, got {args.max_modes}")
     recording = read_recording(args.file)
-    options = ViewerOptions(color_by=args.color_by)
+    options = ViewerOptions(color_by=args.color_by, all_modes=args.all_modes)
     if args.max_modes is not None:
         options.max_modes = min(args.max_modes, K_MODES)
     summary = (f"{args.file}: scene {recording.scene.name}, {recording.num_steps} steps of {recording.dt:g} s, "

@@ -7,8 +7,11 @@ World frame with z up, metres. What it draws:
 - static: floor grid over the bounds, the boundary and obstacles extruded, regions (translucent, named),
   the robot's goal;
 - per step: pedestrians as one batched mesh of cylinders (coloured by flow or speed; one batched
-  update per frame), history trails, the K predicted futures of every pedestrian as lines fading
-  along the horizon, the robot with its planned path and sensor range, and for the picked pedestrian
+  update per frame), history trails, predicted futures as lines fading along the horizon: by
+  default each pedestrian's most likely mode only (:func:`mode_likelihoods`: the predictors give
+  K unweighted modes, so a mode's likelihood is its kernel density among the K), all K modes of the
+  picked pedestrian faded by likelihood, and every pedestrian's modes behind the "All modes for
+  everyone" toggle (the first ``max_modes``, faded by likelihood), the robot with its planned path and sensor range, and for the picked pedestrian
   its selected in-context examples in place (past solid, future light; red = most similar) with
   their similarity rank;
 - GUI: layer toggles, colour mode, trail length, modes shown, a pedestrian picker (dropdown or click),
@@ -41,6 +44,7 @@ from testbed.viz import meshes
 from testbed.viz.recording import EpisodeRecording, Frame, RobotSpec
 
 __all__ = ["ViewerOptions", "EpisodeViewer", "ReplayController", "export_html", "serve_recording",
+           "mode_likelihoods", "prediction_segments",
            "serve_until_interrupted",
            "OBSTACLE_RGB", "ROBOT_RGB"]
 
@@ -56,13 +60,15 @@ NO_PEDESTRIAN = "none"
 class ViewerOptions:
     """Initial viewer settings (the GUI changes them live).
 
-    trail_steps: history trail length [steps]; max_modes: predicted modes drawn per pedestrian (the
-    first ``max_modes`` of K; all K clutter a dense scene, the GUI slider goes up to K);
+    trail_steps: history trail length [steps]; all_modes: draw every pedestrian's modes (default
+    False: each one's most likely mode, all K for the picked pedestrian); max_modes: modes drawn per
+    pedestrian with ``all_modes`` (the first ``max_modes`` of K; the GUI slider goes up to K);
     color_by: "flow" or "speed"; pedestrian_height, obstacle_height, boundary_height [m];
     show_*: initial layer visibility.
     """
 
     trail_steps: int = 10
+    all_modes: bool = False
     max_modes: int = 6
     color_by: str = "flow"
     pedestrian_height: float = 1.7
@@ -218,6 +224,7 @@ class EpisodeViewer:
         with gui.add_folder("Layers", order=40, expand_by_default=False):
             g["trails"] = gui.add_checkbox("History trails", opt.show_trails)
             g["predictions"] = gui.add_checkbox("Predicted futures", opt.show_predictions)
+            g["all_modes"] = gui.add_checkbox("All modes for everyone", opt.all_modes)
             g["examples"] = gui.add_checkbox("In-context examples", opt.show_examples)
             g["robot"] = gui.add_checkbox("Robot plan and sensor", opt.show_robot)
             g["regions"] = gui.add_checkbox("Regions and goals", opt.show_regions)
@@ -229,7 +236,7 @@ class EpisodeViewer:
             g["pick_info"] = gui.add_markdown("Pick a pedestrian to see its in-context examples.")
         with gui.add_folder("Metrics", order=20):
             g["metrics"] = gui.add_markdown("")
-        for key in ("trails", "predictions", "examples", "robot", "regions", "color_by", "trail_steps", "max_modes"):
+        for key in ("trails", "predictions", "all_modes", "examples", "robot", "regions", "color_by", "trail_steps", "max_modes"):
             g[key].on_update(lambda _event: self._apply_gui())
         g["pick"].on_update(lambda _event: self._on_pick())
 
@@ -237,6 +244,7 @@ class EpisodeViewer:
         g, opt = self._gui, self.options
         opt.show_trails = g["trails"].value
         opt.show_predictions = g["predictions"].value
+        opt.all_modes = g["all_modes"].value
         opt.show_examples = g["examples"].value
         opt.show_robot = g["robot"].value
         opt.show_regions = g["regions"].value
@@ -355,26 +363,14 @@ class EpisodeViewer:
     def _draw_predictions(self, frame: Frame) -> None:
         pred = frame.predictions
         self._predictions.visible = self.options.show_predictions
-        if pred is None or len(pred.ids) == 0 or self.options.max_modes == 0:
+        if pred is None or len(pred.ids) == 0:
             self._predictions.draw(np.zeros((0, 2, 3)), np.zeros((0, 3)))
             return
-        k = min(self.options.max_modes, pred.modes.shape[1])
-        modes = pred.modes[:, :k]  # (P, K, T, 2)
-        p, _, t, _ = modes.shape
-        now = self._positions_of(frame, pred.ids, fallback=modes[:, 0, 0])  # (P, 2)
-        path = np.concatenate([np.broadcast_to(now[:, None, None], (p, k, 1, 2)), modes], axis=2)  # (P, K, T+1, 2)
-        seg = np.zeros((p, k, t, 2, 3), np.float32)
-        seg[..., 0, :2], seg[..., 1, :2] = path[:, :, :-1], path[:, :, 1:]
-        seg[..., 2] = 0.08
-        base = self._colors_of(frame, pred.ids)  # (P, 3)
-        along = np.linspace(0.15, 0.9, t)  # fade along the horizon
-        colors = meshes.fade(np.broadcast_to(base[:, None, None, None], (p, k, t, 2, 3)).astype(float),
-                             np.broadcast_to(np.stack([along, along + 0.75 / max(t, 1)], -1)[None, None], (p, k, t, 2)))
-        if self.selected is not None:
-            mine = pred.ids == self.selected
-            colors[mine] = meshes.fade(np.full((mine.sum(), k, t, 2, 3), (255, 170, 0), float),
-                                       np.broadcast_to(np.stack([along, along], -1) * 0.6, (mine.sum(), k, t, 2)))
-        self._predictions.draw(seg.reshape(-1, 2, 3), colors.reshape(-1, 2, 3))
+        segs, cols = prediction_segments(pred.modes, self._positions_of(frame, pred.ids, fallback=pred.modes[:, 0, 0]),
+                                         self._colors_of(frame, pred.ids), pred.ids == self.selected
+                                         if self.selected is not None else np.zeros(len(pred.ids), bool),
+                                         all_modes=self.options.all_modes, max_modes=self.options.max_modes)
+        self._predictions.draw(segs, cols)
 
     def _draw_selected(self, frame: Frame) -> None:
         for label in self._labels:
@@ -469,6 +465,55 @@ class EpisodeViewer:
         _, ia, ib = np.intersect1d(ids, frame.ids, return_indices=True)
         out[ia] = self.pedestrian_colors(frame)[ib]
         return out
+
+
+def mode_likelihoods(modes: np.ndarray, bandwidth: float = 0.5) -> np.ndarray:
+    """Relative likelihood ``(P, K)`` (each row sums to 1) of each person's K predicted modes
+    ``(P, K, T, 2)`` [m]: a Gaussian kernel density over the modes, exp(-d^2 / (2 bandwidth^2))
+    summed over the K modes, d the mean distance [m] between two modes over the horizon. The
+    predictors return K equally weighted hypotheses; where many of them agree, the future is likely."""
+    m = np.asarray(modes, np.float64)
+    d = np.linalg.norm(m[:, :, None] - m[:, None, :], axis=-1).mean(axis=-1)  # (P, K, K)
+    dens = np.exp(-0.5 * (d / bandwidth) ** 2).sum(axis=-1)
+    return dens / dens.sum(axis=1, keepdims=True)
+
+
+def prediction_segments(modes: np.ndarray, now: np.ndarray, base: np.ndarray, selected: np.ndarray, *,
+                        all_modes: bool = False, max_modes: int = K_MODES,
+                        height: float = 0.08) -> tuple[np.ndarray, np.ndarray]:
+    """Line segments ``(L, 2, 3)`` and their colours ``(L, 2, 3)`` uint8 of the predicted futures.
+
+    modes ``(P, K, T, 2)``, now ``(P, 2)`` (where each line starts), base ``(P, 3)`` colours,
+    selected ``(P,)`` bool (the picked pedestrian: all K modes in orange). Every other pedestrian:
+    its most likely mode (:func:`mode_likelihoods`), or with ``all_modes`` the first ``max_modes``;
+    lines fade along the horizon and, where several modes are drawn, with lower likelihood.
+    """
+    P, K, T, _ = modes.shape
+    like = mode_likelihoods(modes) if K > 1 else np.ones((P, 1))
+    best = np.argmax(like, axis=1)
+    along = np.linspace(0.15, 0.9, T)
+    fade_t = np.stack([along, along + 0.75 / max(T, 1)], -1)  # (T, 2)
+    segs, cols = [], []
+    for i in range(P):
+        if selected[i]:
+            ks, rgb = np.arange(K), np.array((255, 170, 0), float)
+        elif all_modes:
+            ks, rgb = np.arange(min(max_modes, K)), base[i].astype(float)
+        else:
+            ks, rgb = best[i:i + 1], base[i].astype(float)
+        if len(ks) == 0:
+            continue
+        path = np.concatenate([np.broadcast_to(now[i], (len(ks), 1, 2)), modes[i, ks]], axis=1)  # (k, T+1, 2)
+        seg = np.zeros((len(ks), T, 2, 3), np.float32)
+        seg[..., 0, :2], seg[..., 1, :2] = path[:, :-1], path[:, 1:]
+        seg[..., 2] = height
+        rel = like[i, ks] / like[i, ks].max()  # 1 for the most likely drawn mode
+        amount = fade_t[None] + (0.0 if len(ks) == 1 else 0.6 * (1.0 - rel)[:, None, None])
+        cols.append(meshes.fade(np.broadcast_to(rgb, (len(ks), T, 2, 3)), amount).reshape(-1, 2, 3))
+        segs.append(seg.reshape(-1, 2, 3))
+    if not segs:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    return np.concatenate(segs), np.concatenate(cols)
 
 
 def pick_pedestrian(origin: np.ndarray, direction: np.ndarray, positions: np.ndarray, radii: np.ndarray,
