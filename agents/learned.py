@@ -13,8 +13,8 @@ direction to the goal at the robot, y to its left; so one policy serves every la
 Action: a velocity in the path frame, tanh-free Gaussian mean clipped to [-1, 1] and scaled by
 ``v_max`` (holonomic robots only), rotated back to the world frame.
 
-Training (:func:`train`, ``python -m agents.learned train --out runs/ppo``): PPO (SB3 defaults but a
-64x64 tanh MLP, n_steps 2048, batch 256) on the env's own reward (progress, success, collision,
+Training (:func:`train`, ``python -m agents.learned train --out runs/ppo``): PPO (a 64x64 tanh MLP,
+8 envs x 256 steps per update, batch 256, 5 epochs, lr 3e-4) on the env's own reward (progress, success, collision,
 discomfort: the CrowdNav family) over procedural *training* layouts only (seeds below
 ``scenes.splits.HELD_OUT_SEED_BASE``), robot visible in half of them and invisible in the other
 half, densities 1 and 2. The exported file holds the actor network's weights (``pi.*``) and a JSON
@@ -243,8 +243,10 @@ def export_policy(model, path: Path, extra: dict | None = None) -> Path:
 
 def train(out: Path, total_steps: int = 120_000, max_minutes: float = 14.0, seed: int = 0) -> dict:
     """Train PPO on :data:`TRAIN_LAYOUTS` (one torch thread); writes ``out``/policy.safetensors,
-    ``out``/curve.csv (timesteps, wall s, mean episode return / success / collision over the last 50
-    episodes) and returns the final row. Stops at ``total_steps`` or after ``max_minutes``."""
+    ``out``/curve.csv (timesteps, CPU s, mean episode return / success / collision over the last 50
+    episodes) and returns the final row. Stops at ``total_steps`` or after ``max_minutes`` of this
+    process's CPU time. The policy starts as a noisy path follower (action mean +0.8 along the path,
+    std 0.6), so early episodes reach goals and the reward is informative from the start."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -263,8 +265,12 @@ def train(out: Path, total_steps: int = 120_000, max_minutes: float = 14.0, seed
     venv = DummyVecEnv([maker(*t) for t in TRAIN_LAYOUTS])
     venv.seed(seed)
     model = PPO("MlpPolicy", venv, n_steps=256, batch_size=256, n_epochs=5, learning_rate=3e-4, gamma=0.99,
-                ent_coef=0.0, policy_kwargs={"net_arch": [64, 64]}, seed=seed, device="cpu", verbose=0)
+                ent_coef=0.0, policy_kwargs={"net_arch": [64, 64], "log_std_init": -0.5}, seed=seed, device="cpu",
+                verbose=0)
+    with torch.no_grad():  # start as a noisy path follower (forward along the path frame's x), not at random
+        model.policy.action_net.bias[:] = torch.tensor([0.8, 0.0])
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     rows = []
 
     class Curve(BaseCallback):
@@ -283,19 +289,20 @@ def train(out: Path, total_steps: int = 120_000, max_minutes: float = 14.0, seed
                     self.returns[i] = 0.0
             if self.num_timesteps >= self.next_row and self.episodes:
                 last = np.array(self.episodes[-50:], float)
-                rows.append((self.num_timesteps, time.perf_counter() - t0, *last.mean(axis=0), len(self.episodes)))
+                rows.append((self.num_timesteps, time.process_time() - cpu0, *last.mean(axis=0), len(self.episodes)))
                 self.next_row += 4096
-            return time.perf_counter() - t0 < 60 * max_minutes
+            return time.process_time() - cpu0 < 60 * max_minutes  # CPU time of this process (one thread)
 
     model.learn(total_timesteps=total_steps, callback=Curve())
     with open(out / "curve.csv", "w") as fh:
-        fh.write("timesteps,wall_s,return_mean50,success_rate50,collision_rate50,episodes\n")
+        fh.write("timesteps,cpu_s,return_mean50,success_rate50,collision_rate50,episodes\n")
         for r in rows:
             fh.write(",".join(f"{v:.4g}" for v in r) + "\n")
     export_policy(model, out / "policy.safetensors",
                   {"timesteps": int(model.num_timesteps), "seed": seed, "train_layouts": [list(t) for t in TRAIN_LAYOUTS],
-                   "wall_s": round(time.perf_counter() - t0, 1)})
-    return {"timesteps": int(model.num_timesteps), "wall_s": time.perf_counter() - t0, "last": rows[-1] if rows else None}
+                   "cpu_s": round(time.process_time() - cpu0, 1)})
+    return {"timesteps": int(model.num_timesteps), "cpu_s": time.process_time() - cpu0,
+            "wall_s": time.perf_counter() - t0, "last": rows[-1] if rows else None}
 
 
 def plot_curve(csv_path: Path, png: Path) -> None:

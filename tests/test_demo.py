@@ -32,3 +32,14 @@ def test_demo_rejects_a_missing_checkpoint_and_unknown_agent(tmp_path, capsys):
     assert main(["demo", "--headless", "--checkpoint", str(tmp_path / "nope.safetensors"), "--out", str(tmp_path)]) == 2
     assert "no such file" in capsys.readouterr().err
     assert main(["demo", "--headless", "--agent", "nope", "--out", str(tmp_path)]) == 2
+
+
+def test_live_demo_serves_the_running_episode(tmp_path, capsys):
+    from env_scenes import CORRIDOR, write_scene
+
+    scene = write_scene(tmp_path, CORRIDOR)
+    assert main(["demo", "--live", "--headless", "--scene", scene, "--agent", "mpc_cv", "--port", "0",
+                 "--pool-warmup", "0", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "live view at http://127.0.0.1:" in out and "outcome:" in out
+    assert read_recording(tmp_path / "episode.npz").num_steps >= 2

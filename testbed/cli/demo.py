@@ -11,6 +11,7 @@ Examples::
     testbed demo
     testbed demo --headless --out runs/demo
     testbed demo --scene obstacle_field --density 1.5 --seed 3
+    testbed demo --live              # watch the closed loop while it runs (render_mode="human"), then the replay
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ EXAMPLES = """examples:
   testbed demo
   testbed demo --headless --out runs/demo
   testbed demo --scene obstacle_field --density 1.5 --seed 3 --agent mpc_cv
+  testbed demo --live
 
 """
 
@@ -43,7 +45,11 @@ def register(sub) -> None:
     p.add_argument("--pool-warmup", type=float, default=60.0, metavar="SECONDS",
                    help="seconds of the scene's history in the example pool at the start (default 60)")
     p.add_argument("--out", default="runs/demo", help="folder for episode.npz (default runs/demo)")
-    p.add_argument("--headless", action="store_true", help="no viewer: run, print, write the recording, exit")
+    p.add_argument("--headless", action="store_true", help="no replay viewer: run, print, write the recording, exit")
+    p.add_argument("--live", action="store_true",
+                   help="watch the episode while it runs, at real time, in a live viser view (the env's "
+                        "render_mode='human': people, predictions, the plan, the picked pedestrian's examples); "
+                        "then the replay as usual (none with --headless)")
     p.add_argument("--host", default="127.0.0.1", help="viewer address (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="viewer port (default 8080)")
     p.set_defaults(func=run)
@@ -71,6 +77,7 @@ class EpisodeRecorder:
         self._pending = None
 
     def __call__(self, env, agent, obs, info) -> None:
+        from testbed.viz.live import crowd_fields
         from testbed.viz.recording import Frame, Predictions
 
         base = env.unwrapped
@@ -87,15 +94,7 @@ class EpisodeRecorder:
                    "pred_min_fde": info.get("pred_min_fde", np.nan),
                    "pool_windows": float(info.get("pool_windows_total", np.nan))}
         metrics = {k: float(v) if np.isfinite(v) else np.nan for k, v in metrics.items()}
-        state = base.sim.state() if not base.config.privileged_future else None
-        if state is None:  # the simulator runs ahead: draw the present crowd from the privileged frame
-            crowd = info["privileged_crowd"]
-            n = len(crowd.ids)
-            frame = dict(ids=crowd.ids, positions=crowd.positions, velocities=np.zeros((n, 2)), radii=crowd.radii,
-                         flow=np.full(n, -1), standing=np.zeros(n, bool))
-        else:
-            frame = dict(ids=state.ids, positions=state.positions, velocities=state.velocities, radii=state.radii,
-                         flow=state.flow, standing=state.standing, goals=state.goals)
+        frame = crowd_fields(base, info)  # the simulator may run ahead: then the privileged present frame
         self._pending = (Frame, dict(step=int(info["step"]), time=float(info["time"]),
                                      robot_position=np.asarray(info["robot_position"], float),
                                      robot_velocity=np.asarray(obs["robot_velocity"], float),
@@ -151,13 +150,28 @@ def run(args) -> int:
         if "rec" not in holder:
             holder["rec"] = EpisodeRecorder(env, info={"agent": agent, "scene": args.scene, "density": args.density,
                                                        "seed": args.seed, "command": "testbed demo"})
+            holder["env"] = env
+            if args.live:
+                print(f"live view at {env.unwrapped.viewer_url} (the episode runs at real time)", flush=True)
         holder["rec"](env, ag, obs, info)
+        if args.live:
+            env.unwrapped.set_render_overlay(plan=ag.plan)  # the plan being executed
+            last = holder.get("tick")
+            if last is not None:
+                time.sleep(max(0.0, env.unwrapped.dt - (time.perf_counter() - last)))
+            holder["tick"] = time.perf_counter()
 
     t0 = time.perf_counter()
     print(f"demo: {agent} on {args.scene} (density {args.density:g}, seed {args.seed}, robot "
           f"{'visible' if visible else 'invisible'} to the crowd) ...", flush=True)
-    rec = run_episode(args.scene, args.density, args.seed, agent, visible=visible, pool_warmup_s=args.pool_warmup,
-                      checkpoint=args.checkpoint, on_step=on_step)
+    live = {"render_mode": "human", "viewer_host": args.host, "viewer_port": args.port} if args.live else None
+    try:
+        rec = run_episode(args.scene, args.density, args.seed, agent, visible=visible,
+                          pool_warmup_s=args.pool_warmup, checkpoint=args.checkpoint, on_step=on_step,
+                          env_overrides=live)
+    finally:
+        if "env" in holder:
+            holder["env"].close()  # stops the live view's server
     path = holder["rec"].save(Path(args.out) / "episode.npz", outcome=rec["outcome"])
     print(f"outcome: {rec['outcome']}{' (' + rec['collision_kind'] + ')' if rec['collision_kind'] else ''} after "
           f"{rec['steps']} steps ({rec['steps'] * 0.4:.1f} s simulated, {time.perf_counter() - t0:.1f} s wall)")

@@ -260,19 +260,33 @@ class CrowdNavEnv(gym.Env):
     ray_range [m], privileged_future, perception (:class:`~testbed.env.perception.PerceptionConfig`:
     sensor_range 10 m, occlusion on, noise_std 0 m, drop_probability 0), reward, sim.
 
+    ## Rendering
+
+    ``render_mode="rgb_array"``: :meth:`render` returns a top-down image ``(480, 640, 3)`` uint8 of
+    the present step (people, robot, goal; predictions and plan when handed over with
+    :meth:`set_render_overlay`), for ``gymnasium.wrappers.RecordVideo``. ``render_mode="human"``: a
+    live viser view at ``http://viewer_host:viewer_port/`` (127.0.0.1:8080 by default; port 0: any
+    free one), redrawn at every reset and step (:mod:`testbed.viz.live`).
+
     ## Version History
 
     - v0: first version.
     """
 
-    metadata = {"render_modes": [], "render_fps": 2.5}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 2.5}
 
-    def __init__(self, config: CrowdNavConfig | None = None, render_mode: str | None = None, **overrides):
+    def __init__(self, config: CrowdNavConfig | None = None, render_mode: str | None = None, *,
+                 viewer_host: str = "127.0.0.1", viewer_port: int = 8080, **overrides):
         from scenes import resolve_scene
 
-        if render_mode is not None:
-            raise ValueError(f"CrowdNavEnv: render_mode {render_mode!r} is not supported (use the viewer)")
-        self.render_mode = None
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"CrowdNavEnv: render_mode {render_mode!r} is not supported; use one of "
+                             f"{self.metadata['render_modes']} or None")
+        self.render_mode = render_mode
+        self._renderer = None
+        self._render_overlay: dict = {}
+        self._render_info: dict | None = None
+        self._viewer_address = (viewer_host, int(viewer_port))
         self.config = cfg = CrowdNavConfig.from_overrides(config, **overrides)
         self.scene = _scaled_scene(resolve_scene(cfg.scene, cfg.scene_seed), cfg.density)
         self.dt = cfg.sim.obs_dt
@@ -362,6 +376,8 @@ class CrowdNavEnv(gym.Env):
         info = self._info("running", "", c_h, c_o, slots, {"progress": 0.0, "discomfort": 0.0, "terminal": 0.0})
         info.update(start=start.copy(), goal=goal.copy(), collision_appeared=False,
                     shortest_path_length=self.static_map.shortest_length(start, self.goal_field))
+        self._render_overlay = {}
+        self._after_step(info)
         return obs, info
 
     def step(self, action):
@@ -412,7 +428,51 @@ class CrowdNavEnv(gym.Env):
         # a human collision only with people who appeared this very step (spawned onto the robot):
         # no planner could have seen them coming
         info["collision_appeared"] = bool(kind == "human" and c_both >= 0 and c_new < 0)
+        self._render_overlay = {}
+        self._after_step(info)
         return obs, reward, terminated, truncated, info
+
+    # -- rendering (testbed.viz.live) -----------------------------------------------------------
+    def _after_step(self, info: dict) -> None:
+        self._render_info = info
+        if self.render_mode == "human":
+            self.render()
+
+    def set_render_overlay(self, **layers) -> None:
+        """Hand over what the env cannot know for drawing this step: ``predictions``
+        (:class:`~testbed.viz.recording.Predictions`), ``examples``
+        (:class:`~testbed.viz.recording.InContextExamples`), ``plan`` ``(Q, 2)`` [m]. Cleared at every
+        step; in ``"human"`` mode the view is redrawn at once. No effect without a render mode."""
+        if self.render_mode is None:
+            return
+        self._render_overlay.update({k: v for k, v in layers.items() if v is not None})
+        if self.render_mode == "human" and self._render_info is not None:
+            self.render()
+
+    def render(self):
+        """``"rgb_array"``: the present state as an image ``(H, W, 3)`` uint8; ``"human"``: redraw the live
+        viser view (returns None); no render mode: None. See :mod:`testbed.viz.live`."""
+        if self.render_mode is None:
+            gym.logger.warn("CrowdNavEnv.render: no render_mode was given (use 'human' or 'rgb_array')")
+            return None
+        if self._render_info is None:
+            raise RuntimeError("CrowdNavEnv.render: call reset() first")
+        if self._renderer is None:
+            from testbed.viz.live import EnvRenderer
+
+            self._renderer = EnvRenderer(self, self.render_mode, *self._viewer_address)
+        return self._renderer.render(self._render_info, self._render_overlay)
+
+    @property
+    def viewer_url(self) -> str | None:
+        """Where the ``"human"`` view is served (None before the first render)."""
+        return None if self._renderer is None else self._renderer.url
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        super().close()
 
     # -- helpers --------------------------------------------------------------------------------
     @staticmethod

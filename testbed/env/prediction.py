@@ -132,6 +132,11 @@ class PredictionWrapper(gym.Wrapper):
         pred = np.where(present[:, None, None, None], pred, 0.0)
         ids = np.asarray(info["ped_ids"], np.int64)
         keep = present & (ids >= 0)
+        base = self.env.unwrapped
+        if getattr(base, "render_mode", None) is not None:
+            from testbed.viz.live import overlay_from_predictor
+
+            base.set_render_overlay(**overlay_from_predictor(self.predictor, ids, keep, pred))
         self._pending.append((self._clock, self._pool_total, ids[keep], pred[keep]))
         return pred.astype(np.float32)
 

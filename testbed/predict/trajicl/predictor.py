@@ -90,6 +90,9 @@ class TrajICLPredictor:
                                                               t_obs=cfg.t_obs, t_pred=cfg.t_pred)
         self._feature_key = ("trajicl", id(self.model), str(self.checkpoint))
         self._rng = np.random.default_rng(seed)
+        self.last_examples: tuple[np.ndarray, np.ndarray] | None = None
+        """(query slot rows ``(B,)``, pool indices ``(B, M)`` least..most similar, -1 empty) of the
+        latest :meth:`predict`: the in-context examples each query was predicted with."""
 
     # -- protocol --------------------------------------------------------------------------------
     def observe(self, windows: WindowSet) -> None:
@@ -112,10 +115,13 @@ class TrajICLPredictor:
         queries = observed_batch(past, mask, n_max=self.model.config.max_agents, radius=self.radius,
                                  targets=targets)
         filled = fill_past(past[targets], mask[targets])  # (B, T_OBS, 2) world, for similarity
+        chosen = []
         for s in range(0, len(targets), self.batch_size):
             sl = slice(s, s + self.batch_size)
             pred = self._predict_queries(queries.query[sl], queries.query_mask[sl], queries.origin[sl], filled[sl])
             out[targets[sl]] = pred
+            chosen.append(self._last_index)
+        self.last_examples = (targets, np.concatenate(chosen))
         return out
 
     # -- internals -------------------------------------------------------------------------------
@@ -148,6 +154,7 @@ class TrajICLPredictor:
         M = self.num_examples if index.shape[1] else 0
         if index.shape[1] < M:  # pool smaller than M: empty slots go first (least similar end)
             index = np.concatenate([np.full((B, M - index.shape[1]), -1, np.int64), index], axis=1)
+        self._last_index = index  # the examples of the latest pass (for the viewer: last_examples)
         valid = index >= 0
         T, D = q_feat.shape[1], q_feat.shape[2]
         feat = np.zeros((B, M, T, D), np.float32)
