@@ -241,7 +241,8 @@ def export_policy(model, path: Path, extra: dict | None = None) -> Path:
     return path
 
 
-def train(out: Path, total_steps: int = 120_000, max_minutes: float = 14.0, seed: int = 0) -> dict:
+def train(out: Path, total_steps: int = 120_000, max_minutes: float = 14.0, seed: int = 0,
+          max_wall_minutes: float | None = None) -> dict:
     """Train PPO on :data:`TRAIN_LAYOUTS` (one torch thread); writes ``out``/policy.safetensors,
     ``out``/curve.csv (timesteps, CPU s, mean episode return / success / collision over the last 50
     episodes) and returns the final row. Stops at ``total_steps`` or after ``max_minutes`` of this
@@ -291,16 +292,21 @@ def train(out: Path, total_steps: int = 120_000, max_minutes: float = 14.0, seed
                 last = np.array(self.episodes[-50:], float)
                 rows.append((self.num_timesteps, time.process_time() - cpu0, *last.mean(axis=0), len(self.episodes)))
                 self.next_row += 4096
-            return time.process_time() - cpu0 < 60 * max_minutes  # CPU time of this process (one thread)
+                write(rows)  # the curve and the policy so far: a stopped run leaves a usable file
+            wall_ok = max_wall_minutes is None or time.perf_counter() - t0 < 60 * max_wall_minutes
+            return wall_ok and time.process_time() - cpu0 < 60 * max_minutes  # CPU time of this process
+
+    def write(rows):
+        with open(out / "curve.csv", "w") as fh:
+            fh.write("timesteps,cpu_s,return_mean50,success_rate50,collision_rate50,episodes\n")
+            for r in rows:
+                fh.write(",".join(f"{v:.6g}" for v in r) + "\n")
+        export_policy(model, out / "policy.safetensors",
+                      {"timesteps": int(model.num_timesteps), "seed": seed,
+                       "train_layouts": [list(t) for t in TRAIN_LAYOUTS], "cpu_s": round(time.process_time() - cpu0, 1)})
 
     model.learn(total_timesteps=total_steps, callback=Curve())
-    with open(out / "curve.csv", "w") as fh:
-        fh.write("timesteps,cpu_s,return_mean50,success_rate50,collision_rate50,episodes\n")
-        for r in rows:
-            fh.write(",".join(f"{v:.4g}" for v in r) + "\n")
-    export_policy(model, out / "policy.safetensors",
-                  {"timesteps": int(model.num_timesteps), "seed": seed, "train_layouts": [list(t) for t in TRAIN_LAYOUTS],
-                   "cpu_s": round(time.process_time() - cpu0, 1)})
+    write(rows)
     return {"timesteps": int(model.num_timesteps), "cpu_s": time.process_time() - cpu0,
             "wall_s": time.perf_counter() - t0, "last": rows[-1] if rows else None}
 
@@ -338,12 +344,13 @@ def main(argv=None) -> int:
     t.add_argument("--steps", type=int, default=120_000)
     t.add_argument("--max-minutes", type=float, default=14.0)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--max-wall-minutes", type=float, default=None, help="also stop after this wall time")
     c = sub.add_parser("plot")
     c.add_argument("csv")
     c.add_argument("png")
     args = p.parse_args(argv)
     if args.cmd == "train":
-        print(train(Path(args.out), args.steps, args.max_minutes, args.seed))
+        print(train(Path(args.out), args.steps, args.max_minutes, args.seed, args.max_wall_minutes))
     else:
         plot_curve(Path(args.csv), Path(args.png))
     return 0

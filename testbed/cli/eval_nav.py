@@ -17,8 +17,10 @@ and the command exits with status 1.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
+from pathlib import Path
 
 from testbed.cli import comma_list
 from testbed.errors import UserError
@@ -65,6 +67,15 @@ def register(sub) -> None:
     p.add_argument("--time-limit", type=float, default=None, help="episode time limit [s] (default 50)")
     p.add_argument("--out", default="runs/eval_nav", help="output folder (default runs/eval_nav)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--pool-study", action="store_true",
+                   help="instead of the sweep: what the online pool buys (mpc_trajicl with the pool prefilled "
+                        "with --pool-warmups seconds of the scene's history, and TrajICL zero-shot; collision "
+                        "rate and online minFDE against warm-up and pool size; robot invisible)")
+    p.add_argument("--pool-warmups", type=comma_list, default=("0", "30", "120"), metavar="S,S,...",
+                   help="--pool-study warm-ups [s] (default 0,30,120)")
+    p.add_argument("--merge", type=comma_list, default=None, metavar="DIR,DIR",
+                   help="instead of running: merge the episodes of earlier --out folders (e.g. slices run one "
+                        "agent at a time or on several machines) and write the summary to --out")
     p.add_argument("--bench", action="store_true",
                    help="instead of the sweep: time closed-loop steps (sim + TrajICL PG-ES + planning) with 50 people")
     p.add_argument("--bench-steps", type=int, default=40, help="steps timed by --bench (default 40)")
@@ -80,6 +91,14 @@ def run(args) -> int:
 
     if args.bench:
         return run_bench(args)
+    if args.pool_study:
+        return run_pool_study(args)
+    if args.merge:
+        records, cfg = eval_nav.merge_records(args.merge)
+        summary = eval_nav.write_outputs(records, cfg, args.out)
+        print(eval_nav.markdown_table(summary["by_density"]))
+        print(f"\nmerged {len(records)} episodes from {len(args.merge)} folder(s) into {args.out}")
+        return 0
     cfg = sweep_config(args)
     _check_checkpoint(cfg)
     _check_layouts(cfg)
@@ -127,7 +146,6 @@ def sweep_config(args):
 def _check_checkpoint(cfg) -> None:
     from agents import AGENTS
     from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
-    from pathlib import Path
 
     if any(AGENTS[a].predictor == "trajicl" for a in cfg.agents):
         path = Path(cfg.checkpoint) if cfg.checkpoint else DEFAULT_CHECKPOINT
@@ -144,6 +162,32 @@ def _check_layouts(cfg) -> None:
 
     for layout in cfg.layouts:
         resolve_scene(layout, 0)  # raises a UserError naming the bad spec
+
+
+def run_pool_study(args) -> int:
+    from testbed.experiments.pool_value import run_pool_study as study, write_pool_study
+    from testbed.parallel import backend_options
+
+    cfg = sweep_config(args)
+    _check_checkpoint(dataclasses.replace(cfg, agents=("mpc_trajicl",)))
+    _check_layouts(cfg)
+    try:
+        warmups = tuple(float(w) for w in args.pool_warmups)
+    except ValueError:
+        raise UserError(f"--pool-warmups: expected comma-separated seconds, got {','.join(args.pool_warmups)!r}") from None
+    if any(w < 0 for w in warmups):
+        raise UserError(f"--pool-warmups: seconds must be >= 0, got {list(warmups)}")
+    records = study(cfg.layouts, cfg.densities, cfg.seeds, warmups, checkpoint=cfg.checkpoint,
+                    time_limit=cfg.time_limit, progress=not args.no_progress, **backend_options(args))
+    meta = {"layouts": list(cfg.layouts), "densities": list(cfg.densities), "seeds": cfg.seeds,
+            "warmups": list(warmups), "description":
+            f"layouts {', '.join(cfg.layouts)}; densities {', '.join(f'{d:g}' for d in cfg.densities)}; "
+            f"{cfg.seeds} seeds each; robot invisible (the same crowd in every run); time limit {cfg.time_limit:g} s."}
+    summary = write_pool_study(records, args.out, meta)
+    print((Path(args.out) / "pool_value.md").read_text())
+    print(f"wrote {args.out}/pool_value.md, pool_value.json, pool_value.png ({len(records)} episodes; "
+          f"{len(summary['rows'])} runs)")
+    return 0
 
 
 def run_bench(args) -> int:

@@ -413,6 +413,9 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
     summary["targets"] = targets_check(summary, density=target_density(cfg))
     summary["comparisons"] = paired_comparisons(records)
     plain = [{k: v for k, v in r.items() if k != "errors"} for r in records]
+    with open(out / "episodes.jsonl", "w") as fh:  # full records (with the online errors): for --merge
+        for r in records:
+            fh.write(json.dumps(r, default=float) + "\n")
     with open(out / "episodes.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(plain[0]))
         w.writeheader()
@@ -445,6 +448,36 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
                    "episodes": plain}, fh, indent=1, default=float)
     plot_results(summary, curve, out)
     return summary
+
+
+def merge_records(folders: list[str | Path]) -> tuple[list[dict], EvalNavConfig]:
+    """The episodes of several sweep outputs (each folder's ``episodes.jsonl``), later folders
+    replacing earlier ones' records of the same episode, and a config describing their union."""
+    from agents import AGENTS
+
+    found: dict[tuple, dict] = {}
+    for folder in folders:
+        path = Path(folder) / "episodes.jsonl"
+        if not path.exists():
+            raise UserError(f"--merge: {path} does not exist (a folder written by testbed eval-nav)")
+        with open(path) as fh:
+            for n, line in enumerate(fh, 1):
+                try:
+                    r = json.loads(line)
+                    found[(r["agent"], r["visible"], r["layout"], r["density"], r["seed"])] = r
+                except (ValueError, KeyError) as err:
+                    raise UserError(f"{path}:{n}: not an episode record ({err})") from None
+    records = list(found.values())
+    if not records:
+        raise UserError(f"--merge: no episodes in {', '.join(map(str, folders))}")
+    vis = {r["visible"] for r in records if not AGENTS.get(r["agent"], AGENTS["goal_seeker"]).privileged_future}
+    cfg = EvalNavConfig(layouts=tuple(dict.fromkeys(r["layout"] for r in records)),
+                        densities=tuple(sorted({r["density"] for r in records})),
+                        seeds=max(r["seed"] for r in records) + 1,
+                        agents=tuple(dict.fromkeys(r["agent"] for r in records)),
+                        visibility="both" if len(vis) > 1 else "auto",
+                        pool_warmup_s=float(records[0].get("pool_warmup_s", 60.0)))
+    return records, cfg
 
 
 def target_density(cfg: EvalNavConfig) -> float:
