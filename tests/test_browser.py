@@ -5,7 +5,9 @@ WebGL runs on SwiftShader (no GPU needed). Chromium is driven over its DevTools 
 polls screenshots until the scene is drawn (``--screenshot`` with ``--virtual-time-budget`` never
 returns on the exported page, whose player keeps timers running). Screenshots go to ``$TESTBED_ARTIFACTS`` (default: the
 test's tmp folder). With ``TESTBED_README_SCREENSHOT=docs/viewer.png`` the test also writes the
-README's screenshot (the viewer's, scaled to 960 x 600, palette PNG).
+README's screenshot (the viewer's, scaled to 960 x 600, palette PNG); with
+``TESTBED_README_EPISODE=runs/demo/episode.npz`` it shows that recording (the demo episode) instead
+of the test's own.
 """
 
 from __future__ import annotations
@@ -149,9 +151,19 @@ def artifacts(tmp_path_factory):
 
 
 def test_viewer_and_html_export_render_the_scene(tmp_path, artifacts):
-    episode = record_episode(tmp_path / "episode.npz", steps=20)
+    # TESTBED_README_EPISODE=runs/demo/episode.npz (from `testbed demo --headless`) shows the demo episode
+    given = os.environ.get("TESTBED_README_EPISODE")
+    episode = Path(given) if given else record_episode(tmp_path / "episode.npz", steps=20)
     rec = read_recording(episode)
-    picked = int(rec.frame(rec.num_steps - 1).examples.query[0])
+    last = rec.frame(rec.num_steps - 1)
+    if last.examples is not None and len(last.examples):  # pick the one nearest the robot among those with examples
+        ids = np.unique(last.examples.query)
+        pos = np.array([last.positions[np.flatnonzero(last.ids == i)[0]] if (last.ids == i).any() else [1e9, 1e9]
+                        for i in ids])
+        ref = last.robot_position if last.robot_position is not None else pos.mean(axis=0)
+        picked = int(ids[np.argmin(np.linalg.norm(pos - ref, axis=1))])
+    else:
+        picked = int(last.ids[0])
     server = subprocess.Popen([sys.executable, "-c", CLI, "view", str(episode), "--port", "0", "--paused",
                                "--start", "-1", "--select", str(picked)],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -3,7 +3,7 @@
 Runs the sampling MPC on TrajICL predictions with online in-context examples (PG-ES, the shipped
 checkpoint; constant velocity when no checkpoint is shipped, with a message) on a built-in scene,
 prints the outcome and the episode's metrics, writes the episode recording (``--out``/episode.npz:
-people, robot, predictions, planned path, per-step metrics) and, unless ``--headless``, replays it in
+people, robot, predictions, TrajICL's selected in-context examples, planned path, per-step metrics) and, unless ``--headless``, replays it in
 the viewer at http://127.0.0.1:8080 until Ctrl-C.
 
 Examples::
@@ -77,8 +77,8 @@ class EpisodeRecorder:
         self._pending = None
 
     def __call__(self, env, agent, obs, info) -> None:
-        from testbed.viz.live import crowd_fields
-        from testbed.viz.recording import Frame, Predictions
+        from testbed.viz.live import crowd_fields, overlay_from_predictor
+        from testbed.viz.recording import Frame
 
         base = env.unwrapped
         if self.writer is None:
@@ -86,9 +86,11 @@ class EpisodeRecorder:
         if self._pending is not None:
             self._add(self._pending, agent.plan)
         present = (np.asarray(obs["ped_mask"]).max(axis=1) > 0) & (np.asarray(info["ped_ids"]) >= 0)
-        preds = None
+        preds = examples = None
         if "ped_future_pred" in obs:
-            preds = Predictions(np.asarray(info["ped_ids"])[present], np.asarray(obs["ped_future_pred"])[present])
+            layers = overlay_from_predictor(getattr(env, "predictor", None), np.asarray(info["ped_ids"]), present,
+                                            np.asarray(obs["ped_future_pred"]))
+            preds, examples = layers["predictions"], layers.get("examples")  # examples: TrajICL's selection
         metrics = {"clearance_human": info["clearance_human"], "clearance_obstacle": info["clearance_obstacle"],
                    "goal_distance": info["goal_distance"], "pred_min_ade": info.get("pred_min_ade", np.nan),
                    "pred_min_fde": info.get("pred_min_fde", np.nan),
@@ -98,7 +100,7 @@ class EpisodeRecorder:
         self._pending = (Frame, dict(step=int(info["step"]), time=float(info["time"]),
                                      robot_position=np.asarray(info["robot_position"], float),
                                      robot_velocity=np.asarray(obs["robot_velocity"], float),
-                                     predictions=preds, metrics=metrics, **frame))
+                                     predictions=preds, examples=examples, metrics=metrics, **frame))
 
     def _add(self, pending, plan) -> None:
         cls, kw = pending
