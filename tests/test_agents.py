@@ -160,11 +160,11 @@ def test_decision_time_with_50_people_and_20_modes():
     mpc = PredictiveMPC(RobotModel(), use_predictions=True)
     mpc.act(obs)
     times = []
-    for _ in range(5):
-        t = time.perf_counter()
+    for _ in range(5):  # CPU time of this process: the shared machine's load does not inflate it
+        t = time.process_time()
         mpc.act(obs)
-        times.append(time.perf_counter() - t)
-    assert np.median(times) < 0.1, times  # measured about 15 ms on the 2-core machine
+        times.append(time.process_time() - t)
+    assert np.median(times) < 0.1, times  # measured 15 ms CPU (8 ms before the swept checks and evasive samples)
 
 
 def test_same_seed_same_actions_and_reset_forgets(room):
