@@ -101,10 +101,8 @@ class EnvRenderer:
         return self._rgb(frame)
 
     def _rgb(self, frame: Frame) -> np.ndarray:
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        import matplotlib.patches as mpatches
+        from matplotlib.backends.backend_agg import FigureCanvasAgg  # no pyplot: any backend the user has stays
         from matplotlib.figure import Figure
 
         from testbed.viz import meshes
@@ -122,7 +120,7 @@ class EnvRenderer:
         ax.set_ylim(b.ymin - 0.5, b.ymax + 0.5)
         ax.set_aspect("equal")
         ax.axis("off")
-        ax.add_patch(matplotlib.patches.Rectangle((b.xmin, b.ymin), b.width, b.height, fill=False, lw=1.5,
+        ax.add_patch(mpatches.Rectangle((b.xmin, b.ymin), b.width, b.height, fill=False, lw=1.5,
                                                   ec="0.4"))
         union = self.base.scene.obstacle_union()
         for g in getattr(union, "geoms", [union]):
@@ -131,7 +129,7 @@ class EnvRenderer:
             ax.fill(*np.asarray(g.exterior.coords).T, color=np.array((150, 120, 95)) / 255, lw=0)
         colors = meshes.flow_colors(frame.flow) / 255.0
         for p, r, c in zip(frame.positions, frame.radii, colors):
-            ax.add_patch(matplotlib.patches.Circle(p, r, color=c, lw=0))
+            ax.add_patch(mpatches.Circle(p, r, color=c, lw=0))
         pred = frame.predictions
         if pred is not None and len(pred.ids):
             like = mode_likelihoods(pred.modes) if pred.modes.shape[1] > 1 else np.ones((len(pred.ids), 1))
@@ -141,9 +139,9 @@ class EnvRenderer:
         robot = self.base.config.robot_radius
         if frame.plan is not None and len(frame.plan):
             ax.plot(frame.plan[:, 0], frame.plan[:, 1], color=np.array((230, 30, 160)) / 255, lw=1.5)
-        ax.add_patch(matplotlib.patches.Circle(frame.robot_position, robot, color="k", lw=0))
+        ax.add_patch(mpatches.Circle(frame.robot_position, robot, color="k", lw=0))
         ax.plot(*self.base.goal, marker="*", ms=12, color=np.array((230, 30, 160)) / 255)
-        ax.text(b.xmin, b.ymax + 0.1, f"t = {frame.time:.1f} s", fontsize=9, va="bottom")
+        ax.text(b.xmin + 0.2, b.ymax - 0.2, f"t = {frame.time:.1f} s", fontsize=9, va="top")
         fig.canvas.draw()
         img = np.asarray(fig.canvas.buffer_rgba())[..., :3]
         return np.ascontiguousarray(img[:H, :W], dtype=np.uint8)
