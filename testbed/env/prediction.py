@@ -180,6 +180,11 @@ class PredictionWrapper(gym.Wrapper):
         info["pred_cvm_count"] = int(cvm.sum())
         ids = np.asarray(info["ped_ids"], np.int64)
         keep = present & (ids >= 0)
+        base = self.env.unwrapped
+        if getattr(base, "render_mode", None) is not None:
+            from testbed.viz.live import overlay_from_predictor
+
+            base.set_render_overlay(**overlay_from_predictor(self.predictor, ids, keep, pred))
         self._pending.append((self._clock, self._pool_total, ids[keep], pred[keep], relevant[keep]))
         return pred.astype(np.float32)
 
