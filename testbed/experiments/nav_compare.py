@@ -31,13 +31,12 @@ STANDARD_LAYOUTS = (
     "station_concourse",                      # hand-made: a concourse with pillars and kiosks
     "t_junction",                             # hand-made: three corridors meet
     "plaza_pillars",                          # hand-made: an open plaza with a pillar grid
-    "procedural:crossing?seed=1000002",       # held-out procedural layouts (seeds >= HELD_OUT_SEED_BASE):
-    "procedural:junction?seed=1000003",       #   never generated for the predictor's training
-    "procedural:obstacle_field?seed=1000004",
+    "procedural:crossing?seed=1000002",       # an unseen seed of a training family (seeds >= HELD_OUT_SEED_BASE)
+    "procedural:gate_line?seed=1000000",      # families no shipped checkpoint is trained on
+    "procedural:transit_stop?seed=1000001",   #   (scenes.splits.HELD_OUT_FAMILIES)
 )
-"""The standard preset's layouts: three hand-made scenes and three held-out procedural layouts.
-After issue 10 lands, the families the predictor never saw (``scenes.splits.HELD_OUT_FAMILIES``:
-gate_line, transit_stop) replace the last two entries, e.g. ``procedural:gate_line?seed=1000000``."""
+"""The standard preset's layouts: three hand-made scenes, an unseen seed of a training family and two
+layouts of the held-out families (queues at gates; waiting and boarding in bursts)."""
 STANDARD_DENSITIES = (2.0, 3.0)
 """Density multipliers at which mpc_cv collides in >= 5 % of episodes: 41.7 % (robot invisible) and
 25 % (visible) at density 2 in the measured slice (docs/results/nav_standard_slice); density 3 is
