@@ -373,6 +373,16 @@ def _max_population(area: float, total_rate: float) -> int:
     return int(min(1000, max(60, 0.6 * area, 60 * total_rate)))
 
 
+def _scene_table(xmax: float, ymax: float, obstacles: list, regions: dict, flows: list, attractors: list,
+                 *, rate: float, initial_per_m2: float) -> dict:
+    """The TOML-shaped table of a rectangular layout [0, xmax] x [0, ymax] [m]: the population cap
+    sized from its area and total arrival ``rate`` [ped/s], ``initial_per_m2`` people placed at t=0."""
+    area = xmax * ymax
+    return {"bounds": _bounds(xmax, ymax), "obstacles": obstacles, "regions": regions, "flows": flows,
+            "attractors": attractors,
+            "sim": {"max_population": _max_population(area, rate), "initial_population": int(initial_per_m2 * area)}}
+
+
 # ---------------------------------------------------------------------------------------------
 # Families
 
@@ -420,14 +430,8 @@ def corridor(rng, *, length, width, bidirectional_share, side_obstacles, stop_pr
             "name": "notice_board", "region": "notice_board", "probability": _r(stop_probability),
             "dwell_mean": 8.0, "dwell_std": 3.0,
         })
-    return {
-        "bounds": _bounds(length, width),
-        "obstacles": obstacles,
-        "regions": regions,
-        "flows": flows,
-        "attractors": attractors,
-        "sim": {"max_population": _max_population(length * width, total), "initial_population": int(0.05 * length * width)},
-    }
+    return _scene_table(length, width, obstacles, regions, flows, attractors,
+                        rate=total, initial_per_m2=0.05)
 
 
 @_family({
@@ -599,14 +603,8 @@ def crossing(rng, *, size, flow_count, pillar_grid, pillar_radius, stop_probabil
     if stop_probability > 0:
         regions["kiosk"] = _circle(kiosk[0], kiosk[1], kiosk_radius)
         attractors.append({"name": "kiosk", "region": "kiosk", "probability": _r(stop_probability), "dwell_mean": 20.0, "dwell_std": 8.0})
-    return {
-        "bounds": _bounds(size, size),
-        "obstacles": obstacles,
-        "regions": regions,
-        "flows": flows,
-        "attractors": attractors,
-        "sim": {"max_population": _max_population(size * size, rate * flow_count), "initial_population": int(0.03 * size * size)},
-    }
+    return _scene_table(size, size, obstacles, regions, flows, attractors,
+                        rate=rate * flow_count, initial_per_m2=0.03)
 
 
 _ARMS = ("east", "north", "west", "south")
@@ -721,14 +719,8 @@ def sidewalk(rng, *, length, width, shops, shop_share, window_probability, furni
             else:
                 obstacles.append(_rect(x, 0.4, rng.uniform(1.2, 2.0), 0.5))  # a bench
             break
-    return {
-        "bounds": _bounds(length, width),
-        "obstacles": obstacles,
-        "regions": regions,
-        "flows": flows,
-        "attractors": attractors,
-        "sim": {"max_population": _max_population(length * width, total), "initial_population": int(0.04 * length * width)},
-    }
+    return _scene_table(length, width, obstacles, regions, flows, attractors,
+                        rate=total, initial_per_m2=0.04)
 
 
 @_family({
@@ -836,14 +828,8 @@ def plaza_groups(rng, *, size, clusters, talk_probability, talk_time, through_fl
             if not any(geom.distance(g) < MIN_GAP for g in placed + keep_free):
                 obstacles.append(_circle(c[0], c[1], radius))
                 break
-    return {
-        "bounds": _bounds(size, size),
-        "obstacles": obstacles,
-        "regions": regions,
-        "flows": flows,
-        "attractors": attractors,
-        "sim": {"max_population": _max_population(size * size, nominal * density * 3), "initial_population": int(0.03 * size * size)},
-    }
+    return _scene_table(size, size, obstacles, regions, flows, attractors,
+                        rate=nominal * density * 3, initial_per_m2=0.03)
 
 
 @_family({
@@ -888,14 +874,8 @@ def transit_stop(rng, *, length, width, headway, boarding_share, platform_length
     attractors = [{"name": "platform", "region": "platform", "probability": 1.0, "dwell_mean": 3.0,
                    "dwell_std": 1.0, "flows": ["board_from_west", "board_from_east"],
                    "release_period": _r(headway), "release_offset": offset}]
-    return {
-        "bounds": _bounds(length, width),
-        "obstacles": obstacles,
-        "regions": regions,
-        "flows": flows,
-        "attractors": attractors,
-        "sim": {"max_population": _max_population(length * width, total * 3), "initial_population": int(0.03 * length * width)},
-    }
+    return _scene_table(length, width, obstacles, regions, flows, attractors,
+                        rate=total * 3, initial_per_m2=0.03)
 
 
 @_family({
@@ -941,11 +921,5 @@ def gate_line(rng, *, width, depth, gates, gate_width, check_time, exit_gates, d
             attractors.append({"name": f"check_{k}", "region": f"gate_{k}", "probability": 1.0,
                                "dwell_mean": _r(check_time), "dwell_std": _r(check_time / 3),
                                "flows": [f"via_gate_{k}"]})
-    return {
-        "bounds": _bounds(width, depth),
-        "obstacles": obstacles,
-        "regions": regions,
-        "flows": flows,
-        "attractors": attractors,
-        "sim": {"max_population": _max_population(width * depth, total), "initial_population": int(0.02 * width * depth)},
-    }
+    return _scene_table(width, depth, obstacles, regions, flows, attractors,
+                        rate=total, initial_per_m2=0.02)
