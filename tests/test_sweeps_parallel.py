@@ -120,7 +120,7 @@ def test_eval_pred_same_numbers_on_ray(track_files):
 
 
 def test_eval_adapt_same_numbers_on_serial_and_local(tmp_path, capsys):
-    args = ["eval-adapt", "--layouts", "2", "--duration", "30", "--query-stride", "4", "--curve-layouts", "1",
+    args = ["eval-adapt", "--layouts", "2", "--family-layouts", "0", "--duration", "60", "--query-stride", "4", "--curve-layouts", "1",
             "--methods", "cv,zero_shot,stes", "--no-progress"]
     payloads = {}
     for backend in ("serial", "local"):

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from testbed.errors import UserError
-from testbed.cli.args import MAX_DURATION_S, duration, real, seed
+from testbed.cli.args import MAX_DURATION_S, count, duration, real, seed
 
 EXAMPLES = """examples:
   testbed realism                                   # 300 s per built-in scene + 3 sampled per family
@@ -28,9 +28,9 @@ def register(sub) -> None:
                    help="folder for realism.json, realism.md and the plot (default: %(default)s)")
     p.add_argument("--seed", type=seed, default=0, help="simulation seed (default: %(default)s)")
     p.add_argument("--scenes", default=None, help="comma-separated scene specs (default: every built-in scene)")
-    p.add_argument("--family-scenes", type=int, default=3,
+    p.add_argument("--family-scenes", type=count(0, 100), default=None,
                    help="sampled scenes (seeds 0..N-1) of every procedural family, reported as a spread "
-                        "(default: %(default)s; 0: none)")
+                        "(default: 3, or 0 with --scenes)")
     p.add_argument("--data", type=Path, default=None, help="ETH-UCY folder (default: ../shared/data/eth_ucy)")
     p.add_argument("--sim-config", type=Path, default=None, metavar="TOML",
                    help="simulator settings (tables physics, social, routing; optional [pedestrians] "
@@ -54,6 +54,8 @@ def run(args) -> int:
     names = [s.strip() for s in args.scenes.split(",") if s.strip()] if args.scenes else list_scenes()
     if not names:
         raise UserError("--scenes: no scene named")
+    if args.family_scenes is None:
+        args.family_scenes = 0 if args.scenes else 3
     if args.family_scenes < 0:
         raise UserError(f"--family-scenes: must be >= 0, got {args.family_scenes}")
     scenes = [resolve_scene(n, seed=args.seed) for n in names]

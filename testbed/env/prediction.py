@@ -96,7 +96,7 @@ class PredictionWrapper(gym.Wrapper):
         config = getattr(env.unwrapped, "config", None)
         self.v_robot = (self.relevance.v_robot if self.relevance.v_robot is not None
                         else float(getattr(config, "v_max", 1.0)))
-        self.error_relevant: list[bool] = []
+        self.error_relevant: deque[bool] = deque(maxlen=ERROR_HISTORY_LIMIT)
         """Whether the person of each ``error_history`` entry passed the reach test."""
         self._sums_relevant = np.zeros(3)
         n_max = env.observation_space["ped_past"].shape[0]
@@ -225,7 +225,7 @@ class PredictionWrapper(gym.Wrapper):
         self.error_history.extend((pool_size, float(a), float(f)) for a, f in zip(ade, fde))
         self._sums += (len(ade), ade.sum(), fde.sum())
         rel = relevant[ok]
-        self.error_relevant += [bool(r) for r in rel]
+        self.error_relevant.extend(bool(r) for r in rel)
         self._sums_relevant += (rel.sum(), ade[rel].sum(), fde[rel].sum())
         return float(ade.mean()), float(fde.mean()), int(len(ade))
 

@@ -190,6 +190,18 @@ def evaluation_scenes(specs: list[str] | None, cfg: AdaptationConfig) -> list[Ev
     return out
 
 
+def _simulate_with_tail(scene, cfg: AdaptationConfig, seed: int):
+    """``cfg.duration_s`` [s] of ``scene``, recorded one window (T_OBS + T_PRED steps) longer; people
+    who first appear in that tail are dropped. The end of a simulated recording is arbitrary: without
+    the tail, the latest identities (the protocol's queries) would be those arriving too late to own
+    a full window, and short runs would have nothing to score."""
+    from testbed import OBS_DT, T_OBS, T_PRED
+
+    tail = T_OBS + T_PRED
+    tracks = simulate_tracks(scene, duration_s=cfg.duration_s + tail * OBS_DT, seed=seed, warmup_s=cfg.warmup_s)
+    return tracks.select(tracks.first_appearance() < tracks.num_steps - tail)
+
+
 def evaluate_layout(checkpoint: str, layout: EvalScene, cfg: AdaptationConfig, methods: tuple[str, ...],
                     curves: bool, pg_reduce_for_curves: str = "min_similarity", threads: int = 1) -> dict:
     """One scene (a :func:`testbed.parallel.run_jobs` job): simulate it, score ``methods`` and,
@@ -209,7 +221,7 @@ def evaluate_layout(checkpoint: str, layout: EvalScene, cfg: AdaptationConfig, m
     with torch_threads(threads):
         model, _ = load_checkpoint(checkpoint)
         scene = resolve_scene(layout.spec)
-        tracks = simulate_tracks(scene, duration_s=cfg.duration_s, seed=cfg.seed + seed, warmup_s=cfg.warmup_s)
+        tracks = _simulate_with_tail(scene, cfg, cfg.seed + seed)
         pool, _ = protocol_split(tracks, extract_windows(tracks, scene=scene.name), 0.8)
         res = evaluate_tracks(tracks, _predictors(model, pool, cfg, methods), file=name,
                               query_stride=cfg.query_stride)

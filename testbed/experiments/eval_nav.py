@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -708,7 +709,8 @@ class _ClosedLoop:
                 "relevance": dataclasses.asdict(env.relevance) | {"v_robot": env.v_robot},
                 "reset_s": self.reset_s, "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
                 "people_model_mean": float(np.mean(self.n_model)), "people_cvm_mean": float(np.mean(self.n_cvm)),
-                **_online_errors(env.error_history[self.scored_from:], env.error_relevant[self.scored_from:])}
+                **_online_errors(list(itertools.islice(env.error_history, self.scored_from, None)),
+                                 list(itertools.islice(env.error_relevant, self.scored_from, None)))}
 
 
 def _online_errors(history: list, relevant: list) -> dict:
