@@ -463,25 +463,32 @@ class Simulator:
         nl = plan.neighbours
         if not len(nl.ped_i):
             return
-        i, j = nl.ped_i, nl.ped_j
-        moved = np.zeros(len(pos), bool)
-        for _ in range(_SEPARATE_PASSES):
+        i, j, radius_sum = nl.ped_i, nl.ped_j, nl.radius_sum
+        n = len(pos)
+        moved = np.zeros(n, bool)
+        for k in range(_SEPARATE_PASSES):
+            if k:  # only pairs with a side that just moved can overlap now (the others did not before)
+                keep = (moved[i] | moved[j]).nonzero()[0]
+                i, j, radius_sum = i[keep], j[keep], radius_sum[keep]
             d = pos[i] - pos[j]
             dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-            excess = nl.radius_sum - _OVERLAP_TOL - dist
+            excess = radius_sum - _OVERLAP_TOL - dist
             hit = (excess > 0).nonzero()[0]
             if not hit.size:
                 break
             push = (0.5 * excess[hit] / np.maximum(dist[hit], 1e-9))[:, None] * d[hit]
             push[dist[hit] < 1e-9] = (0.5 * excess[hit][dist[hit] < 1e-9])[:, None] * np.array([1.0, 0.0])
-            n = len(pos)
             shift = np.stack([np.bincount(i[hit], push[:, 0], minlength=n) - np.bincount(j[hit], push[:, 0], minlength=n),
                               np.bincount(i[hit], push[:, 1], minlength=n) - np.bincount(j[hit], push[:, 1], minlength=n)],
                              axis=1)
             pos += shift
+            moved[:] = False
             moved[i[hit]] = True
             moved[j[hit]] = True
-        slots = moved.nonzero()[0]
+            ever_moved = moved.copy() if k == 0 else ever_moved | moved
+        if k == 0 and not hit.size:
+            return
+        slots = ever_moved.nonzero()[0]
         if slots.size:
             self.world.move(slots, pos[slots], vel[slots])
 
