@@ -78,6 +78,16 @@ def free_space(scene: Scene):
     return scene.bounds.to_shapely().difference(scene.obstacle_union())
 
 
+def _bounds_grid(scene: Scene, resolution: float, caller: str) -> Grid:
+    """The grid of ``resolution`` [m] cells covering the scene's bounds."""
+    if resolution <= 0:
+        raise ValueError(f"{caller}: resolution must be > 0, got {resolution}")
+    b = scene.bounds
+    nx = max(1, int(np.ceil(b.width / resolution)))
+    ny = max(1, int(np.ceil(b.height / resolution)))
+    return Grid((b.xmin, b.ymin), float(resolution), (ny, nx))
+
+
 def occupancy_grid(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) -> tuple[Grid, np.ndarray]:
     """Rasterise the obstacles of ``scene`` onto a grid over its bounds.
 
@@ -86,12 +96,8 @@ def occupancy_grid(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) 
     Returns ``(grid, occupied)`` with ``occupied`` ``(ny, nx)`` bool, True where a cell centre lies
     within ``inflate`` of an obstacle or of the bounds' edge.
     """
-    if resolution <= 0:
-        raise ValueError(f"occupancy_grid: resolution must be > 0, got {resolution}")
+    grid = _bounds_grid(scene, resolution, "occupancy_grid")
     b = scene.bounds
-    nx = max(1, int(np.ceil(b.width / resolution)))
-    ny = max(1, int(np.ceil(b.height / resolution)))
-    grid = Grid((b.xmin, b.ymin), float(resolution), (ny, nx))
     centers = grid.cell_centers()
     x, y = centers[..., 0], centers[..., 1]
     occupied = (
@@ -117,12 +123,9 @@ def conservative_occupancy(scene: Scene, resolution: float = 0.1, inflate: float
     all obstacles), so the cost is the sum of those windows plus one exact box test per cell near
     an outline.
     """
-    if resolution <= 0:
-        raise ValueError(f"conservative_occupancy: resolution must be > 0, got {resolution}")
+    grid = _bounds_grid(scene, resolution, "conservative_occupancy")
     b = scene.bounds
-    nx = max(1, int(np.ceil(b.width / resolution)))
-    ny = max(1, int(np.ceil(b.height / resolution)))
-    grid = Grid((b.xmin, b.ymin), float(resolution), (ny, nx))
+    ny, nx = grid.shape
     res = grid.resolution
     xs = b.xmin + (np.arange(nx) + 0.5) * res
     ys = b.ymin + (np.arange(ny) + 0.5) * res

@@ -213,11 +213,10 @@ class Flow:
         cycles = math.floor(open_time / self.schedule_open)
         return self.schedule_offset + cycles * self.schedule_period + (open_time - cycles * self.schedule_open)
 
-    def open_rate(self) -> float:
-        """Arrival rate [ped/s] while the schedule is open (``rate`` without a schedule)."""
-        if self.schedule_period <= 0:
-            return self.rate
-        return self.rate * self.schedule_period / self.schedule_open
+    @property
+    def burst_factor(self) -> float:
+        """How much faster than ``rate`` people arrive while the schedule is open (1 without one)."""
+        return self.schedule_period / self.schedule_open if self.schedule_period > 0 else 1.0
 
 
 @dataclass(frozen=True)

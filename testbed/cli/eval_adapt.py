@@ -69,16 +69,11 @@ def run(args) -> int:
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise UserError(f"--methods: unknown {unknown}; known: {', '.join(METHODS)}")
-    if (args.layouts < 0 or args.family_layouts < 0 or args.layouts + args.family_layouts < 1
-            or args.query_stride < 1 or args.curve_layouts < 0 or not args.duration > 0):
-        raise UserError("--layouts and --family-layouts must be >= 0 (not both 0), --query-stride >= 1, "
-                        "--curve-layouts >= 0, --duration > 0")
-    if not 0 <= args.finetune_val_frac < 1:
+    # ranges of single options are checked by their argparse types (testbed.cli.args)
+    if args.layouts + args.family_layouts < 1:
+        raise UserError("--layouts and --family-layouts are both 0: nothing to evaluate")
+    if not args.finetune_val_frac < 1:
         raise UserError(f"--finetune-val-frac must lie in [0, 1), got {args.finetune_val_frac}")
-    if args.seeds < 1:
-        raise UserError(f"--seeds must be >= 1, got {args.seeds}")
-    if args.threads < 1:
-        raise UserError(f"--threads must be >= 1, got {args.threads}")
     cfg = AdaptationConfig(layouts=args.layouts, family_layouts=args.family_layouts, duration_s=args.duration,
                            query_stride=args.query_stride, curve_layouts=args.curve_layouts,
                            finetune_steps=args.finetune_steps, seed=args.seed, seeds=args.seeds,

@@ -161,8 +161,7 @@ class Spawner:
         self.route_len = max([len(f.waypoints) + 1 for f in self.flows] + [1]) + len(scene.attractors)
         self.rates = np.array([max(0.0, f.rate) * scene.domain.rate_multiplier(f.name) for f in self.flows])
         """Mean arrival rate of each flow [1/s]."""
-        self._open_rates = np.array([r * (f.open_rate() / f.rate if f.rate > 0 else 1.0)
-                                     for r, f in zip(self.rates, self.flows)])
+        self._open_rates = self.rates * np.array([f.burst_factor for f in self.flows])
         self._next_arrival = np.array([self._interarrival(r) for r in self._open_rates])
         """Open time [s] of each flow's next arrival (scene time for flows without a schedule)."""
         self.queue: deque[Arrival] = deque()

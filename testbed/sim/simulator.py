@@ -552,8 +552,7 @@ class Simulator:
 
     def _sides(self) -> np.ndarray | None:
         """Each person's passing side ``(N,)``, or None when everyone keeps right."""
-        a = self.agents
-        return None if self.behaviour.side_preference == 1.0 else a.side
+        return None if self.behaviour.side_preference == 1.0 else self.agents.side
 
     def _dwell_until_release(self, region: np.ndarray, dwell: np.ndarray) -> np.ndarray:
         """Stand time [s] of people starting ``dwell`` [s] at attractor regions ``region`` now: with
@@ -572,9 +571,9 @@ class Simulator:
         """Lingering and hesitation stops, and wandering while standing (no draws at the defaults)."""
         beh, a, dt = self.behaviour, self.agents, self.config.obs_dt
         rng = self._rng_behaviour
-        paused = a.pause_left > 0
+        paused = a.pause_left > 0  # at the start of this step (a stop that just ended walks on next step)
         a.pause_left[paused] = np.maximum(a.pause_left[paused] - dt, 0.0)
-        walking = ~a.standing & ~(a.pause_left > 0) & ~paused
+        walking = ~a.standing & ~paused
         stop = walking & (a.linger_at <= self.time)
         if stop.any():
             a.pause_left[stop] = a.linger_time[stop]
