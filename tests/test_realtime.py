@@ -13,21 +13,9 @@ from testbed.env import CrowdNavEnv, PredictionWrapper
 from testbed.env.relevance import RelevanceConfig, constant_velocity_modes, relevant_people
 from testbed.errors import UserError
 from testbed.predict.pool import ExamplePool
-from testbed.predict.trajicl import TrajICL, preset
+from testbed.predict.trajicl import TrajICL
 from testbed.predict.trajicl.flops import NetworkMeter, matmul_limit_ms
 from testbed.predict.trajicl.predictor import TrajICLPredictor, weights_fingerprint
-from trajicl_synthetic import synthetic_windows
-
-
-@pytest.fixture(scope="module")
-def model():
-    torch.manual_seed(0)
-    return TrajICL(preset("tiny")).eval()
-
-
-@pytest.fixture(scope="module")
-def windows():
-    return synthetic_windows(seed=5, n_scenes=2)[1]
 
 
 def _crowd(n=9, seed=0):

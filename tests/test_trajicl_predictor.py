@@ -9,20 +9,8 @@ import torch
 from testbed.errors import UserError
 from testbed.predict import make_predictor
 from testbed.predict.protocol import Predictor
-from testbed.predict.trajicl import TrajICL, collate_windows, preset, save_checkpoint
+from testbed.predict.trajicl import collate_windows, preset, save_checkpoint
 from testbed.predict.trajicl.predictor import TrajICLPredictor
-from trajicl_synthetic import synthetic_windows
-
-
-@pytest.fixture(scope="module")
-def model():
-    torch.manual_seed(0)
-    return TrajICL(preset("tiny")).eval()
-
-
-@pytest.fixture(scope="module")
-def windows():
-    return synthetic_windows(seed=5, n_scenes=2)[1]
 
 
 def _now(windows, rows):
