@@ -111,6 +111,27 @@ def test_freeze_encoder_stage_trains_only_the_in_context_part(data, tmp_path):
         assert same == name.startswith(("embedding.", "encoder.")), name
 
 
+def test_examples_without_gradient_change_only_what_the_encoder_learns(data, tmp_path):
+    """Same forward pass, so the in-context part gets the same gradients and takes the same step (no
+    clipping here); the encoder learns from the queries only, so it moves differently."""
+    def run(flag, out):
+        cfg = _config(stage1=StageConfig(steps=3, batch_size=8, warmup_steps=1),
+                      stage2=StageConfig(steps=1, batch_size=8, warmup_steps=0, num_examples=3,
+                                         example_gradients=flag),
+                      val_groups=0, grad_clip=1e9)
+        result = train(cfg, data, out)
+        return load_checkpoint(result.stage_checkpoints[2])[0].state_dict()
+
+    full, detached = run(True, tmp_path / "full"), run(False, tmp_path / "detached")
+    encoder_moved = []
+    for name, x in full.items():
+        if name.startswith(("embedding.", "encoder.")):
+            encoder_moved.append(not torch.equal(x, detached[name]))
+        else:
+            assert torch.allclose(x, detached[name], atol=1e-6), name
+    assert any(encoder_moved)
+
+
 def test_bad_train_config_file_names_the_field(tmp_path):
     path = tmp_path / "train.toml"
     path.write_text('seed = 3\nmodel = "tiny"\n[stage1]\nsteps = 10\nbatchsize = 4\n')

@@ -83,7 +83,7 @@ class TrajICL(nn.Module):
         tokens, token_mask = self.embedding.embed_full(ex_traj[:, :n], ex_mask)
         return self.encoder(tokens, token_mask)
 
-    def _example_features(self, batch: TrajICLBatch) -> torch.Tensor:
+    def example_features(self, batch: TrajICLBatch) -> torch.Tensor:
         """Encoder features ``(B, M, T, D)`` of the valid example slots (zeros elsewhere)."""
         if batch.ex_feat is not None:
             return batch.ex_feat
@@ -115,7 +115,7 @@ class TrajICL(nn.Module):
 
     def forward(self, batch: TrajICLBatch) -> TrajICLOutput:
         query_feat, query_token_mask = self.encode_query(batch.query, batch.query_mask)
-        pred = self.predict_from_features(query_feat, query_token_mask, self._example_features(batch),
+        pred = self.predict_from_features(query_feat, query_token_mask, self.example_features(batch),
                                           batch.ex_rel, batch.ex_valid)
         loss = None if batch.target is None else winner_takes_all_loss(pred, batch.target)
         return TrajICLOutput(pred=pred, loss=loss)

@@ -77,6 +77,10 @@ class StageConfig:
     num_examples: M examples per query (0 in stage 1).
     freeze_encoder: train only RCPE, the in-context predictor and the heads; example features are
         computed once (this disables rotation of examples, so rotation augmentation is off).
+    example_gradients: False = encode the examples without gradient (the encoder learns from the
+        queries only; the in-context layers, RCPE and heads still learn from the examples). With
+        8 examples a CPU step of the medium preset takes about 1/3 of the time (most of a stage-2
+        step is the backward pass through 8 example encodings).
     """
 
     steps: int
@@ -86,6 +90,7 @@ class StageConfig:
     min_lr_ratio: float = 0.0
     num_examples: int = 0
     freeze_encoder: bool = False
+    example_gradients: bool = True
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size"):
@@ -609,6 +614,9 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
             batch = TrajICLBatch(batch.query, batch.query_mask, None, None, batch.ex_rel, batch.ex_valid,
                                  batch.target, ex_feat=block.features[safe] * batch.ex_valid[..., None, None])
         batch = batch.to(_device(model))
+        if not stage.example_gradients and batch.ex_feat is None and batch.ex_valid.shape[1]:
+            with torch.no_grad():
+                batch = dataclasses.replace(batch, ex_feat=model.example_features(batch))
         lr = lr_at(stage, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
@@ -742,10 +750,8 @@ def _check_run_file(out_dir: Path, config: TrainConfig) -> None:
     path = out_dir / _RUN_FILE
     ours = {k: v for k, v in json.loads(json.dumps(config.to_dict())).items() if k not in _RUN_FREE_FIELDS}
     if path.exists():
-        try:
-            saved = json.loads(path.read_text())["train_config"]
-        except (json.JSONDecodeError, KeyError, TypeError):
-            raise UserError(f"{path}: not a training run file (delete it to start over)") from None
+        # through the loader, so fields added since the run started compare at their defaults
+        saved = json.loads(json.dumps(load_run_config(out_dir).to_dict()))
         diff = sorted(k for k in set(saved) | set(ours) if k not in _RUN_FREE_FIELDS and saved.get(k) != ours.get(k))
         if diff:
             raise UserError(f"{path}: this folder holds a run with other settings (fields {diff}); "
