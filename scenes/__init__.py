@@ -4,7 +4,7 @@ A scene is named by a *scene spec*, resolved by :func:`resolve_scene`:
 
 - a built-in name: ``corridor_bidirectional`` (see :func:`list_scenes`);
 - a path to a scene file: ``path/to/my_scene.toml`` (anything ending in ``.toml`` or containing a
-  path separator is read as a file; the format is documented in :mod:`testbed.scene_loader`);
+  path separator is read as a file; the format is documented in :mod:`testbed.scene.toml_format`);
 - a procedural spec: ``procedural:FAMILY`` optionally followed by ``?key=value&key=value``, e.g.
   ``procedural:corridor?width=4&seed=3``. ``seed`` picks the scene (default: the ``seed`` argument
   of :func:`resolve_scene`); other keys fix parameters of the family, and parameters not given are

@@ -11,7 +11,7 @@ layout with the same generator, so one seed names one scene::
 
 Every family takes ``density`` (default 1.0, sampled in [0.5, 1.5]), a multiplier of all arrival
 rates; at 1.0 the rates are moderate (the crowd reaches its goals). Every scene is built as a
-TOML-shaped dict and passed through :func:`testbed.scene_loader.parse_scene`, so it satisfies the same
+TOML-shaped dict and passed through :func:`testbed.scene.parse_scene`, so it satisfies the same
 checks as a scene file; layouts are constructed so that they always do (obstacles kept apart by at
 least :data:`MIN_GAP`, regions kept clear). ``Scene.source`` holds the spec that rebuilds the scene,
 e.g. ``procedural:corridor?length=30&width=4&...&seed=3`` (see :func:`scenes.resolve_scene`).
@@ -107,7 +107,7 @@ import numpy as np
 import shapely
 
 from testbed.scene import Rectangle, Scene, SceneError
-from testbed.scene_loader import parse_scene
+from testbed.scene import parse_scene
 
 __all__ = [
     "MIN_GAP",

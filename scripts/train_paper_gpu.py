@@ -43,7 +43,8 @@ def main(argv=None) -> int:
     import torch
 
     from testbed.data.dataset import Dataset
-    from testbed.data.generate import GenerateConfig, generate_dataset
+    from testbed.pipeline.generate import GenerateConfig, generate_dataset
+    from testbed.parallel import Backend
     from testbed.predict.trajicl.config import preset
     from testbed.predict.trajicl.train import StageConfig, TrainConfig, train
 
@@ -54,8 +55,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
     gen = generate_dataset(GenerateConfig(scenes=args.scenes, duration_s=args.duration, exports=(),
-                                          families=tuple(families)), out / "data", workers=args.workers,
-                           progress=False)
+                                          families=tuple(families)), out / "data", progress=False, backend=Backend("local", workers=args.workers))
     t_gen = time.perf_counter() - t0
     device = "cuda" if torch.cuda.is_available() else "cpu"
     config = TrainConfig(model=preset(args.preset),

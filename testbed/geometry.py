@@ -7,11 +7,13 @@ scene loader all sample the scene on the same kind of regular grid, defined here
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
 
-from testbed.scene import Scene
+if TYPE_CHECKING:  # geometry works on any scene-like object and sits below the scene package
+    from testbed.scene.model import Scene
 
 __all__ = ["Grid", "occupancy_grid", "conservative_occupancy", "free_space"]
 

@@ -48,7 +48,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 from testbed.errors import UserError
 
 __all__ = ["BACKENDS", "Job", "JobFailure", "RunReport", "run_jobs", "default_workers", "code_fingerprint",
-           "runtime_identity", "torch_threads", "check_backend", "add_backend_arguments", "backend_options"]
+           "runtime_identity", "torch_threads", "Backend"]
 
 BACKENDS = ("local", "ray", "serial")
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -267,7 +267,7 @@ def _exit_reason(process) -> str:
 
 
 _PRELOAD = ["testbed._import_root", "numpy", "scipy.ndimage", "scipy.sparse.csgraph", "scipy.spatial", "shapely", "pymunk", "testbed.sim",
-            "testbed.data.generate", "testbed.data.simulated", "scenes"]
+            "testbed.pipeline.generate", "testbed.pipeline.simulate", "scenes"]
 """Imported once by the fork server, so a new worker starts in milliseconds instead of a second.
 The first puts this project's folder first on sys.path, so ``scenes`` below is ours, never a
 ``./scenes/`` folder of the user's current directory."""
@@ -423,40 +423,59 @@ def _run_ray(jobs: Sequence[Job], workers: int | None, address: str | None, retr
 
 
 # -- the one entry point ----------------------------------------------------------------------------
-def check_backend(backend: str, *, workers: int | None = None, address: str | None = None, retries: int = 2,
-                  timeout_s: float | None = None) -> None:
-    """UserError for options :func:`run_jobs` would reject (call it before writing anything)."""
-    if timeout_s is not None and not timeout_s > 0:
-        raise UserError(f"job timeout must be > 0 s, got {timeout_s}")
-    if timeout_s is not None and backend == "serial":
-        raise UserError("a job timeout needs worker processes (--backend local or ray), not serial")
-    if backend not in BACKENDS:
-        raise UserError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    if workers is not None and workers < 1:
-        raise UserError(f"workers must be >= 1, got {workers}")
-    if retries < 0:
-        raise UserError(f"retries must be >= 0, got {retries}")
-    if address and backend != "ray":
-        raise UserError(f"--address is for --backend ray (got --backend {backend})")
-    if backend == "ray" and importlib.util.find_spec("ray") is None:
-        raise UserError("--backend ray needs Ray: pip install ray (the package's [ray] extra)")
+@dataclass(frozen=True)
+class Backend:
+    """Where and how :func:`run_jobs` runs jobs; invalid options raise UserError when it is built
+    (so a command checks them before it writes anything).
 
-
-def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None = None,
-             address: str | None = None, retries: int = 2, timeout_s: float | None = None,
-             progress: str | None = None, on_result: Callable[[str, Any], None] | None = None) -> RunReport:
-    """Run every job on ``backend`` and collect what they return (see the module docstring).
-
-    workers: processes (local) or concurrent tasks (ray; default: the cluster's CPUs).
+    kind: one of :data:`BACKENDS`. workers: processes (local) or concurrent tasks (ray; None: the
+    CPUs this process may use / the cluster's CPUs). address: the Ray cluster to join (ray only).
     retries: further attempts after a crash, a timeout or an exception (not after a UserError).
     timeout_s: a job running longer than this [s] is stopped (its worker killed, its Ray task
     cancelled) and counts as a failed attempt (None: no limit; not available on ``serial``).
+    """
+
+    kind: str = "local"
+    workers: int | None = None
+    address: str | None = None
+    retries: int = 2
+    timeout_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.timeout_s is not None and not self.timeout_s > 0:
+            raise UserError(f"job timeout must be > 0 s, got {self.timeout_s}")
+        if self.timeout_s is not None and self.kind == "serial":
+            raise UserError("a job timeout needs worker processes (--backend local or ray), not serial")
+        if self.kind not in BACKENDS:
+            raise UserError(f"backend must be one of {', '.join(BACKENDS)}, got {self.kind!r}")
+        if self.workers is not None and self.workers < 1:
+            raise UserError(f"workers must be >= 1, got {self.workers}")
+        if self.retries < 0:
+            raise UserError(f"retries must be >= 0, got {self.retries}")
+        if self.address and self.kind != "ray":
+            raise UserError(f"--address is for --backend ray (got --backend {self.kind})")
+        if self.kind == "ray" and importlib.util.find_spec("ray") is None:
+            raise UserError("--backend ray needs Ray: pip install ray (the package's [ray] extra)")
+
+    @classmethod
+    def of(cls, backend: "Backend | str") -> "Backend":
+        """``backend`` itself, or a Backend of that kind with the default options."""
+        return backend if isinstance(backend, Backend) else cls(backend)
+
+
+def run_jobs(jobs: Iterable[Job], backend: Backend | str = "local", *, progress: str | None = None,
+             on_result: Callable[[str, Any], None] | None = None) -> RunReport:
+    """Run every job on ``backend`` (a :class:`Backend`, or just its kind) and collect what they
+    return (see the module docstring).
+
     progress: a tqdm bar with this description (None: no bar).
     on_result: called in this process as ``on_result(key, value)`` as each job finishes, in
     completion order (e.g. to write its file at once, so an interrupted run keeps it).
     """
     jobs = list(jobs)
-    check_backend(backend, workers=workers, address=address, retries=retries, timeout_s=timeout_s)
+    options = Backend.of(backend)
+    backend, workers, address, retries, timeout_s = (options.kind, options.workers, options.address,
+                                                     options.retries, options.timeout_s)
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         dup = next(k for k, n in collections.Counter(keys).items() if n > 1)
@@ -502,26 +521,3 @@ def run_jobs(jobs: Iterable[Job], *, backend: str = "local", workers: int | None
     report.failures.sort(key=lambda f: order[f.key])
     report.seconds = time.perf_counter() - t0
     return report
-
-
-# -- CLI wiring shared by the commands that fan out --------------------------------------------------
-def add_backend_arguments(parser, *, default_workers_help: str = "the CPUs of this machine") -> None:
-    """``--backend``, ``--workers``, ``--address``, ``--retries`` on an argparse parser."""
-    from testbed.cli.args import MAX_DURATION_S, count, real
-
-    g = parser.add_argument_group("parallel execution")
-    g.add_argument("--backend", choices=BACKENDS, default="local",
-                   help="local: worker processes (default); ray: a Ray cluster; serial: in this process")
-    g.add_argument("--workers", type=count(1, 4096), default=None, help=f"worker processes / concurrent Ray tasks "
-                                                             f"(default: {default_workers_help})")
-    g.add_argument("--address", default=None,
-                   help="Ray cluster to join (e.g. auto, ray://head:10001); default: start a local Ray")
-    g.add_argument("--retries", type=count(0, 100), default=2, help="attempts after a crashed or failed job (default 2)")
-    g.add_argument("--job-timeout", type=real(gt=0.0, le=MAX_DURATION_S), default=None, metavar="SECONDS",
-                   help="stop a job that runs longer than this and count it as failed (default: no limit)")
-
-
-def backend_options(args) -> dict:
-    """The :func:`run_jobs` keyword arguments from parsed :func:`add_backend_arguments` options."""
-    return {"backend": args.backend, "workers": args.workers, "address": args.address, "retries": args.retries,
-            "timeout_s": args.job_timeout}

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from testbed.experiments.motion_stats import motion_statistics
 from testbed.experiments.realism import pedestrian_overlap, tracks_from_step
 from testbed.scene import BEHAVIOUR_LIMITS, GROUP_FORMATIONS, Behaviour, SceneError
-from testbed.scene_loader import parse_scene, scene_to_dict
+from testbed.scene import parse_scene, scene_to_dict
 from testbed.sim.simulator import Simulator
 
 

@@ -6,9 +6,9 @@ import pytest
 from env_scenes import EMPTY_ROOM
 from testbed.env.perception import PeopleFrame, Perception, PerceptionConfig, TrackHistory
 from testbed.env.static_map import StaticMap
-from testbed.scene import scene_from_dict
+from testbed.scene import parse_scene
 
-ROOM = scene_from_dict(EMPTY_ROOM, "room")
+ROOM = parse_scene(EMPTY_ROOM, "room")
 
 
 def test_range_and_occlusion():
@@ -124,7 +124,7 @@ def test_static_map_rays_segments_patch_and_geodesic():
 
 def test_sampler_never_crosses_components():
     data = {**EMPTY_ROOM, "name": "split", "obstacles": [{"type": "rectangle", "center": [5.0, 4.0], "size": [0.4, 8.0]}]}
-    m = StaticMap(scene_from_dict(data, "split"), 0.3)
+    m = StaticMap(parse_scene(data, "split"), 0.3)
     rng = np.random.default_rng(0)
     for _ in range(20):
         s, g = m.sample_start_goal(rng, np.zeros((0, 2)), np.zeros(0), min_distance=1.0, max_distance=20.0)

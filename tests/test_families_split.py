@@ -32,7 +32,7 @@ def test_nine_or_more_families_and_a_family_split():
 
 
 def test_generate_defaults_to_the_training_families():
-    from testbed.data.generate import GenerateConfig
+    from testbed.pipeline.generate import GenerateConfig
 
     assert GenerateConfig(scenes=3).families == TRAINING_FAMILIES
     assert GenerateConfig(scenes=3, families=("gate_line",)).families == ("gate_line",)  # only when named

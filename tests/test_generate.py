@@ -16,12 +16,13 @@ from hypothesis import given, strategies as st
 
 from testbed.cli import main
 from testbed.cli.generate import parse_param
-from testbed.data import generate as gen
+from testbed.pipeline import generate as gen
 from testbed.data.dataset import Dataset
 from testbed.data.formats import read_tracks
-from testbed.data.generate import GenerateConfig, generate_dataset, plan_shards
+from testbed.pipeline.generate import GenerateConfig, generate_dataset, plan_shards
 from testbed.data.windows import extract_windows
 from testbed.errors import UserError
+from testbed.parallel import Backend
 
 TINY = dict(scenes=3, duration_s=20.0, warmup_s=4.0, params={"corridor": {"length": 15, "width": [3, 4]}})
 
@@ -42,14 +43,14 @@ def reference(tmp_path_factory) -> Path:
 
 
 def test_local_pool_gives_the_same_bytes_as_serial(reference, tmp_path):
-    result = generate_dataset(GenerateConfig(**TINY), tmp_path / "d", backend="local", workers=2, progress=False)
+    result = generate_dataset(GenerateConfig(**TINY), tmp_path / "d", progress=False, backend=Backend("local", workers=2))
     assert result.complete
     assert _files(tmp_path / "d") == _files(reference)
 
 
 def test_ray_gives_the_same_bytes_as_serial(reference, tmp_path):
     pytest.importorskip("ray")
-    result = generate_dataset(GenerateConfig(**TINY), tmp_path / "d", backend="ray", workers=2, progress=False)
+    result = generate_dataset(GenerateConfig(**TINY), tmp_path / "d", progress=False, backend=Backend("ray", workers=2))
     assert result.complete
     assert _files(tmp_path / "d") == _files(reference)
 
@@ -144,7 +145,7 @@ def test_failed_shard_is_reported_and_the_rest_are_written(tmp_path, monkeypatch
 
     out = tmp_path / "d"
     monkeypatch.setattr(gen, "make_shard", broken)
-    result = generate_dataset(GenerateConfig(**TINY), out, backend="serial", retries=1, progress=False)
+    result = generate_dataset(GenerateConfig(**TINY), out, progress=False, backend=Backend("serial", retries=1))
     assert result.written == 2 and not result.complete
     [failure] = result.failures
     assert failure.attempts == 2 and "simulated worker bug" in failure.error

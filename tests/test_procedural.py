@@ -13,7 +13,7 @@ from scenes import resolve_scene
 from scenes.procedural import FAMILIES, MIN_GAP, Family, sample_scene
 from testbed.geometry import free_space
 from testbed.scene import SceneError
-from testbed.scene_loader import parse_scene, scene_to_dict, validate_scene
+from testbed.scene import parse_scene, scene_to_dict, validate_scene
 
 SEEDS = range(50)
 

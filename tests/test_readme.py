@@ -5,14 +5,14 @@ import tomllib
 from pathlib import Path
 
 from testbed.cli import build_parser
-from testbed.scene import scene_from_dict
+from testbed.scene import parse_scene
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def test_readme_scene_example_loads():
     block = re.search(r"```toml\n(.*?)```", README.read_text(), re.S).group(1)
-    scene = scene_from_dict(tomllib.loads(block), "README.md")
+    scene = parse_scene(tomllib.loads(block), "README.md")
     assert scene.name == "kiosk_corridor" and len(scene.flows) == 2
 
 

@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from testbed.cli import main
-from testbed.viz.recording import (FORMAT, VERSION, EpisodeWriter, Frame, InContextExamples, Predictions,
+from testbed.data.recording import (FORMAT, VERSION, EpisodeWriter, Frame, InContextExamples, Predictions,
                                    RecordingError, RobotSpec, read_recording)
 from tests.sim_scenes import door_scene
 from tests.viz_episodes import record_episode, yard_scene

@@ -7,7 +7,6 @@ import json
 import math
 import subprocess
 import sys
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +38,7 @@ def corridor_with_wall(length: float, wall_y: float, thickness: float = 0.1) -> 
 
 # 1. a thin wall across a huge scene -------------------------------------------------------------
 def test_thin_wall_across_a_huge_scene_is_refused_wherever_it_lies():
-    from testbed.scene_loader import parse_scene
+    from testbed.scene import parse_scene
 
     res = math.sqrt(30 * 10_000 / 1e6)  # the coarsened reachability cell [m]
     for wall_y in (5000.0, (int(5000 / res) + 1) * res, (int(5000 / res) + 0.5) * res):  # on an edge, a centre
@@ -51,7 +50,7 @@ def test_conservative_occupancy_blocks_every_cell_an_obstacle_touches():
     import shapely
 
     from testbed.geometry import conservative_occupancy
-    from testbed.scene_loader import parse_scene
+    from testbed.scene import parse_scene
 
     scene = parse_scene({"name": "x", "bounds": {"xmin": 0, "ymin": 0, "xmax": 10, "ymax": 10},
                          "obstacles": [{"type": "wall", "start": [1.03, 2.0], "end": [8.7, 7.31], "thickness": 0.01},
@@ -65,7 +64,7 @@ def test_conservative_occupancy_blocks_every_cell_an_obstacle_touches():
 
 def test_routing_does_not_walk_through_a_thin_wall():
     from testbed.sim.routing import RouteMap
-    from testbed.scene_loader import parse_scene
+    from testbed.scene import parse_scene
 
     data = corridor_with_wall(1000.0, 500.123, 0.05)
     data["obstacles"][0]["end"] = [25.0, 500.123]  # a gap at the east end
@@ -156,14 +155,16 @@ def _many(n, kind="wall", length=90.0):
 
 
 def test_too_many_obstacles_are_refused_with_the_limit():
-    from testbed.scene_loader import MAX_OBSTACLES, parse_scene
+    from testbed.scene import parse_scene
+    from testbed.scene.validation import MAX_OBSTACLES
 
     with pytest.raises(SceneError, match=f"obstacles: at most {MAX_OBSTACLES} obstacles, got 10000"):
         parse_scene(_many(10_000, length=1.0), "x")
 
 
 def test_too_many_crossing_obstacles_are_refused_with_the_limit():
-    from testbed.scene_loader import MAX_OBSTACLE_CONTACTS, parse_scene
+    from testbed.scene import parse_scene
+    from testbed.scene.validation import MAX_OBSTACLE_CONTACTS
 
     with pytest.raises(SceneError, match=f"pairs of obstacles touch or overlap, more than the {MAX_OBSTACLE_CONTACTS}"):
         parse_scene(_many(400), "x")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from testbed.viz.plots import draw_error_against, plot_error_against, plot_icl_gain, plot_navigation_metrics
+from testbed.experiments.plots import draw_error_against, plot_error_against, plot_icl_gain, plot_navigation_metrics
 
 
 def _rows():

@@ -11,6 +11,7 @@ import pytest
 
 from env_scenes import CORRIDOR, write_scene
 from testbed.cli import main
+from testbed.parallel import Backend
 
 TIMING = {"wall_s", "act_ms_mean", "act_ms_max", "seconds"}  # wall-clock fields differ between runs
 
@@ -55,7 +56,7 @@ def test_eval_nav_reports_a_failed_episode_and_keeps_the_others(corridor, tmp_pa
     broken.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{\"a\":")
     cfg = EvalNavConfig(layouts=(corridor,), densities=(1.0,), seeds=2, agents=("goal_seeker", "mpc_trajicl_zs"),
                         pool_warmup_s=10.0, checkpoint=str(broken), time_limit=3.0)
-    records, report = run_episodes(cfg, progress=False, backend="local", workers=2, retries=1)
+    records, report = run_episodes(cfg, progress=False, backend=Backend("local", workers=2, retries=1))
     assert [(r["agent"], r["seed"]) for r in records] == [("goal_seeker", 0), ("goal_seeker", 1)]
     assert len(report.failures) == 2 and all(f.key.startswith("mpc_trajicl_zs@") for f in report.failures)
     assert all("not a readable safetensors" in f.error for f in report.failures)
@@ -114,7 +115,7 @@ def test_eval_pred_same_numbers_on_ray(track_files):
 
     specs = PREDICTORS.split(",")
     serial, _ = evaluate_files(track_files, specs, progress=False, backend="serial")
-    ray, report = evaluate_files(track_files, specs, progress=False, backend="ray", workers=2)
+    ray, report = evaluate_files(track_files, specs, progress=False, backend=Backend("ray", workers=2))
     assert not report.failures and report.backend == "ray"
     assert _without_timing([asdict(r) for r in ray]) == _without_timing([asdict(r) for r in serial])
 

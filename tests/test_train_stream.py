@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from testbed.data.dataset import Dataset
-from testbed.data.generate import GenerateConfig, generate_dataset
+from testbed.pipeline.generate import GenerateConfig, generate_dataset
 from testbed.predict.trajicl import load_checkpoint, preset
 from testbed.predict.trajicl.train import StageConfig, TrainConfig, _ShardStream, train
 

@@ -10,7 +10,7 @@ import shapely
 
 from testbed.cli import main
 from testbed.viz import meshes
-from testbed.viz.recording import Frame, InContextExamples, Predictions, read_recording
+from testbed.data.recording import Frame, InContextExamples, Predictions, read_recording
 from testbed.viz.viewer import (EpisodeViewer, ReplayController, ViewerOptions, export_html, metrics_markdown,
                                 pick_pedestrian)
 from tests.viz_episodes import record_episode, yard_scene

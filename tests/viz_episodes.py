@@ -17,7 +17,7 @@ from testbed import K_MODES, T_OBS, T_PRED
 from testbed.predict.baselines import CVMS
 from testbed.scene import Bounds, Circle, Flow, Rectangle, Region, Scene, SimSettings, Wall
 from testbed.sim import Simulator
-from testbed.viz.recording import EpisodeWriter, InContextExamples, Predictions, RobotSpec
+from testbed.data.recording import EpisodeWriter, InContextExamples, Predictions, RobotSpec
 
 ROBOT_START = (2.0, 2.0)
 ROBOT_GOAL = (14.0, 8.0)

@@ -16,7 +16,8 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["seed", "count", "real", "duration", "density", "port", "MAX_SEED", "MAX_DURATION_S", "MAX_DENSITY"]
+__all__ = ["seed", "count", "real", "duration", "density", "port", "MAX_SEED", "MAX_DURATION_S", "MAX_DENSITY",
+           "add_backend_arguments", "backend_from_args"]
 
 MAX_SEED = 2**63 - 1
 MAX_DURATION_S = 1.0e6
@@ -86,3 +87,27 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str):  # noqa: D102 - argparse API
         one_line = " ".join(message.split())
         self.exit(2, f"{self.prog}: error: {one_line} (see {self.prog} --help)\n")
+
+
+# -- the parallel-execution options of the commands that fan out ---------------------------------------
+def add_backend_arguments(parser, *, default_workers_help: str = "the CPUs of this machine") -> None:
+    """``--backend``, ``--workers``, ``--address``, ``--retries``, ``--job-timeout`` on a parser."""
+    from testbed.parallel import BACKENDS
+
+    g = parser.add_argument_group("parallel execution")
+    g.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="local: worker processes (default); ray: a Ray cluster; serial: in this process")
+    g.add_argument("--workers", type=count(1, 4096), default=None, help=f"worker processes / concurrent Ray tasks "
+                                                                        f"(default: {default_workers_help})")
+    g.add_argument("--address", default=None,
+                   help="Ray cluster to join (e.g. auto, ray://head:10001); default: start a local Ray")
+    g.add_argument("--retries", type=count(0, 100), default=2, help="attempts after a crashed or failed job (default 2)")
+    g.add_argument("--job-timeout", type=real(gt=0.0, le=MAX_DURATION_S), default=None, metavar="SECONDS",
+                   help="stop a job that runs longer than this and count it as failed (default: no limit)")
+
+
+def backend_from_args(args):
+    """The :class:`testbed.parallel.Backend` of parsed :func:`add_backend_arguments` options."""
+    from testbed.parallel import Backend
+
+    return Backend(args.backend, args.workers, args.address, args.retries, args.job_timeout)

@@ -79,7 +79,7 @@ def run(args) -> int:
         run_calibration,
         weidmann_speed,
     )
-    from testbed.viz.plots import plot_door_flow, plot_fundamental_diagram, plot_lane_order
+    from testbed.experiments.plots import plot_door_flow, plot_fundamental_diagram, plot_lane_order
 
     import dataclasses
 

@@ -57,7 +57,7 @@ def register(sub) -> None:
 
 
 class EpisodeRecorder:
-    """Feeds one closed-loop episode into a :class:`~testbed.viz.recording.EpisodeWriter`.
+    """Feeds one closed-loop episode into a :class:`~testbed.data.recording.EpisodeWriter`.
 
     Called after reset and after every step (``on_step(env, agent, obs, info)``); each frame gets the
     crowd and robot at that step, the predictions made from that observation, the plan the agent
@@ -65,7 +65,7 @@ class EpisodeRecorder:
     """
 
     def __init__(self, env, info: dict | None = None):
-        from testbed.viz.recording import EpisodeWriter, RobotSpec
+        from testbed.data.recording import EpisodeWriter, RobotSpec
 
         base = env.unwrapped
         cfg = base.config
@@ -79,7 +79,7 @@ class EpisodeRecorder:
 
     def __call__(self, env, agent, obs, info) -> None:
         from testbed.viz.live import crowd_fields, overlay_from_predictor
-        from testbed.viz.recording import Frame
+        from testbed.data.recording import Frame
 
         base = env.unwrapped
         if self.writer is None:
@@ -193,7 +193,7 @@ def run(args) -> int:
 
 
 def _serve(path: Path, host: str, port: int) -> int:
-    from testbed.viz.recording import read_recording
+    from testbed.data.recording import read_recording
     from testbed.viz.viewer import serve_recording, serve_until_interrupted
 
     server, _, replay = serve_recording(read_recording(path), host=host, port=port, verbose=False)

@@ -30,7 +30,7 @@ from testbed.cli.args import count, duration, real, seed
 
 def register(sub) -> None:
     from testbed.cli import comma_list
-    from testbed.parallel import add_backend_arguments
+    from testbed.cli.args import add_backend_arguments
 
     p = sub.add_parser("eval-adapt", help="adaptation stress test on held-out procedural layouts",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -63,7 +63,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from testbed.experiments.adaptation import METHODS, AdaptationConfig, markdown_summary, run_adaptation
-    from testbed.parallel import backend_options
+    from testbed.cli.args import backend_from_args
 
     methods = METHODS if not args.methods else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     unknown = [m for m in methods if m not in METHODS]
@@ -79,7 +79,7 @@ def run(args) -> int:
                            finetune_steps=args.finetune_steps, seed=args.seed, seeds=args.seeds,
                            finetune_val_frac=args.finetune_val_frac)
     payload, report = run_adaptation(args.checkpoint, cfg, args.out, methods, progress=not args.no_progress,
-                                     scenes=args.scenes, threads=args.threads, **backend_options(args))
+                                     scenes=args.scenes, threads=args.threads, backend=backend_from_args(args))
     print(markdown_summary(payload))
     print(f"wrote {args.out}/adaptation.json, adaptation.md, adaptation.png")
     print(report.summary())

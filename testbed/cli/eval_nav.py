@@ -40,7 +40,7 @@ EXAMPLES = """examples:
 
 def register(sub) -> None:
     from testbed.experiments.eval_nav import DEFAULT_AGENTS, DEFAULT_DENSITIES, DEFAULT_LAYOUTS, VISIBILITY
-    from testbed.parallel import add_backend_arguments
+    from testbed.cli.args import add_backend_arguments
 
     p = sub.add_parser("eval-nav", help="navigation-safety sweep of robot agents among the crowd (and --bench)",
                        description=__doc__.split("\n\n")[0] + " Each episode is seeded and reproducible; "
@@ -99,7 +99,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from testbed.experiments import eval_nav
-    from testbed.parallel import backend_options
+    from testbed.cli.args import backend_from_args
 
     if args.bench:
         return run_bench(args)
@@ -114,7 +114,7 @@ def run(args) -> int:
     cfg = sweep_config(args)
     _check_checkpoint(cfg)
     _check_layouts(cfg)
-    records, report = eval_nav.run_episodes(cfg, progress=not args.no_progress, **backend_options(args))
+    records, report = eval_nav.run_episodes(cfg, progress=not args.no_progress, backend=backend_from_args(args))
     if records:
         summary = eval_nav.write_outputs(records, cfg, args.out)
         print(eval_nav.markdown_table(summary["by_density"]))
@@ -178,7 +178,7 @@ def _check_layouts(cfg) -> None:
 
 def run_pool_study(args) -> int:
     from testbed.experiments.pool_value import run_pool_study as study, write_pool_study
-    from testbed.parallel import backend_options
+    from testbed.cli.args import backend_from_args
 
     cfg = sweep_config(args)
     _check_checkpoint(dataclasses.replace(cfg, agents=("mpc_trajicl",)))
@@ -190,7 +190,7 @@ def run_pool_study(args) -> int:
     if any(w < 0 for w in warmups):
         raise UserError(f"--pool-warmups: seconds must be >= 0, got {list(warmups)}")
     records = study(cfg.layouts, cfg.densities, cfg.seeds, warmups, checkpoint=cfg.checkpoint,
-                    time_limit=cfg.time_limit, progress=not args.no_progress, **backend_options(args))
+                    time_limit=cfg.time_limit, progress=not args.no_progress, backend=backend_from_args(args))
     meta = {"layouts": list(cfg.layouts), "densities": list(cfg.densities), "seeds": cfg.seeds,
             "warmups": list(warmups), "description":
             f"layouts {', '.join(cfg.layouts)}; densities {', '.join(f'{d:g}' for d in cfg.densities)}; "

@@ -18,7 +18,7 @@ EXAMPLE = """example:
 
 
 def register(sub) -> None:
-    from testbed.parallel import add_backend_arguments
+    from testbed.cli.args import add_backend_arguments
 
     p = sub.add_parser("eval-pred", help="evaluate predictors on ETH-UCY text files (minADE20/minFDE20)",
                        description=__doc__, epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -42,11 +42,11 @@ def run(args) -> int:
     from testbed.experiments.eval_prediction import (evaluate_files, identity_table, markdown_table,
                                                      paired_differences, paired_table, plot_results, run_record,
                                                      spec_checkpoint, write_json)
-    from testbed.parallel import backend_options
+    from testbed.cli.args import backend_from_args
 
     specs = [s.strip() for s in args.predictors.split(",") if s.strip()]
     results, report = evaluate_files(args.files, specs, seed=args.seed, seeds=args.seeds, frac=args.frac,
-                                     progress=not args.no_progress, **backend_options(args))
+                                     progress=not args.no_progress, backend=backend_from_args(args))
     if results:
         print(markdown_table(results))
         print()

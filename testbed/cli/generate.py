@@ -24,7 +24,7 @@ from testbed.cli.args import MAX_DURATION_S, count, duration, real, seed
 
 
 def register(sub) -> None:
-    from testbed.parallel import add_backend_arguments
+    from testbed.cli.args import add_backend_arguments
 
     p = sub.add_parser("generate", help="simulate procedural scenes into a training dataset (parallel, resumable)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -75,7 +75,7 @@ def parse_param(text: str) -> tuple[str, str, object]:
 
 def config_from_args(args):
     """The GenerateConfig of ``--config`` (if any) with the command-line flags applied over it."""
-    from testbed.data.generate import GenerateConfig
+    from testbed.pipeline.generate import GenerateConfig
 
     fields: dict = {}
     if args.config:
@@ -110,12 +110,12 @@ def config_from_args(args):
 
 
 def run(args) -> int:
-    from testbed.data.generate import generate_dataset
-    from testbed.parallel import backend_options
+    from testbed.pipeline.generate import generate_dataset
+    from testbed.cli.args import backend_from_args
 
     config = config_from_args(args)
     result = generate_dataset(config, args.out, verify=True, progress=not args.no_progress,
-                              **backend_options(args))
+                              backend=backend_from_args(args))
     print(f"{args.out}: {result.planned} scenes planned, {result.skipped} already finished, "
           f"{result.written} written ({result.windows_written:,} windows)")
     if result.report is not None:

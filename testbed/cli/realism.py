@@ -45,7 +45,7 @@ def run(args) -> int:
     from testbed.cli.calibrate import load_sim_config
     from testbed.experiments.calibrate import json_ready
     from testbed.experiments.realism import BUILT_IN, TARGETS, markdown_report, run_realism, sampled_family_scenes
-    from testbed.viz.plots import plot_motion_stats, plot_spread
+    from testbed.experiments.plots import plot_motion_stats, plot_spread
 
     if not args.duration > 0:
         raise UserError(f"--duration: must be > 0 s, got {args.duration}")

@@ -132,7 +132,7 @@ def run(args) -> int:
         iterator = tqdm(iterator, desc=f"sim {scene.name}", unit="step", leave=False)
     writer = None
     if args.out is not None and not args.no_episode:
-        from testbed.viz.recording import EpisodeWriter
+        from testbed.data.recording import EpisodeWriter
 
         writer = EpisodeWriter(scene, dt=config.obs_dt, info={"command": "sim", "scene_spec": args.scene,
                                                              "seed": args.seed, "scene_source": scene.source})

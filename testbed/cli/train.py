@@ -33,7 +33,7 @@ from testbed.cli.args import count, duration, seed
 
 
 def register(sub) -> None:
-    from testbed.parallel import add_backend_arguments
+    from testbed.cli.args import add_backend_arguments
 
     p = sub.add_parser("train", help="train TrajICL on simulated procedural layouts",
                        description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
@@ -64,13 +64,13 @@ def register(sub) -> None:
 def training_dataset(args):
     """The Dataset to train on: ``--data``, or ``--layouts`` generated (and cached) in ``OUT/data``."""
     from testbed.data.dataset import Dataset
-    from testbed.data.generate import GenerateConfig, generate_dataset
-    from testbed.parallel import backend_options
+    from testbed.pipeline.generate import GenerateConfig, generate_dataset
+    from testbed.cli.args import backend_from_args
 
     if args.data:
         return Dataset(args.data)
     config = GenerateConfig(scenes=args.layouts, duration_s=args.duration, stride=args.stride, exports=())
-    result = generate_dataset(config, Path(args.out) / "data", **backend_options(args))
+    result = generate_dataset(config, Path(args.out) / "data", backend=backend_from_args(args))
     if result.failures:
         raise UserError(f"train: {len(result.failures)} layout(s) failed to simulate\n" + result.report.summary())
     return Dataset(Path(args.out) / "data")

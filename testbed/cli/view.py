@@ -60,7 +60,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from testbed import K_MODES
-    from testbed.viz.recording import read_recording
+    from testbed.data.recording import read_recording
     from testbed.viz.viewer import ViewerOptions, export_html, serve_recording, serve_until_interrupted
 
     if not 0 <= args.port <= 65535:

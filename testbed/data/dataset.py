@@ -1,6 +1,6 @@
 """Generated datasets on disk: a folder of per-scene shards and a manifest, read shard by shard.
 
-Layout of a dataset folder (written by :mod:`testbed.data.generate`)::
+Layout of a dataset folder (written by :mod:`testbed.pipeline.generate`)::
 
     manifest.json            what was generated and how (see below); the one file to read
     windows/NAME.npz         WindowSet of one scene (read_windows); NAME = FAMILY_SEED

@@ -440,8 +440,8 @@ class CrowdNavEnv(gym.Env):
 
     def set_render_overlay(self, **layers) -> None:
         """Hand over what the env cannot know for drawing this step: ``predictions``
-        (:class:`~testbed.viz.recording.Predictions`), ``examples``
-        (:class:`~testbed.viz.recording.InContextExamples`), ``plan`` ``(Q, 2)`` [m]. Cleared at every
+        (:class:`~testbed.data.recording.Predictions`), ``examples``
+        (:class:`~testbed.data.recording.InContextExamples`), ``plan`` ``(Q, 2)`` [m]. Cleared at every
         step; in ``"human"`` mode the view is redrawn at once. No effect without a render mode."""
         if self.render_mode is None:
             return

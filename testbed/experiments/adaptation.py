@@ -32,12 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.data.simulated import simulate_tracks
+from testbed.pipeline.simulate import simulate_tracks
 from testbed.data.windows import WindowSet, extract_windows
 from testbed.errors import UserError
 from testbed.experiments.eval_prediction import evaluate_tracks, protocol_split, run_record
 from testbed.experiments.stats import paired_difference, summarise_errors
-from testbed.parallel import Job, RunReport, run_jobs, torch_threads
+from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
 
 __all__ = ["AdaptationConfig", "EvalScene", "evaluation_scenes", "evaluate_layout", "run_adaptation", "METHODS",
            "markdown_summary", "GROUP_SEEDS", "GROUP_FAMILIES", "GROUP_GIVEN"]
@@ -256,8 +256,7 @@ def evaluate_layout(checkpoint: str, layout: EvalScene, cfg: AdaptationConfig, m
 def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir: str | Path, methods=METHODS,
                    pg_reduce_for_curves: str = "min_similarity", progress: bool = True, *,
                    scenes: list[str] | None = None, threads: int = 1,
-                   backend: str = "local", workers: int | None = None, address: str | None = None,
-                   retries: int = 2, timeout_s: float | None = None) -> tuple[dict, RunReport]:
+                   backend: Backend | str = "local") -> tuple[dict, RunReport]:
     """Run the stress test; writes ``adaptation.json``, ``adaptation.md`` and plots into ``out_dir``.
 
     checkpoint: TrajICL checkpoint path (None: the shipped one), checked here and loaded by every job.
@@ -288,9 +287,7 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
         if progress:
             tqdm.write(f"{name}: {result['tracks']} tracks, {result['seconds']:.0f} s")
 
-    report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
-                      timeout_s=timeout_s,
-                      progress="scenes" if progress else None, on_result=log)
+    report = run_jobs(jobs, backend, progress="scenes" if progress else None, on_result=log)
     done = [x for x in layouts if x.name in report.results]
     parts = list(report.results.values())  # job (= layout) order
     rows = [r for p in parts for r in p["rows"]]
@@ -417,7 +414,7 @@ def markdown_summary(payload: dict) -> str:
 
 
 def _plot(payload: dict, out_dir: Path) -> None:
-    from testbed.viz.plots import draw_error_against, plot_icl_gain
+    from testbed.experiments.plots import draw_error_against, plot_icl_gain
 
     import matplotlib
 

@@ -40,12 +40,13 @@ class GenBenchResult:
 
 
 def _one_run(config, backend: str, workers: int) -> tuple[float, int, str]:
-    from testbed.data.generate import generate_dataset
+    from testbed.pipeline.generate import generate_dataset
+    from testbed.parallel import Backend
 
     folder = Path(tempfile.mkdtemp(prefix="bench_generate_"))
     try:
         t0 = time.perf_counter()
-        result = generate_dataset(config, folder / "data", backend=backend, workers=workers, progress=False)
+        result = generate_dataset(config, folder / "data", progress=False, backend=Backend(backend, workers=workers))
         seconds = time.perf_counter() - t0
         if result.failures:
             raise RuntimeError(f"bench generate: {backend} x {workers}: {result.failures}")
@@ -60,7 +61,7 @@ def run_bench(scenes: int = 16, duration_s: float = 150.0, repeats: int = 3, wor
     """Time every (backend, workers); returns the results and notes (Ray start-up, identical bytes)."""
     from tqdm import tqdm
 
-    from testbed.data.generate import GenerateConfig
+    from testbed.pipeline.generate import GenerateConfig
 
     config = GenerateConfig(scenes=scenes, duration_s=duration_s)
     backends = ["local"]

@@ -83,7 +83,7 @@ def pool_windows(n: int, *, scene: str = "plaza_crossing", seed: int = 0, n_agen
     uniform offset in [-2, 2] m and jittered by N(0, 0.02 m) on every valid point.
     """
     from scenes import resolve_scene
-    from testbed.data.simulated import simulate_windows
+    from testbed.pipeline.simulate import simulate_windows
 
     sc = resolve_scene(scene, seed=seed)
     duration = float(min(SIM_SECONDS_MAX, max(60.0, n / 100.0 * 1.1)))
@@ -118,7 +118,7 @@ def query_pedestrians(n_peds: int, *, scene: str = "plaza_crossing", seed: int =
     """Pasts ``(n_peds, T_OBS, 2)`` world [m] and masks of the pedestrians fully observed at the
     busiest step of a fresh run of ``scene`` (the first ``n_peds`` of them)."""
     from scenes import resolve_scene
-    from testbed.data.simulated import simulate_tracks
+    from testbed.pipeline.simulate import simulate_tracks
 
     tracks = simulate_tracks(resolve_scene(scene, seed=seed), duration_s=60.0, seed=seed, warmup_s=30.0)
     full = np.stack([tracks.mask[t - T_OBS + 1 : t + 1].all(axis=0) for t in range(T_OBS - 1, len(tracks.mask))])
@@ -225,7 +225,7 @@ def accuracy_queries(scene: str = "plaza_crossing", seed: int = 1, instants: int
     row indices scored): everyone present at an instant goes in as context; those observed over all
     T_OBS past and ``t_pred`` future steps are scored. Instants evenly spaced over a 60 s run."""
     from scenes import resolve_scene
-    from testbed.data.simulated import simulate_tracks
+    from testbed.pipeline.simulate import simulate_tracks
 
     tr = simulate_tracks(resolve_scene(scene, seed=seed), duration_s=60.0, seed=seed, warmup_s=30.0)
     T = len(tr.mask)

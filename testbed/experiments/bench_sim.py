@@ -21,7 +21,7 @@ machine shared with other work both see the same load and their ratio stays mean
 time of the benchmark thread (``time.thread_time``, which leaves out time spent waiting for a
 core) is reported beside the wall-clock time.
 
-Run: ``testbed bench sim [--repeats 5] [--json PATH]`` or ``python -m testbed.experiments.bench_sim``.
+Run: ``testbed bench sim [--repeats 5] [--json PATH]``.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 
 from testbed.scene import Bounds, Circle, Flow, Rectangle, Region, Scene, SimSettings
 
-__all__ = ["BenchResult", "bench_scene", "run_bench", "format_markdown", "main"]
+__all__ = ["BenchResult", "bench_scene", "run_bench", "format_markdown"]
 
 SIZES = (50, 200, 1000)
 
@@ -294,13 +294,3 @@ def format_markdown(results: list[BenchResult]) -> str:
     if pops:
         lines.append("\nmean population during the full runs: " + ", ".join(pops))
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    from testbed.cli import main as cli_main
-
-    return cli_main(["bench", "sim", *(argv or [])])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from testbed.errors import UserError
-from testbed.parallel import Job, RunReport, run_jobs, torch_threads
+from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
 
 __all__ = [
     "DEFAULT_LAYOUTS",
@@ -174,7 +174,7 @@ class PrefilledPredictor:
 @lru_cache(maxsize=16)
 def _pool_windows(layout: str, density: float, duration_s: float):
     """Windows of ``duration_s`` of the scaled layout, simulated with a seed no episode uses."""
-    from testbed.data.simulated import simulate_windows
+    from testbed.pipeline.simulate import simulate_windows
     from testbed.env.crowd_nav import CrowdNavEnv
 
     scene = CrowdNavEnv(scene=layout, density=density).scene
@@ -273,27 +273,25 @@ def episode_jobs(cfg: EvalNavConfig) -> list[Job]:
     return [Job(_episode_key(j), _episode_job, (j, common)) for j in cfg.jobs()]
 
 
-def run_episodes(cfg: EvalNavConfig, *, progress: bool = True, backend: str = "local", workers: int | None = None,
-                 address: str | None = None, retries: int = 2,
-                 timeout_s: float | None = None) -> tuple[list[dict], RunReport]:
+def run_episodes(cfg: EvalNavConfig, *, progress: bool = True,
+                 backend: Backend | str = "local") -> tuple[list[dict], RunReport]:
     """Run every episode of ``cfg`` on ``backend`` (see :func:`testbed.parallel.run_jobs`).
 
-    workers: None takes ``cfg.workers`` (None: the CPUs). A failed episode does not stop the others.
+    A backend without ``workers`` takes ``cfg.workers`` (None: the CPUs). A failed episode does not
+    stop the others.
     Returns the records of the finished episodes in job order (never completion order) and the report
     (``report.failures`` lists the episodes that did not finish).
     """
-    report = run_jobs(episode_jobs(cfg), backend=backend, workers=workers if workers is not None else cfg.workers,
-                      address=address, retries=retries, timeout_s=timeout_s,
-                      progress="eval-nav episodes" if progress else None)
+    backend = Backend.of(backend)
+    if backend.workers is None and cfg.workers is not None:
+        backend = dataclasses.replace(backend, workers=cfg.workers)
+    report = run_jobs(episode_jobs(cfg), backend, progress="eval-nav episodes" if progress else None)
     return list(report.results.values()), report
 
 
-def run_sweep(cfg: EvalNavConfig, progress: bool = True, **backend) -> list[dict]:
-    """Every episode of ``cfg``, in job order; UserError listing the failed ones if any did not finish.
-
-    backend: the keyword arguments of :func:`run_episodes` (backend, workers, address, retries).
-    """
-    records, report = run_episodes(cfg, progress=progress, **backend)
+def run_sweep(cfg: EvalNavConfig, progress: bool = True, backend: Backend | str = "local") -> list[dict]:
+    """Every episode of ``cfg``, in job order; UserError listing the failed ones if any did not finish."""
+    records, report = run_episodes(cfg, progress=progress, backend=backend)
     report.raise_for_failures("eval-nav")
     return records
 

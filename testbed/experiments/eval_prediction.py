@@ -34,7 +34,7 @@ from testbed.data.tracks import Tracks
 from testbed.data.windows import extract_windows, split_by_first_appearance
 from testbed.errors import UserError
 from testbed.metrics import min_ade, min_fde
-from testbed.parallel import Job, RunReport, run_jobs, torch_threads
+from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
 from testbed.predict.protocol import Predictor
 
 __all__ = ["PAPER_RESULTS", "TRAJICL_VARIANTS", "FileResult", "check_predictor_spec", "build_predictor",
@@ -241,9 +241,7 @@ def evaluate_file(file: str, spec: str, seed: int = 0, frac: float = 0.8, query_
 
 
 def evaluate_files(files, specs, *, seed: int = 0, seeds: int = 5, frac: float = 0.8, query_stride: int = 1,
-                   progress: bool = True, backend: str = "local", workers: int | None = None,
-                   address: str | None = None, retries: int = 2,
-                   timeout_s: float | None = None) -> tuple[list[FileResult], RunReport]:
+                   progress: bool = True, backend: Backend | str = "local") -> tuple[list[FileResult], RunReport]:
     """Every predictor spec on every file, one job per (file, spec) pair on ``backend``.
 
     files: tracks files (see :func:`testbed.data.formats.read_tracks`); specs: :func:`build_predictor`
@@ -271,9 +269,7 @@ def evaluate_files(files, specs, *, seed: int = 0, seeds: int = 5, frac: float =
     runs = {spec: [seed + i for i in range(seeds)] if is_stochastic(spec) else [seed] for spec in specs}
     jobs = [Job(f"{f} {spec} seed={s}", evaluate_file, (f, spec, s, frac, query_stride))
             for f in files for spec in specs for s in runs[spec]]
-    report = run_jobs(jobs, backend=backend, workers=workers, address=address, retries=retries,
-                      timeout_s=timeout_s,
-                      progress="eval-pred (file, predictor, seed) jobs" if progress else None)
+    report = run_jobs(jobs, backend, progress="eval-pred (file, predictor, seed) jobs" if progress else None)
     results = []
     for f in files:
         for spec in specs:

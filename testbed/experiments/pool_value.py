@@ -31,9 +31,9 @@ WITH_POOL = "mpc_trajicl"
 
 
 def run_pool_study(layouts, densities, seeds: int, warmups=DEFAULT_WARMUPS, *, checkpoint=None,
-                   time_limit: float = 40.0, progress: bool = True, **backend) -> list[dict]:
+                   time_limit: float = 40.0, progress: bool = True, backend="local") -> list[dict]:
     """Every episode of the study (records of :func:`~testbed.experiments.eval_nav.run_episode`
-    plus ``pool_warmup_s``); ``backend``: keyword arguments of :func:`~testbed.experiments.eval_nav.run_sweep`."""
+    plus ``pool_warmup_s``); ``backend``: a :class:`testbed.parallel.Backend` or its kind."""
     from testbed.experiments.eval_nav import EvalNavConfig, run_sweep
 
     records = []
@@ -41,7 +41,7 @@ def run_pool_study(layouts, densities, seeds: int, warmups=DEFAULT_WARMUPS, *, c
     for agent, w in runs:
         cfg = EvalNavConfig(layouts=tuple(layouts), densities=tuple(densities), seeds=seeds, agents=(agent,),
                             visibility="invisible", pool_warmup_s=w, checkpoint=checkpoint, time_limit=time_limit)
-        for r in run_sweep(cfg, progress=progress, **backend):
+        for r in run_sweep(cfg, progress=progress, backend=backend):
             records.append({**r, "pool_warmup_s": w})
     return records
 

@@ -1,4 +1,6 @@
-"""Looking at what the testbed produces: report plots (:mod:`testbed.viz.plots`, matplotlib PNG).
+"""Looking at episodes in the browser: the viser viewer (:mod:`testbed.viz.viewer`), live
+streaming of a running episode (:mod:`testbed.viz.live`) and the meshes they draw.
 
-Nothing here drives the simulator; plots read results that the experiments computed.
+The episode file they read is a data format (:mod:`testbed.data.recording`); report figures are
+in :mod:`testbed.experiments.plots`. Nothing here drives the simulator.
 """

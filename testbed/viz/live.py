@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from testbed.viz.recording import Frame, RobotSpec
+from testbed.data.recording import Frame, RobotSpec
 
 __all__ = ["crowd_fields", "env_frame", "EnvRenderer", "RGB_SIZE"]
 
@@ -156,7 +156,7 @@ def overlay_from_predictor(predictor, ids: np.ndarray, keep: np.ndarray, pred: n
     """Overlay layers from one prediction step: ``predictions`` of the slots ``keep`` (ids ``(N,)``,
     futures ``(N, K, T, 2)``) and, when the predictor (or the one it wraps) exposes TrajICL's
     ``last_examples`` and pool, each query's in-context ``examples`` (past + future, rank 0 = most similar)."""
-    from testbed.viz.recording import InContextExamples, Predictions
+    from testbed.data.recording import InContextExamples, Predictions
 
     out = {"predictions": Predictions(ids[keep], pred[keep])}
     inner = getattr(predictor, "predictor", predictor)

@@ -1,4 +1,4 @@
-"""The 3D episode viewer (viser): draws :class:`~testbed.viz.recording.Frame` s of one scene.
+"""The 3D episode viewer (viser): draws :class:`~testbed.data.recording.Frame` s of one scene.
 
 :class:`EpisodeViewer` observes and never drives: a replay (:class:`ReplayController`, fed from a
 recording) and a live loop (``testbed demo``) both call ``viewer.update(frame)`` once per step.
@@ -41,7 +41,7 @@ import numpy as np
 
 from testbed import K_MODES, T_OBS
 from testbed.viz import meshes
-from testbed.viz.recording import EpisodeRecording, Frame, RobotSpec
+from testbed.data.recording import EpisodeRecording, Frame, RobotSpec
 
 __all__ = ["ViewerOptions", "EpisodeViewer", "ReplayController", "export_html", "serve_recording",
            "mode_likelihoods", "prediction_segments",

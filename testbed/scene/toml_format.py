@@ -1,4 +1,4 @@
-"""Scene files: the TOML format, its reader and its validator.
+"""Scene files: the TOML format, its reader and its writer (the checks: :mod:`testbed.scene.validation`).
 
 A scene file describes one layout in metres and seconds. Every table and key is listed below;
 keys not listed are errors (with a "did you mean" hint), and every value is checked on load, so a
@@ -171,14 +171,10 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-import re
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import shapely
-
-from testbed.scene import (
+from testbed.scene.model import (
     BEHAVIOUR_LIMITS,
     GROUP_FORMATIONS,
     Attractor,
@@ -197,40 +193,9 @@ from testbed.scene import (
     SimSettings,
     Wall,
 )
+from testbed.scene.validation import COORD_LIMIT, MAX_OBSTACLES, field_path, fmt_number, validate_scene
 
-__all__ = [
-    "COORD_LIMIT",
-    "MAX_OBSTACLES",
-    "MAX_POLYGON_VERTICES",
-    "MAX_OBSTACLE_CONTACTS",
-    "REACH_RESOLUTION",
-    "read_scene_file",
-    "parse_scene",
-    "validate_scene",
-    "scene_to_dict",
-]
-
-COORD_LIMIT = 1.0e5
-"""Largest absolute coordinate or length accepted [m]; beyond it a value is taken as a typo."""
-
-REACH_RESOLUTION = 0.1
-"""Grid cell size [m] of the reachability check; coarser only for very large bounds."""
-
-MAX_OBSTACLES = 1000
-"""Most obstacles a scene may have. Validation and routing work on the union of all obstacles, whose
-outline grows with the square of the number of crossing obstacles (10,000 crossing walls ran for
-minutes); the procedural families use at most a few dozen."""
-
-MAX_POLYGON_VERTICES = 10_000
-"""Most polygon vertices a scene may have, summed over its polygon obstacles."""
-
-MAX_OBSTACLE_CONTACTS = 2_000
-"""Most pairs of obstacles that touch or overlap. Each crossing adds vertices to the union of all
-obstacles (1,000 walls crossing each other everywhere took minutes to validate); walls meeting at
-the corners of rooms touch a few others each."""
-
-_MAX_REACH_CELLS = 1_000_000
-"""Cap on grid cells of the reachability check; larger bounds get coarser cells."""
+__all__ = ["load_scene", "parse_scene", "scene_to_dict"]
 
 _OBSTACLE_FIELDS = {
     "polygon": (("vertices",), ()),
@@ -255,7 +220,7 @@ _ATTRACTOR_OPTIONAL = ("dwell_mean", "dwell_std", "flows", "release_period", "re
 # Reading files
 
 
-def read_scene_file(path: str | Path) -> Scene:
+def load_scene(path: str | Path) -> Scene:
     """Read, parse and validate the TOML scene file at ``path``; raises :class:`SceneError`."""
     path = Path(path)
     source = str(path)
@@ -318,17 +283,6 @@ def _typename(value: Any) -> str:
         return "a float"
     return type(value).__name__
 
-
-def _join(path: str, key: Any) -> str:
-    key = str(key)
-    shown = key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else '"' + key.replace('"', '\\"') + '"'
-    return f"{path}.{shown}" if path else shown
-
-
-def _fmt(x: float) -> str:
-    return f"{x:g}"
-
-
 class _SceneParser:
     """Turns a TOML-shaped dict into a Scene; raises SceneError at the first problem."""
 
@@ -348,10 +302,10 @@ class _SceneParser:
             if key not in allowed:
                 close = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.6)
                 hint = f"did you mean '{close[0]}'?" if close else "valid keys: " + ", ".join(allowed)
-                self.fail(_join(path, key), f"unknown key; {hint}")
+                self.fail(field_path(path, key), f"unknown key; {hint}")
         for key in required:
             if key not in value:
-                self.fail(_join(path, key), "missing required key")
+                self.fail(field_path(path, key), "missing required key")
         return value
 
     def number(self, value: Any, path: str, *, ge=None, gt=None, le=None) -> float:
@@ -364,13 +318,13 @@ class _SceneParser:
         if not math.isfinite(x):
             self.fail(path, f"must be finite, got {value}")
         if abs(x) > COORD_LIMIT:
-            self.fail(path, f"magnitude must be <= {_fmt(COORD_LIMIT)}, got {_fmt(x)}")
+            self.fail(path, f"magnitude must be <= {fmt_number(COORD_LIMIT)}, got {fmt_number(x)}")
         if ge is not None and x < ge:
-            self.fail(path, f"must be >= {_fmt(ge)}, got {_fmt(x)}")
+            self.fail(path, f"must be >= {fmt_number(ge)}, got {fmt_number(x)}")
         if gt is not None and x <= gt:
-            self.fail(path, f"must be > {_fmt(gt)}, got {_fmt(x)}")
+            self.fail(path, f"must be > {fmt_number(gt)}, got {fmt_number(x)}")
         if le is not None and x > le:
-            self.fail(path, f"must be <= {_fmt(le)}, got {_fmt(x)}")
+            self.fail(path, f"must be <= {fmt_number(le)}, got {fmt_number(x)}")
         return x
 
     def integer(self, value: Any, path: str, *, ge=None, le=None) -> int:
@@ -410,35 +364,35 @@ class _SceneParser:
         if not isinstance(value, dict):
             self.fail(path, f"expected a table, got {_typename(value)}")
         if "type" not in value:
-            self.fail(_join(path, "type"), "missing required key; one of: " + ", ".join(kinds))
+            self.fail(field_path(path, "type"), "missing required key; one of: " + ", ".join(kinds))
         kind = value["type"]
         if not isinstance(kind, str) or kind not in kinds:
             close = difflib.get_close_matches(str(kind), list(kinds), n=1, cutoff=0.6)
             hint = f"; did you mean '{close[0]}'?" if close else ""
-            self.fail(_join(path, "type"), f"must be one of {', '.join(kinds)}, got {kind!r}{hint}")
+            self.fail(field_path(path, "type"), f"must be one of {', '.join(kinds)}, got {kind!r}{hint}")
         required, optional = kinds[kind]
         t = self.table(value, path, ("type", *required), optional)
         if kind == "polygon":
-            pts = self.array(t["vertices"], _join(path, "vertices"))
+            pts = self.array(t["vertices"], field_path(path, "vertices"))
             if len(pts) < 3:
-                self.fail(_join(path, "vertices"), f"a polygon needs >= 3 vertices, got {len(pts)}")
-            return Polygon(tuple(self.point(p, f"{_join(path, 'vertices')}[{i}]") for i, p in enumerate(pts)))
+                self.fail(field_path(path, "vertices"), f"a polygon needs >= 3 vertices, got {len(pts)}")
+            return Polygon(tuple(self.point(p, f"{field_path(path, 'vertices')}[{i}]") for i, p in enumerate(pts)))
         if kind == "rectangle":
             return Rectangle(
-                center=self.point(t["center"], _join(path, "center")),
-                size=self.point(t["size"], _join(path, "size"), positive=True),
-                angle=self.number(t.get("angle", 0.0), _join(path, "angle")),
+                center=self.point(t["center"], field_path(path, "center")),
+                size=self.point(t["size"], field_path(path, "size"), positive=True),
+                angle=self.number(t.get("angle", 0.0), field_path(path, "angle")),
             )
         if kind == "circle":
             return Circle(
-                center=self.point(t["center"], _join(path, "center")),
-                radius=self.number(t["radius"], _join(path, "radius"), gt=0.0),
+                center=self.point(t["center"], field_path(path, "center")),
+                radius=self.number(t["radius"], field_path(path, "radius"), gt=0.0),
             )
-        start = self.point(t["start"], _join(path, "start"))
-        end = self.point(t["end"], _join(path, "end"))
+        start = self.point(t["start"], field_path(path, "start"))
+        end = self.point(t["end"], field_path(path, "end"))
         if start == end:
-            self.fail(_join(path, "end"), "a wall needs start != end (zero length)")
-        return Wall(start, end, self.number(t.get("thickness", 0.2), _join(path, "thickness"), gt=0.0))
+            self.fail(field_path(path, "end"), "a wall needs start != end (zero length)")
+        return Wall(start, end, self.number(t.get("thickness", 0.2), field_path(path, "thickness"), gt=0.0))
 
     # -- tables -------------------------------------------------------------------------------
 
@@ -446,16 +400,16 @@ class _SceneParser:
         t = self.table(value, "bounds", ("xmin", "ymin", "xmax", "ymax"))
         b = Bounds(*(self.number(t[k], f"bounds.{k}") for k in ("xmin", "ymin", "xmax", "ymax")))
         if b.xmax <= b.xmin:
-            self.fail("bounds.xmax", f"must be > xmin ({_fmt(b.xmin)}), got {_fmt(b.xmax)}")
+            self.fail("bounds.xmax", f"must be > xmin ({fmt_number(b.xmin)}), got {fmt_number(b.xmax)}")
         if b.ymax <= b.ymin:
-            self.fail("bounds.ymax", f"must be > ymin ({_fmt(b.ymin)}), got {_fmt(b.ymax)}")
+            self.fail("bounds.ymax", f"must be > ymin ({fmt_number(b.ymin)}), got {fmt_number(b.ymax)}")
         return b
 
     def flow(self, value: Any, path: str) -> Flow:
         t = self.table(value, path, _FLOW_REQUIRED, _FLOW_OPTIONAL)
         group_size = (2, 3)
         if "group_size" in t:
-            gpath = _join(path, "group_size")
+            gpath = field_path(path, "group_size")
             items = self.array(t["group_size"], gpath)
             if len(items) != 2:
                 self.fail(gpath, f"expected [min, max], got {len(items)} values")
@@ -465,39 +419,39 @@ class _SceneParser:
                 self.fail(gpath, f"min ({lo}) must be <= max ({hi})")
             group_size = (lo, hi)
         return Flow(
-            name=self.string(t["name"], _join(path, "name")),
-            source=self.string(t["source"], _join(path, "source")),
-            sink=self.string(t["sink"], _join(path, "sink")),
-            rate=self.number(t["rate"], _join(path, "rate"), ge=0.0),
-            waypoints=self.names(t.get("waypoints", []), _join(path, "waypoints")),
-            group_share=self.number(t.get("group_share", 0.0), _join(path, "group_share"), ge=0.0, le=1.0),
+            name=self.string(t["name"], field_path(path, "name")),
+            source=self.string(t["source"], field_path(path, "source")),
+            sink=self.string(t["sink"], field_path(path, "sink")),
+            rate=self.number(t["rate"], field_path(path, "rate"), ge=0.0),
+            waypoints=self.names(t.get("waypoints", []), field_path(path, "waypoints")),
+            group_share=self.number(t.get("group_share", 0.0), field_path(path, "group_share"), ge=0.0, le=1.0),
             group_size=group_size,
-            speed_scale=self.number(t.get("speed_scale", 1.0), _join(path, "speed_scale"), ge=0.2, le=3.0),
+            speed_scale=self.number(t.get("speed_scale", 1.0), field_path(path, "speed_scale"), ge=0.2, le=3.0),
             **self.schedule(t, path),
         )
 
     def schedule(self, t: dict, path: str) -> dict:
-        period = self.number(t.get("schedule_period", 0.0), _join(path, "schedule_period"), ge=0.0, le=86_400.0)
-        open_ = self.number(t.get("schedule_open", 0.0), _join(path, "schedule_open"), ge=0.0)
-        offset = self.number(t.get("schedule_offset", 0.0), _join(path, "schedule_offset"), ge=0.0, le=86_400.0)
+        period = self.number(t.get("schedule_period", 0.0), field_path(path, "schedule_period"), ge=0.0, le=86_400.0)
+        open_ = self.number(t.get("schedule_open", 0.0), field_path(path, "schedule_open"), ge=0.0)
+        offset = self.number(t.get("schedule_offset", 0.0), field_path(path, "schedule_offset"), ge=0.0, le=86_400.0)
         if period > 0 and not 0 < open_ <= period:
-            self.fail(_join(path, "schedule_open"), f"must lie in (0, schedule_period = {_fmt(period)}], got {_fmt(open_)}")
+            self.fail(field_path(path, "schedule_open"), f"must lie in (0, schedule_period = {fmt_number(period)}], got {fmt_number(open_)}")
         if period == 0 and (open_ or offset):
-            self.fail(_join(path, "schedule_period"), "must be > 0 when schedule_open or schedule_offset is given")
+            self.fail(field_path(path, "schedule_period"), "must be > 0 when schedule_open or schedule_offset is given")
         return {"schedule_period": period, "schedule_open": open_ if period > 0 else 0.0, "schedule_offset": offset}
 
     def attractor(self, value: Any, path: str) -> Attractor:
         t = self.table(value, path, _ATTRACTOR_REQUIRED, _ATTRACTOR_OPTIONAL)
         return Attractor(
-            name=self.string(t["name"], _join(path, "name")),
-            region=self.string(t["region"], _join(path, "region")),
-            probability=self.number(t["probability"], _join(path, "probability"), ge=0.0, le=1.0),
-            dwell_mean=self.number(t.get("dwell_mean", 5.0), _join(path, "dwell_mean"), ge=0.0),
-            dwell_std=self.number(t.get("dwell_std", 2.0), _join(path, "dwell_std"), ge=0.0),
-            flows=self.names(t.get("flows", []), _join(path, "flows")),
-            release_period=self.number(t.get("release_period", 0.0), _join(path, "release_period"), ge=0.0,
+            name=self.string(t["name"], field_path(path, "name")),
+            region=self.string(t["region"], field_path(path, "region")),
+            probability=self.number(t["probability"], field_path(path, "probability"), ge=0.0, le=1.0),
+            dwell_mean=self.number(t.get("dwell_mean", 5.0), field_path(path, "dwell_mean"), ge=0.0),
+            dwell_std=self.number(t.get("dwell_std", 2.0), field_path(path, "dwell_std"), ge=0.0),
+            flows=self.names(t.get("flows", []), field_path(path, "flows")),
+            release_period=self.number(t.get("release_period", 0.0), field_path(path, "release_period"), ge=0.0,
                                        le=86_400.0),
-            release_offset=self.number(t.get("release_offset", 0.0), _join(path, "release_offset"), ge=0.0,
+            release_offset=self.number(t.get("release_offset", 0.0), field_path(path, "release_offset"), ge=0.0,
                                        le=86_400.0),
         )
 
@@ -529,19 +483,19 @@ class _SceneParser:
                 kw[key] = self.number(t.get(key, getattr(defaults, key)), path, gt=0.0)
         p = PedestrianParams(**kw)
         if p.speed_min > p.speed_max:
-            self.fail("pedestrians.speed_min", f"must be <= speed_max ({_fmt(p.speed_max)}), got {_fmt(p.speed_min)}")
+            self.fail("pedestrians.speed_min", f"must be <= speed_max ({fmt_number(p.speed_max)}), got {fmt_number(p.speed_min)}")
         if not p.speed_min <= p.speed_mean <= p.speed_max:
             self.fail(
                 "pedestrians.speed_mean",
-                f"must lie in [speed_min, speed_max] = [{_fmt(p.speed_min)}, {_fmt(p.speed_max)}], "
-                f"got {_fmt(p.speed_mean)}",
+                f"must lie in [speed_min, speed_max] = [{fmt_number(p.speed_min)}, {fmt_number(p.speed_max)}], "
+                f"got {fmt_number(p.speed_mean)}",
             )
         if p.speed_max > 10.0:
-            self.fail("pedestrians.speed_max", f"must be <= 10 m/s for walking people, got {_fmt(p.speed_max)}")
+            self.fail("pedestrians.speed_max", f"must be <= 10 m/s for walking people, got {fmt_number(p.speed_max)}")
         if p.radius_min > p.radius_max:
-            self.fail("pedestrians.radius_min", f"must be <= radius_max ({_fmt(p.radius_max)}), got {_fmt(p.radius_min)}")
+            self.fail("pedestrians.radius_min", f"must be <= radius_max ({fmt_number(p.radius_max)}), got {fmt_number(p.radius_min)}")
         if p.radius_max > 1.0:
-            self.fail("pedestrians.radius_max", f"must be <= 1 m for a person, got {_fmt(p.radius_max)}")
+            self.fail("pedestrians.radius_max", f"must be <= 1 m for a person, got {fmt_number(p.radius_max)}")
         return p
 
     def domain(self, value: Any) -> DomainShift:
@@ -550,7 +504,7 @@ class _SceneParser:
         if not isinstance(mix, dict):
             self.fail("domain.flow_mix", f"expected a table {{flowname = multiplier}}, got {_typename(mix)}")
         flow_mix = tuple(
-            (str(k), self.number(v, _join("domain.flow_mix", k), ge=0.0)) for k, v in mix.items()
+            (str(k), self.number(v, field_path("domain.flow_mix", k), ge=0.0)) for k, v in mix.items()
         )
         return DomainShift(
             speed_scale=self.number(t.get("speed_scale", 1.0), "domain.speed_scale", gt=0.0, le=10.0),
@@ -581,7 +535,7 @@ class _SceneParser:
             self.fail("regions", f"expected a table of named regions, got {_typename(regions_table)}")
         regions = []
         for key, value in regions_table.items():
-            path = _join("regions", key)
+            path = field_path("regions", key)
             if not str(key).strip():
                 self.fail(path, "region name must not be empty")
             regions.append(Region(str(key), self.shape(value, path, _REGION_FIELDS)))
@@ -606,221 +560,6 @@ class _SceneParser:
             sim=self.sim(t.get("sim", {})),
             source=self.source,
         )
-
-
-# ---------------------------------------------------------------------------------------------
-# Semantic validation: names, geometry, reachability
-
-
-def validate_scene(scene: Scene) -> None:
-    """Check a built :class:`Scene` (from a file or from code) as a scene file is checked.
-
-    Names are unique and every reference resolves; obstacles are valid shapes touching the bounds;
-    regions lie inside the bounds and outside the obstacles; every flow's route (source, waypoints
-    in order, sink) and every attractor it serves are connected for a disc of the smallest
-    pedestrian radius. Raises :class:`SceneError` with ``scene.source`` as the file.
-    """
-    _Validator(scene).run()
-
-
-def _region_path(name: str) -> str:
-    return _join("regions", name)
-
-
-class _Validator:
-    def __init__(self, scene: Scene):
-        self.scene = scene
-        self.source = scene.source
-
-    def fail(self, field: str, reason: str):
-        raise SceneError(self.source, field, reason)
-
-    def run(self) -> None:
-        self.names()
-        self.references()
-        obstacle_geoms = self.obstacles()
-        self.regions(obstacle_geoms)
-        self.reachability()
-
-    def names(self) -> None:
-        for kind, items in (("flows", self.scene.flows), ("attractors", self.scene.attractors)):
-            seen: dict[str, int] = {}
-            for i, item in enumerate(items):
-                if item.name in seen:
-                    self.fail(f"{kind}[{i}].name", f"duplicate name {item.name!r} (also {kind}[{seen[item.name]}])")
-                seen[item.name] = i
-        seen_regions: set[str] = set()
-        for region in self.scene.regions:
-            if region.name in seen_regions:
-                self.fail(_region_path(region.name), "duplicate region name")
-            seen_regions.add(region.name)
-
-    def _known(self, name: str, known: list[str], path: str, what: str) -> None:
-        if name not in known:
-            close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
-            if close:
-                hint = f"; did you mean '{close[0]}'?"
-            else:
-                hint = "; known: " + (", ".join(known) if known else f"(no {what}s defined)")
-            self.fail(path, f"unknown {what} {name!r}{hint}")
-
-    def references(self) -> None:
-        regions = [r.name for r in self.scene.regions]
-        flows = [f.name for f in self.scene.flows]
-        for i, f in enumerate(self.scene.flows):
-            self._known(f.source, regions, f"flows[{i}].source", "region")
-            for j, w in enumerate(f.waypoints):
-                self._known(w, regions, f"flows[{i}].waypoints[{j}]", "region")
-            self._known(f.sink, regions, f"flows[{i}].sink", "region")
-            if f.sink == f.source and not f.waypoints:
-                self.fail(f"flows[{i}].sink", f"equals source {f.source!r} and the flow has no waypoints")
-        for i, a in enumerate(self.scene.attractors):
-            self._known(a.region, regions, f"attractors[{i}].region", "region")
-            for j, name in enumerate(a.flows):
-                self._known(name, flows, f"attractors[{i}].flows[{j}]", "flow")
-        for name, _ in self.scene.domain.flow_mix:
-            self._known(name, flows, _join("domain.flow_mix", name), "flow")
-
-    def obstacles(self) -> list:
-        obstacles = self.scene.obstacles
-        if len(obstacles) > MAX_OBSTACLES:
-            self.fail("obstacles", f"at most {MAX_OBSTACLES} obstacles, got {len(obstacles)}")
-        vertices = np.cumsum([len(o.vertices) if isinstance(o, Polygon) else 0 for o in obstacles])
-        if len(vertices) and vertices[-1] > MAX_POLYGON_VERTICES:
-            first = int(np.searchsorted(vertices, MAX_POLYGON_VERTICES, side="right"))
-            self.fail(f"obstacles[{first}].vertices", f"the scene's polygons have {int(vertices[-1])} vertices "
-                                                      f"in all, more than the {MAX_POLYGON_VERTICES} allowed")
-        box = self.scene.bounds.to_shapely()
-        geoms = []
-        for i, obstacle in enumerate(self.scene.obstacles):
-            path = f"obstacles[{i}]"
-            if isinstance(obstacle, Polygon):
-                if len(obstacle.vertices) < 3:
-                    self.fail(f"{path}.vertices", f"a polygon needs >= 3 vertices, got {len(obstacle.vertices)}")
-                geom = obstacle.to_shapely()
-                if not geom.is_valid:
-                    self.fail(f"{path}.vertices", f"not a simple polygon ({shapely.is_valid_reason(geom)})")
-                if geom.area <= 1e-9:
-                    self.fail(f"{path}.vertices", "polygon has zero area")
-            else:
-                geom = obstacle.to_shapely()
-                if not geom.is_valid or geom.area <= 1e-12:
-                    self.fail(path, "shape has zero area")
-            if geom.intersection(box).area <= 0.0:
-                self.fail(path, "lies entirely outside the bounds")
-            geoms.append(geom)
-        if len(geoms) > 1:
-            first, second = shapely.STRtree(geoms).query(geoms, predicate="intersects")
-            pairs = first < second
-            if pairs.sum() > MAX_OBSTACLE_CONTACTS:
-                worst = int(np.bincount(first[pairs], minlength=len(geoms)).argmax())
-                self.fail("obstacles", f"{int(pairs.sum())} pairs of obstacles touch or overlap, more than the "
-                                       f"{MAX_OBSTACLE_CONTACTS} allowed (obstacles[{worst}] touches the most); "
-                                       "merge overlapping obstacles into polygons")
-        return geoms
-
-    def regions(self, obstacle_geoms: list) -> None:
-        box = self.scene.bounds.to_shapely()
-        union = shapely.union_all(obstacle_geoms) if obstacle_geoms else shapely.GeometryCollection()
-        for region in self.scene.regions:
-            path = _region_path(region.name)
-            geom = region.to_shapely()
-            if geom.area <= 0.0:
-                self.fail(path, "region has zero area")
-            cx, cy = region.center
-            center = shapely.Point(cx, cy)
-            if not box.covers(center):
-                self.fail(f"{path}.center", f"centre ({_fmt(cx)}, {_fmt(cy)}) lies outside the bounds")
-            inside = geom.intersection(box).area / geom.area
-            if inside < 0.5:
-                self.fail(path, f"lies mostly outside the bounds (only {inside:.0%} of its area inside)")
-            for i, og in enumerate(obstacle_geoms):
-                if og.covers(center):
-                    self.fail(f"{path}.center", f"centre ({_fmt(cx)}, {_fmt(cy)}) lies inside obstacles[{i}]")
-            if obstacle_geoms:
-                covered = geom.intersection(union).area / geom.area
-                if covered > 0.5:
-                    self.fail(path, f"lies mostly inside obstacles ({covered:.0%} of its area covered)")
-
-    def reachability(self) -> None:
-        if not self.scene.flows:
-            return
-        components = _RegionComponents(self.scene)
-        route_components: dict[str, set[int]] = {}
-        for i, f in enumerate(self.scene.flows):
-            stops = [(f.source, f"flows[{i}].source")]
-            stops += [(w, f"flows[{i}].waypoints[{j}]") for j, w in enumerate(f.waypoints)]
-            stops += [(f.sink, f"flows[{i}].sink")]
-            reached = components.of(stops[0][0])
-            if not reached:
-                self.fail(_region_path(f.source), components.no_cell_reason())
-            visited = set(reached)
-            previous = f.source
-            for name, path in stops[1:]:
-                here = components.of(name)
-                if not here:
-                    self.fail(_region_path(name), components.no_cell_reason())
-                reached = reached & here
-                if not reached:
-                    self.fail(
-                        path,
-                        f"region {name!r} cannot be reached from {previous!r}: obstacles separate them "
-                        f"for a pedestrian of radius {components.radius:g} m",
-                    )
-                visited |= reached
-                previous = name
-            route_components[f.name] = visited
-        for i, a in enumerate(self.scene.attractors):
-            here = components.of(a.region)
-            if not here:
-                self.fail(_region_path(a.region), components.no_cell_reason())
-            for name in a.flows or tuple(route_components):
-                if not here & route_components[name]:
-                    self.fail(
-                        f"attractors[{i}].region",
-                        f"region {a.region!r} cannot be reached by flow {name!r} "
-                        f"for a pedestrian of radius {components.radius:g} m",
-                    )
-
-
-class _RegionComponents:
-    """Connected components of free space (obstacles inflated by the smallest pedestrian radius),
-    and which of them each region touches."""
-
-    def __init__(self, scene: Scene):
-        from scipy import ndimage
-
-        from testbed.geometry import conservative_occupancy
-
-        self.scene = scene
-        self.radius = scene.pedestrians.radius_min
-        resolution = max(REACH_RESOLUTION, math.sqrt(scene.bounds.area / _MAX_REACH_CELLS))
-        self.grid, blocked = conservative_occupancy(scene, resolution, inflate=self.radius)  # (ny, nx) bool
-        self.labels, self.count = ndimage.label(~blocked)
-        self._centres = self.grid.cell_centers()  # (ny, nx, 2) [m]
-        self._cache: dict[str, set[int]] = {}
-
-    def no_cell_reason(self) -> str:
-        return (
-            f"no walkable cell: obstacles or the boundary, inflated by the pedestrian radius "
-            f"{self.radius:g} m, cover the whole region"
-        )
-
-    def of(self, name: str) -> set[int]:
-        """Labels of the free components that region ``name`` touches (empty: none)."""
-        if name not in self._cache:
-            region = self.scene.region(name)
-            xmin, ymin, xmax, ymax = region.to_shapely().bounds
-            (y0, x0), (y1, x1) = self.grid.to_index(np.array([[xmin, ymin], [xmax, ymax]]))
-            window = self._centres[y0 : y1 + 1, x0 : x1 + 1]  # (h, w, 2) [m]
-            labels = self.labels[y0 : y1 + 1, x0 : x1 + 1]
-            inside = region.contains(window.reshape(-1, 2)).reshape(labels.shape)
-            found = np.unique(labels[inside])
-            if found.size == 0:  # a region smaller than a cell: use the cell under its centre
-                (iy, ix), = self.grid.to_index(np.asarray(region.center, dtype=float))
-                found = self.labels[iy, ix : ix + 1]
-            self._cache[name] = {int(v) for v in found if v > 0}
-        return self._cache[name]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -11,10 +11,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import testbed.scene_loader as scene_loader
+import testbed.scene.toml_format as toml_format
 from testbed.errors import UserError
-from testbed.scene import Circle, Polygon, Rectangle, Scene, SceneError, Wall, load_scene, scene_from_dict
-from testbed.scene_loader import parse_scene, read_scene_file, scene_to_dict, validate_scene
+from testbed.scene import (Circle, Polygon, Rectangle, Scene, SceneError, Wall, load_scene, parse_scene, scene_to_dict,
+                           validate_scene)
 
 
 def base() -> dict:
@@ -46,7 +46,7 @@ def base() -> dict:
 
 
 def docstring_example() -> str:
-    doc = scene_loader.__doc__
+    doc = toml_format.__doc__
     block = doc[doc.index("::\n\n    name") + 3 : doc.index("Errors are")]
     return "\n".join(line[4:] for line in block.splitlines())
 
@@ -70,7 +70,7 @@ def test_docstring_example_loads(tmp_path):
     scene = load_scene(path)
     assert scene.name == "kiosk_corridor" and scene.source == str(path)
     assert len(scene.obstacles) == 4 and len(scene.flows) == 2 and len(scene.attractors) == 1
-    assert scene_from_dict(scene_to_dict(scene), str(path)) == scene
+    assert parse_scene(scene_to_dict(scene), str(path)) == scene
 
 
 def test_scene_to_dict_round_trips():
@@ -290,7 +290,7 @@ def test_toml_syntax_error_names_file_and_line(tmp_path):
     path = tmp_path / "broken.toml"
     path.write_text('name = "x"\n[bounds]\nxmin = 0\nxmax = = 3\n')
     with pytest.raises(SceneError) as info:
-        read_scene_file(path)
+        load_scene(path)
     assert info.value.source == str(path)
     assert info.value.field.startswith("line 4")
     assert info.value.reason.startswith("invalid TOML")
@@ -392,7 +392,7 @@ def test_fuzz_mutated_valid_scene(mutations):
 def test_fuzz_random_bytes(tmp_path_factory, raw):
     path = tmp_path_factory.mktemp("fuzz") / "scene.toml"
     path.write_bytes(raw)
-    assert_loads_or_scene_error(lambda: read_scene_file(path))
+    assert_loads_or_scene_error(lambda: load_scene(path))
 
 
 @FUZZ

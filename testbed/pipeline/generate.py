@@ -29,6 +29,7 @@ import numpy as np
 from testbed import OBS_DT, T_OBS, T_PRED
 from testbed.data.dataset import DATASET_FORMAT, DATASET_VERSION, MANIFEST, file_problem, sha256_of
 from testbed.errors import UserError
+from testbed.parallel import Backend
 
 __all__ = ["EXPORTS", "GenerateConfig", "GenerateResult", "plan_shards", "make_shard", "generate_dataset"]
 
@@ -155,7 +156,7 @@ def make_shard(spec: dict) -> dict:
     from scenes import parse_procedural_spec
     from scenes.procedural import sample_scene
     from testbed.data.formats import eth_ucy_text, trajnet_text, windows_bytes
-    from testbed.data.simulated import simulate_tracks
+    from testbed.pipeline.simulate import simulate_tracks
     from testbed.data.windows import extract_windows
 
     scene = sample_scene(spec["family"], spec["seed"], **spec["overrides"])
@@ -273,21 +274,19 @@ def _shard_problem(path: Path, record: dict, *, checksum: bool) -> str | None:
     return None
 
 
-def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str = "local", workers: int | None = None,
-                     address: str | None = None, retries: int = 2, timeout_s: float | None = None,
-                     verify: bool = True,
-                     progress: bool = True) -> GenerateResult:
+def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: Backend | str = "local",
+                     verify: bool = True, progress: bool = True) -> GenerateResult:
     """Generate (or finish) the dataset of ``config`` in folder ``path``; see the module docstring.
 
     verify: on resume, check the SHA-256 of finished shards (default), not only their sizes; a
     damaged shard is named on stderr and made again, never counted as finished.
-    backend, workers, address, retries, timeout_s: see :func:`testbed.parallel.run_jobs`.
+    backend: a :class:`testbed.parallel.Backend` (or its kind).
     Writes ``manifest.json`` at the end, also when interrupted or when jobs failed.
     """
     from testbed.data.formats import write_bytes_atomic
-    from testbed.parallel import Job, check_backend, run_jobs
+    from testbed.parallel import Job, run_jobs
 
-    check_backend(backend, workers=workers, address=address, retries=retries, timeout_s=timeout_s)  # before writing
+    backend = Backend.of(backend)  # options checked before anything is written
     from testbed.inputs import make_output_dir
 
     path = Path(path)
@@ -332,8 +331,7 @@ def generate_dataset(config: GenerateConfig, path: str | Path, *, backend: str =
 
     try:
         if todo:
-            report = run_jobs([Job(s["name"], make_shard, (s,)) for s in todo], backend=backend, workers=workers,
-                              address=address, retries=retries, timeout_s=timeout_s, on_result=store,
+            report = run_jobs([Job(s["name"], make_shard, (s,)) for s in todo], backend, on_result=store,
                               progress="generating scenes" if progress else None)
             result.report = report
             result.failures = report.failures

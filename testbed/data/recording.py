@@ -5,7 +5,7 @@ header stored as a ``uint8`` array under the key ``header``. Format ``testbed-ep
 
 header (JSON object)
     format "testbed-episode"; version 1; scene: the scene as its TOML-shaped dict
-    (:func:`testbed.scene_loader.scene_to_dict`); dt: step [s]; num_steps; layers: the optional
+    (:func:`testbed.scene.scene_to_dict`); dt: step [s]; num_steps; layers: the optional
     layers present (names below); metrics: names of the per-step metrics; robot: null or
     {radius [m], goal [x, y] [m] or null, goal_radius [m] or null, sensor_range [m] or null};
     example_past_steps: how many of an example's points are its observed past (the rest is its
@@ -219,7 +219,7 @@ class EpisodeWriter:
 
     def __init__(self, scene, dt: float = OBS_DT, robot: RobotSpec | None = None, info: Mapping | None = None,
                  example_past_steps: int = T_OBS):
-        from testbed.scene_loader import scene_to_dict
+        from testbed.scene import scene_to_dict
 
         self.scene_dict = scene if isinstance(scene, dict) else scene_to_dict(scene)
         if not dt > 0:
@@ -474,7 +474,7 @@ def read_recording(path) -> EpisodeRecording:
         raise RecordingError(path, f"not a readable npz file ({type(err).__name__}: {err})") from None
     _validate(path, header, arrays)
     from testbed.scene import SceneError
-    from testbed.scene_loader import parse_scene
+    from testbed.scene import parse_scene
 
     try:
         scene = parse_scene(header["scene"], f"{path}:header.scene")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Union
 
 import numpy as np
@@ -38,8 +37,6 @@ __all__ = [
     "SimSettings",
     "Scene",
     "SceneError",
-    "load_scene",
-    "scene_from_dict",
 ]
 
 Point = tuple[float, float]
@@ -376,17 +373,3 @@ class Scene:
         if not self.obstacles:
             return shapely.GeometryCollection()
         return shapely.union_all([o.to_shapely() for o in self.obstacles])
-
-
-def scene_from_dict(data: dict, source: str | None = None) -> Scene:
-    """Build and validate a scene from a TOML-shaped dict; raises :class:`SceneError`."""
-    from testbed.scene_loader import parse_scene
-
-    return parse_scene(data, source)
-
-
-def load_scene(path: str | Path) -> Scene:
-    """Load and validate a scene file (TOML); raises :class:`SceneError` naming file, field, reason."""
-    from testbed.scene_loader import read_scene_file
-
-    return read_scene_file(Path(path))
