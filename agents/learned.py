@@ -175,7 +175,7 @@ def load_policy(path: Path) -> tuple[dict, _MLP]:
 
 
 # -- training ---------------------------------------------------------------------------------------
-def _path_frame_env_class():
+def path_frame_env_class():
     import gymnasium as gym
     from gymnasium import spaces
 
@@ -210,7 +210,7 @@ def _path_frame_env_class():
 
 def __getattr__(name):
     if name == "PathFrameEnv":
-        return _path_frame_env_class()
+        return path_frame_env_class()
     raise AttributeError(name)
 
 
@@ -258,7 +258,7 @@ def train(out: Path, total_steps: int = 120_000, max_minutes: float = 14.0, seed
     torch.set_num_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    PathFrameEnv = _path_frame_env_class()
+    PathFrameEnv = path_frame_env_class()
 
     def maker(spec, density, visible):
         return lambda: PathFrameEnv(CrowdNavEnv(scene=spec, density=density, robot_visible=visible, time_limit=40.0))

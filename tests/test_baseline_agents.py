@@ -67,10 +67,10 @@ def test_exported_policy_acts_like_the_sb3_policy(tmp_path):
     import torch
     from stable_baselines3 import PPO
 
-    from agents.learned import LearnedPolicy, _path_frame_env_class, export_policy, feature_size, features
+    from agents.learned import LearnedPolicy, path_frame_env_class, export_policy, feature_size, features
 
     torch.manual_seed(0)
-    env = _path_frame_env_class()(CrowdNavEnv(scene=write_scene(tmp_path, CORRIDOR), time_limit=10.0))
+    env = path_frame_env_class()(CrowdNavEnv(scene=write_scene(tmp_path, CORRIDOR), time_limit=10.0))
     model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, policy_kwargs={"net_arch": [32, 32]}, seed=0,
                 device="cpu")
     path = export_policy(model, tmp_path / "p.safetensors")

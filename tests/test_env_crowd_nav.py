@@ -8,7 +8,7 @@ from gymnasium.utils.env_checker import check_env
 import testbed.env
 from env_scenes import CORRIDOR, EMPTY_ROOM, write_scene
 from testbed.env import CrowdNavEnv
-from testbed.env.crowd_nav import _swept_clearance
+from testbed.env.crowd_nav import swept_clearance
 from testbed.env.perception import PeopleFrame
 
 
@@ -164,7 +164,7 @@ def test_swept_clearance_matches_dense_sampling():
             p = c0.positions[j0] + t * (c1.positions[j1] - c0.positions[j0])
             best = min(best, np.min(np.linalg.norm(p - robot, axis=1)) - c1.radii[j1])
         best = min(best, np.linalg.norm(c1.positions[2] - r1) - c1.radii[2])  # id 7 appeared
-        assert _swept_clearance(r0, r1, 0.3, c0, c1) == pytest.approx(best - 0.3, abs=1e-6)
+        assert swept_clearance(r0, r1, 0.3, c0, c1) == pytest.approx(best - 0.3, abs=1e-6)
 
 
 def test_time_limit_truncates(room):

@@ -5,7 +5,7 @@ import pytest
 
 from testbed.cli import main
 from testbed.data.formats import read_eth_ucy
-from testbed.experiments.eval_prediction import evaluate_tracks, paper_reference
+from testbed.experiments.eval_prediction import PAPER_RESULTS, evaluate_tracks, paper_reference
 from testbed.predict import ConstantVelocity, CVMS
 
 
@@ -40,8 +40,12 @@ def test_cli_writes_json_and_plot(tmp_path, capsys):
     out = tmp_path / "out" / "res.json"
     assert main(["eval-pred", str(f), "--predictors", "cv,knn_stes,mix", "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "| hotel_like.txt |" in text and "0.10 / 0.13" in text
     data = json.loads(out.read_text())
+    assert "| hotel_like.txt |" in text
+    for r in data["results"]:  # every predictor's numbers are in the printed table
+        assert f"{r['min_ade']:.3f} / {r['min_fde']:.3f}" in text
+    ade, fde = PAPER_RESULTS["TrajICL (paper)"]["hotel"]  # a file named like HOTEL gets the paper's row
+    assert f"{ade:.2f} / {fde:.2f}" in text
     assert {r["predictor"] for r in data["results"]} == {"cv", "knn_stes", "mix"}
     assert out.with_suffix(".png").stat().st_size > 1000
 

@@ -174,9 +174,9 @@ def test_bench_predict_fields_and_medium_shape(tmp_path):
 
 
 def test_bench_sim_jupedsim_row():
-    from testbed.experiments.bench_sim import _bench_jupedsim, bench_scene, format_markdown
+    from testbed.experiments.bench_sim import bench_jupedsim, bench_scene, format_markdown
 
-    res = _bench_jupedsim(bench_scene(20), 1, 1, 0, 0)
+    res = bench_jupedsim(bench_scene(20), 1, 1, 0, 0)
     try:
         import jupedsim  # noqa: F401
     except ImportError:

@@ -47,12 +47,12 @@ def test_plot_files(tmp_path):
 
 
 def test_adaptation_plot_uses_the_helpers(tmp_path):
-    from testbed.experiments.adaptation import _plot
+    from testbed.experiments.adaptation import plot_adaptation
 
     per_layout = [{"layout": lay, "method": m, "min_fde": v, "min_ade": v / 2} for lay in ("x", "y")
                   for m, v in (("zero_shot", 2.0), ("pg_es_min", 1.5))]
     payload = {"summary": {"zero_shot": {"min_fde": 2.0}, "pg_es_min": {"min_fde": 1.5}}, "layouts": [["x", 0], ["y", 1]],
                "per_layout": per_layout, "pool_curve": [{**r, "fraction": f} for r in _rows()[:1] for f in (0.1, 1.0)],
                "examples_curve": [{"num_examples": m, "min_ade": 1.0, "min_fde": 2.0 - m / 10} for m in (0, 4, 8)]}
-    _plot(payload, tmp_path)
+    plot_adaptation(payload, tmp_path)
     assert (tmp_path / "adaptation.png").exists() and (tmp_path / "icl_gain.png").exists()

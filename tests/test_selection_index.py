@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from testbed.predict.selection import STESIndex, _kd_order, stes_scores, top_m
+from testbed.predict.selection import STESIndex, kd_order, stes_scores, top_m
 
 P = 3000  # above STESIndex.DENSE_BELOW: the block search runs
 
@@ -87,7 +87,7 @@ def test_shapes_and_errors():
 def test_kd_order_is_a_permutation_of_compact_leaves():
     rng = np.random.default_rng(5)
     key = rng.normal(size=(1000, 3)) * [10.0, 1.0, 0.1]
-    order = _kd_order(key, 64)
+    order = kd_order(key, 64)
     assert sorted(order) == list(range(1000))
     leaves = key[order[:960]].reshape(15, 64, 3)
     spread = (leaves.max(1) - leaves.min(1))[:, 0]

@@ -6,7 +6,7 @@ import numpy as np
 from sim_scenes import door_scene
 from testbed.scene import Circle, Rectangle, Region
 from testbed.sim import RouteMap, SimConfig, Simulator, sample_directions
-from testbed.sim.simulator import _RegionShapes
+from testbed.sim.simulator import RegionShapes
 from testbed.sim.steering import Agents, NeighbourList, SocialForceParams, interaction_force
 from testbed.sim.world import PhysicsWorld
 
@@ -59,7 +59,7 @@ def test_region_shapes_agree_with_region_contains():
     rng = np.random.default_rng(0)
     pts = rng.uniform(-3, 7, (5000, 2))
     which = rng.integers(0, 3, 5000)
-    got = _RegionShapes(regions).contains(which, pts)
+    got = RegionShapes(regions).contains(which, pts)
     want = np.zeros(5000, bool)
     for k, region in enumerate(regions):
         want[which == k] = region.contains(pts[which == k])
@@ -83,6 +83,6 @@ def test_stacked_direction_lookup_matches_each_field():
 def test_bounds_edges_give_inward_normals():
     sim = Simulator(door_scene(), seed=0, config=SimConfig(record=False))
     pts = np.array([[0.1, 5.0], [19.9, 7.0], [3.0, 0.1], [3.0, 9.9]])
-    d, n = sim.obstacles.clearance(pts)
+    d, n = sim.clearance_field.clearance(pts)
     np.testing.assert_allclose(d, 0.1, atol=1e-12)
     np.testing.assert_array_equal(n, [[1, 0], [-1, 0], [0, 1], [0, -1]])

@@ -6,7 +6,7 @@ import pytest
 from sim_scenes import DOOR_Y, door_scene
 from testbed.scene import Bounds, Flow, Rectangle, Region, Scene, SceneError, Wall
 from testbed.sim import Simulator
-from testbed.sim.obstacle_field import exact_clearance
+from testbed.sim.clearance import exact_clearance
 from testbed.sim.routing import RouteMap, RoutingParams, route_map
 
 

@@ -58,10 +58,10 @@ def test_obstacles_stop_a_disc():
 
 
 def test_obstacle_field_matches_exact_distances():
-    from testbed.sim.obstacle_field import ObstacleField, exact_clearance
+    from testbed.sim.clearance import ClearanceField, exact_clearance
 
     scene = door_scene()
-    field = ObstacleField(scene)
+    field = ClearanceField(scene)
     pts = np.random.default_rng(1).uniform([0, 0], [20, 10], (2000, 2))
     d, n = field.clearance(pts)
     ref = exact_clearance(scene, pts)

@@ -9,7 +9,7 @@ from safetensors.torch import save_file
 from testbed.errors import UserError
 from testbed.predict.trajicl import TrajICL, load_checkpoint, preset, save_checkpoint
 from testbed.predict.trajicl.checkpoint import load_tensors, read_checkpoint_header, save_tensors
-from test_trajicl_model import _random_batch
+from trajicl_synthetic import random_batch
 
 @pytest.fixture()
 def saved(tmp_path):
@@ -24,7 +24,7 @@ def test_round_trip_gives_identical_predictions(saved):
     loaded, meta = load_checkpoint(path)
     assert meta == {"stage": 2, "note": "round trip"}
     assert loaded.config == model.config and not loaded.training
-    batch = _random_batch()
+    batch = random_batch()
     assert torch.equal(loaded(batch).pred, model(batch).pred)
     header = read_checkpoint_header(path)
     assert header["format"] == "trajicl" and header["config"]["d_model"] == 32

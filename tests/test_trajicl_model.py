@@ -9,30 +9,17 @@ import pytest
 import torch
 
 from testbed.errors import UserError
-from testbed.predict.trajicl import TrajICL, TrajICLBatch, collate_windows, count_parameters, preset
+from testbed.predict.trajicl import TrajICL, collate_windows, count_parameters, preset
 from testbed.predict.trajicl.batch import AugmentConfig, drop_least_similar
 from testbed.predict.trajicl.config import TrajICLConfig
 from testbed.predict.trajicl.model import winner_takes_all_loss
 from testbed.predict.trajicl.position import similarity_rank_encoding, slot_ranks
-from trajicl_synthetic import synthetic_windows
+from trajicl_synthetic import random_batch, synthetic_windows
 
 
 def _model(**overrides) -> TrajICL:
     torch.manual_seed(0)
     return TrajICL(preset("tiny", **overrides)).eval()
-
-
-def _random_batch(B=3, M=4, N=5, seed=0) -> TrajICLBatch:
-    g = torch.Generator().manual_seed(seed)
-    query_mask = torch.rand(B, N, 9, generator=g) > 0.3
-    query_mask[:, 0] = True
-    query_mask[:, -1] = False  # one fully padded agent
-    ex_mask = torch.rand(B, M, N, 21, generator=g) > 0.3
-    ex_mask[:, :, 0] = True
-    q = torch.randn(B, N, 9, 2, generator=g) * query_mask[..., None]
-    e = torch.randn(B, M, N, 21, 2, generator=g) * ex_mask[..., None]
-    return TrajICLBatch(q, query_mask, e, ex_mask, torch.randn(B, M, 2, generator=g),
-                        torch.ones(B, M, dtype=torch.bool), torch.randn(B, 12, 2, generator=g))
 
 
 def test_parameter_counts_of_presets():
@@ -54,7 +41,7 @@ def test_config_validation_names_the_field():
 
 def test_output_shape_and_loss_matches_brute_force():
     model = _model()
-    batch = _random_batch()
+    batch = random_batch()
     out = model(batch)
     assert out.pred.shape == (3, 20, 12, 2)
     pred, target = out.pred.detach().numpy(), batch.target.numpy()
@@ -75,7 +62,7 @@ def test_wta_gradient_only_reaches_the_best_mode():
 
 def test_masked_values_do_not_change_the_output():
     model = _model()
-    batch = _random_batch()
+    batch = random_batch()
     ref = model(batch).pred
     noisy = dataclasses.replace(
         batch,
@@ -86,7 +73,7 @@ def test_masked_values_do_not_change_the_output():
 
 def test_fully_masked_agents_and_examples_give_finite_output():
     model = _model()
-    batch = _random_batch()
+    batch = random_batch()
     batch.query_mask[:, 1:] = False  # only the target is observed
     batch.query_mask[0, 0, :8] = False  # a target seen only at its last step
     batch.ex_mask[:, :, 1:] = False
@@ -99,7 +86,7 @@ def test_fully_masked_agents_and_examples_give_finite_output():
 
 def test_invalid_examples_are_the_same_as_no_examples():
     model = _model()
-    batch = _random_batch()
+    batch = random_batch()
     batch.ex_valid[1, :] = False
     none = dataclasses.replace(batch, ex_traj=batch.ex_traj[:, :0], ex_mask=batch.ex_mask[:, :0],
                                ex_rel=batch.ex_rel[:, :0], ex_valid=batch.ex_valid[:, :0])
@@ -110,7 +97,7 @@ def test_invalid_examples_are_the_same_as_no_examples():
 
 def test_precomputed_example_features_equal_the_full_path():
     model = _model()
-    batch = _random_batch()
+    batch = random_batch()
     batch.ex_valid[0, 0] = False
     B, M, N, T, _ = batch.ex_traj.shape
     feat = model.encode_examples(batch.ex_traj.reshape(B * M, N, T, 2), batch.ex_mask.reshape(B * M, N, T))
@@ -119,7 +106,7 @@ def test_precomputed_example_features_equal_the_full_path():
 
 
 def test_example_order_only_matters_through_srpe():
-    batch = _random_batch()
+    batch = random_batch()
     perm = torch.tensor([2, 0, 3, 1])
     shuffled = dataclasses.replace(batch, ex_traj=batch.ex_traj[:, perm], ex_mask=batch.ex_mask[:, perm],
                                    ex_rel=batch.ex_rel[:, perm], ex_valid=batch.ex_valid[:, perm])
@@ -130,7 +117,7 @@ def test_example_order_only_matters_through_srpe():
 
 
 def test_rcpe_makes_the_output_depend_on_ex_rel():
-    batch = _random_batch()
+    batch = random_batch()
     moved = dataclasses.replace(batch, ex_rel=batch.ex_rel + 3.0)
     assert not torch.allclose(_model()(batch).pred, _model()(moved).pred, atol=1e-4)
     assert torch.allclose(_model(use_rcpe=False)(batch).pred, _model(use_rcpe=False)(moved).pred, atol=1e-6)
@@ -145,19 +132,19 @@ def test_srpe_ranks_and_values():
 
 def test_every_parameter_gets_a_gradient():
     model = _model().train()
-    model(_random_batch()).loss.backward()
+    model(random_batch()).loss.backward()
     unused = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert unused == []
 
 
 def test_post_norm_paper_layout_runs():
     model = _model(norm_first=False, dropout=0.1).train()
-    out = model(_random_batch())
+    out = model(random_batch())
     assert torch.isfinite(out.loss)
 
 
 def test_batch_validate_names_the_bad_field():
-    batch = _random_batch()
+    batch = random_batch()
     batch.validate(21)
     with pytest.raises(UserError, match="ex_rel"):
         dataclasses.replace(batch, ex_rel=batch.ex_rel[:, :2]).validate()

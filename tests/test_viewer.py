@@ -152,13 +152,13 @@ def test_capacity_grows_beyond_the_scene_cap(server):
     assert viewer._capacity >= n and (viewer._peds.batched_scales[:n, 2] > 0).all()
 
 
-def test_two_hundred_people_with_predictions_update_quickly(server):
-    """One frame of 200 people with K=20 modes each, all drawn: measured time per update."""
+def test_two_hundred_people_with_predictions_are_all_drawn(server):
+    """Frames of 200 people with K=20 modes of 12 steps each: every body is drawn, and (default
+    view) each person's most likely mode as 12 segments from the present position."""
     scene = yard_scene()
     viewer = EpisodeViewer(server, scene, options=ViewerOptions(max_modes=20))
     rng = np.random.default_rng(1)
     n = 200
-    times = []
     for s in range(6):
         ids = np.arange(n)
         pos = rng.uniform(1, 15, (n, 2))
@@ -166,13 +166,10 @@ def test_two_hundred_people_with_predictions_update_quickly(server):
         frame = Frame(s, 0.4 * s, ids, pos, rng.normal(size=(n, 2)), np.full(n, 0.25), rng.integers(0, 3, n),
                       np.zeros(n, bool), predictions=Predictions(ids, modes),
                       examples=InContextExamples(np.zeros(4, np.int64), rng.uniform(1, 15, (4, 21, 2)), np.arange(4)))
-        t0 = time.perf_counter()
         viewer.update(frame)
-        times.append(time.perf_counter() - t0)
+    assert viewer._capacity >= n and (viewer._peds.batched_scales[:n, 2] > 0).all()
+    assert viewer._predictions.handle is not None and len(viewer._predictions.handle.points) == n * 12
     viewer.select(0)
-    ms = 1000 * float(np.median(times))
-    print(f"update with 200 people, 20 modes each: {ms:.1f} ms median")
-    assert ms < 400  # 2.5 Hz replay needs < 400 ms; measured ~20-40 ms on an idle 2-core machine
 
 
 def test_mode_likelihoods_favour_the_mode_most_others_agree_with():

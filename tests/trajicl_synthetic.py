@@ -40,3 +40,21 @@ def synthetic_windows(seed: int = 0, n_scenes: int = 2, **kwargs) -> list[Window
     rates = [0.0, 0.12, -0.12]
     return [extract_windows(synthetic_tracks(seed + 100 * i, turn_rate=rates[i % 3], **kwargs), stride=2,
                             n_max=6, scene=f"synthetic{i}") for i in range(n_scenes)]
+
+
+def random_batch(B=3, M=4, N=5, seed=0):
+    """A random TrajICLBatch of B queries, M examples, N agents (agent 0 observed, one padded)."""
+    import torch
+
+    from testbed.predict.trajicl import TrajICLBatch
+
+    g = torch.Generator().manual_seed(seed)
+    query_mask = torch.rand(B, N, 9, generator=g) > 0.3
+    query_mask[:, 0] = True
+    query_mask[:, -1] = False  # one fully padded agent
+    ex_mask = torch.rand(B, M, N, 21, generator=g) > 0.3
+    ex_mask[:, :, 0] = True
+    q = torch.randn(B, N, 9, 2, generator=g) * query_mask[..., None]
+    e = torch.randn(B, M, N, 21, 2, generator=g) * ex_mask[..., None]
+    return TrajICLBatch(q, query_mask, e, ex_mask, torch.randn(B, M, 2, generator=g),
+                        torch.ones(B, M, dtype=torch.bool), torch.randn(B, 12, 2, generator=g))

@@ -130,7 +130,7 @@ def _true_crowd(sim: Simulator) -> PeopleFrame:
     return PeopleFrame.of(s.ids, s.positions, s.radii)
 
 
-def _swept_clearance(r0: np.ndarray, r1: np.ndarray, robot_radius: float, c0: PeopleFrame, c1: PeopleFrame) -> float:
+def swept_clearance(r0: np.ndarray, r1: np.ndarray, robot_radius: float, c0: PeopleFrame, c1: PeopleFrame) -> float:
     """Smallest robot-pedestrian clearance [m] while the robot moves r0 -> r1 and everyone present at
     both instants moves linearly between their positions (people who just appeared: at the end)."""
     return min(_swept_clearance_parts(r0, r1, robot_radius, c0, c1))
@@ -139,7 +139,7 @@ def _swept_clearance(r0: np.ndarray, r1: np.ndarray, robot_radius: float, c0: Pe
 def _swept_clearance_parts(r0: np.ndarray, r1: np.ndarray, robot_radius: float, c0: PeopleFrame,
                            c1: PeopleFrame) -> tuple[float, float]:
     """(clearance to the people present at both instants, to those who just appeared) [m], as
-    :func:`_swept_clearance` (inf where nobody)."""
+    :func:`swept_clearance` (inf where nobody)."""
     both, i0, i1 = np.intersect1d(c0.ids, c1.ids, assume_unique=True, return_indices=True)
     best = np.inf
     if len(both):
@@ -371,7 +371,7 @@ class CrowdNavEnv(gym.Env):
         self.steps = 0
         self._done = False
         obs, slots = self._observation()
-        c_h = _swept_clearance(start, start, cfg.robot_radius, now, now)
+        c_h = swept_clearance(start, start, cfg.robot_radius, now, now)
         c_o = self.static_map.segment_clearance(start, start) - cfg.robot_radius
         info = self._info("running", "", c_h, c_o, slots, {"progress": 0.0, "discomfort": 0.0, "terminal": 0.0})
         info.update(start=start.copy(), goal=goal.copy(), collision_appeared=False,

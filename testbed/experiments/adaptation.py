@@ -311,7 +311,7 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
                "failed_layouts": [{"layout": f.key, "attempts": f.attempts, "error": f.error} for f in report.failures]}
     (out_dir / "adaptation.json").write_text(json.dumps(payload, indent=1))
     (out_dir / "adaptation.md").write_text(markdown_summary(payload))
-    _plot(payload, out_dir)
+    plot_adaptation(payload, out_dir)
     return payload, report
 
 
@@ -413,7 +413,7 @@ def markdown_summary(payload: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plot(payload: dict, out_dir: Path) -> None:
+def plot_adaptation(payload: dict, out_dir: Path) -> None:
     from testbed.experiments.plots import draw_error_against, plot_icl_gain
 
     import matplotlib

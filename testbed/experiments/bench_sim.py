@@ -194,7 +194,7 @@ def _bench_pysocialforce(scene: Scene, steps: int, repeats: int, warmup: int, se
     return BenchResult("pysocialforce", n, ms, float(n))
 
 
-def _bench_jupedsim(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> BenchResult:
+def bench_jupedsim(scene: Scene, steps: int, repeats: int, warmup: int, seed: int) -> BenchResult:
     n = scene.sim.max_population
     try:
         import jupedsim as jps
@@ -255,7 +255,7 @@ def run_bench(sizes=SIZES, repeats: int = 5, steps: int = 20, warmup: int = 5, s
             results.append(_bench_pysocialforce(scene, k, repeats, 1, seed))
         else:  # JuPedSim with pillars is slower still: fewer steps (and above N = 200 repeats) there
             k = steps if n < 200 else max(2, steps // 10)
-            results.append(_bench_jupedsim(scene, k, repeats if n <= 200 else min(repeats, 3), 1, seed))
+            results.append(bench_jupedsim(scene, k, repeats if n <= 200 else min(repeats, 3), 1, seed))
     return results
 
 

@@ -12,7 +12,7 @@ ZARA1. Targets (:data:`TARGETS`):
   walk their route; the raw arrived / spawned ratio is reported beside it;
 - obstacle penetration < 2 cm: the deepest a body (disc of its radius) reaches into an obstacle or
   through the scene bounds in any recorded frame, by the exact clearance of
-  :func:`~testbed.sim.obstacle_field.exact_clearance`.
+  :func:`~testbed.sim.clearance.exact_clearance`.
 
 Sampled scenes (``family_scenes`` per procedural family, group = the family's name) are measured
 beside the built-ins and summarised as a spread (:func:`spread`: the range of scene mean speeds
@@ -37,7 +37,7 @@ from testbed.data.tracks import Tracks
 from testbed.errors import UserError
 from testbed.experiments.motion_stats import MotionStats, motion_statistics
 from testbed.scene import Scene
-from testbed.sim.obstacle_field import exact_clearance
+from testbed.sim.clearance import exact_clearance
 from testbed.sim.simulator import SimConfig, Simulator
 
 __all__ = [

@@ -255,7 +255,7 @@ def _project(x: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return coords, np.sqrt(np.einsum("nd,nd->n", rest, rest))
 
 
-def _kd_order(key: np.ndarray, block: int) -> np.ndarray:
+def kd_order(key: np.ndarray, block: int) -> np.ndarray:
     """Permutation of the rows of ``key`` ``(P, k)`` whose consecutive runs of ``block`` rows are the
     leaves of a k-d tree: every node splits its rows along its widest coordinate, at the median
     rounded down to a multiple of ``block`` (so only the last leaf can be short). One sort per tree
@@ -483,13 +483,13 @@ class STESIndex:
         cp, rp = _project(self._pos, self._basis_p)
         cv, rv = _project(self._vel, self._basis_v)
         # position blocks: their rows, their rows' velocities, a position and a velocity box
-        self._p_index, self._p_safe = _blocked(_kd_order(cp, self.block), self.block)
+        self._p_index, self._p_safe = _blocked(kd_order(cp, self.block), self.block)
         self._p_rows = _BlockRows(self._pos, self._p_safe)
         self._pv_rows = _BlockRows(self._vel, self._p_safe)
         self._p_box = _Boxes(cp[self._p_safe], rp[self._p_safe])
         self._pv_box = _Boxes(cv[self._p_safe], rv[self._p_safe])
         # velocity blocks, for the velocity extremes
-        _, self._v_safe = _blocked(_kd_order(cv, self.block), self.block)
+        _, self._v_safe = _blocked(kd_order(cv, self.block), self.block)
         self._v_rows = _BlockRows(self._vel, self._v_safe)
         self._v_box = _Boxes(cv[self._v_safe], rv[self._v_safe])
 

@@ -1,7 +1,7 @@
 """Crowd simulator: pymunk world, social-force steering, routing around obstacles, spawning and
 despawning, the robot body, recording at the observation rate. :class:`Simulator` is the facade."""
 
-from testbed.sim.obstacle_field import ObstacleField, exact_clearance
+from testbed.sim.clearance import ClearanceField, exact_clearance
 from testbed.sim.population import STOP_DWELL, STOP_PASS, STOP_SINK, AgentTable, Arrival, Spawner
 from testbed.sim.recorder import TrackRecorder
 from testbed.sim.robot import RobotBody
@@ -24,7 +24,7 @@ __all__ = [
     "RoutingField",
     "route_map",
     "sample_directions",
-    "ObstacleField",
+    "ClearanceField",
     "exact_clearance",
     "Agents",
     "social_force",

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from testbed.scene import Flow, Scene, SceneError
-from testbed.sim.obstacle_field import ObstacleField
+from testbed.sim.clearance import ClearanceField
 from testbed.sim.routing import RouteMap
 
 __all__ = ["AgentTable", "Arrival", "Spawner", "STOP_PASS", "STOP_DWELL", "STOP_SINK"]
@@ -138,11 +138,11 @@ class Arrival:
 class Spawner:
     """Arrivals, placement and itineraries of new people for one scene."""
 
-    def __init__(self, scene: Scene, routes: RouteMap, obstacles: ObstacleField,
+    def __init__(self, scene: Scene, routes: RouteMap, clearance_field: ClearanceField,
                  rng: np.random.Generator, max_queue: int = 1000):
         self.scene = scene
         self.routes = routes
-        self.obstacles = obstacles
+        self.clearance_field = clearance_field
         self.rng = rng
         self.region_names = [r.name for r in scene.regions]
         self._region_index = {n: i for i, n in enumerate(self.region_names)}
@@ -302,7 +302,7 @@ class Spawner:
             ok = (d2 > gap * gap).all(axis=1)
             if not ok.any():
                 return ok
-        clear, _ = self.obstacles.clearance(cand)
+        clear, _ = self.clearance_field.clearance(cand)
         ok &= clear > cand_r + _SPAWN_MARGIN
         return ok
 

@@ -28,7 +28,7 @@ import numpy as np
 from testbed import OBS_DT
 from testbed.data.tracks import Tracks
 from testbed.scene import Behaviour, Circle, Scene
-from testbed.sim.obstacle_field import ObstacleField
+from testbed.sim.clearance import ClearanceField
 from testbed.sim.population import STOP_DWELL, STOP_PASS, STOP_SINK, AgentTable, Spawner
 from testbed.sim.recorder import TrackRecorder
 from testbed.sim.robot import RobotBody
@@ -165,7 +165,7 @@ class _StepPlan:
     interaction: np.ndarray | None = None
 
 
-class _RegionShapes:
+class RegionShapes:
     """The scene's regions as arrays, to test each of many points against its own region at once
     (the same test as :meth:`testbed.scene.Region.contains`)."""
 
@@ -224,9 +224,9 @@ class Simulator:
         if beh.corner_cutting > 0:
             routing = dataclasses.replace(routing, wall_cost=routing.wall_cost * (1.0 - beh.corner_cutting))
         self.routes = route_map(scene, routing)
-        self.obstacles = ObstacleField(scene, cfg.wall_resolution)
+        self.clearance_field = ClearanceField(scene, cfg.wall_resolution)
         self.world = PhysicsWorld(scene, cfg.physics)
-        self.spawner = Spawner(scene, self.routes, self.obstacles, self._rng_spawn, cfg.max_queue)
+        self.spawner = Spawner(scene, self.routes, self.clearance_field, self._rng_spawn, cfg.max_queue)
         targets = sorted({self.spawner._region_index[n] for f in scene.flows for n in (*f.waypoints, f.sink)}
                          | {self.spawner._region_index[a.region] for a in scene.attractors})
         self._dir_stack = np.stack([self.routes.field(scene.regions[r]).direction for r in targets]
@@ -234,7 +234,7 @@ class Simulator:
         self._stack_of_region = np.full(max(len(scene.regions), 1), -1, np.int64)
         self._stack_of_region[targets] = np.arange(len(targets))
         self._region_centers = np.array([r.center for r in scene.regions], float).reshape(-1, 2)
-        self._region_shapes = _RegionShapes(scene.regions)
+        self._region_shapes = RegionShapes(scene.regions)
         self._release = np.zeros((max(len(scene.regions), 1), 2))  # (period, offset) [s] per region
         for att in reversed(scene.attractors):  # the first attractor of a region decides
             self._release[self.spawner._region_index[att.region]] = (att.release_period, att.release_offset)
@@ -356,7 +356,7 @@ class Simulator:
             d_ped = float(np.min(np.linalg.norm(pos - rp, axis=1) - self.agents.radius) - robot.radius)
         else:
             d_ped = float("inf")
-        d_obs, _ = self.obstacles.clearance(rp[None])
+        d_obs, _ = self.clearance_field.clearance(rp[None])
         return d_ped, float(d_obs[0]) - robot.radius
 
     def _require_robot(self) -> RobotBody:
@@ -393,7 +393,7 @@ class Simulator:
             dist = np.sqrt(to[:, 0] * to[:, 0] + to[:, 1] * to[:, 1])
             direction[st] = to / np.maximum(dist, 1e-9)[:, None]
             speed[st] = np.minimum(a.speed[st], dist / _ARRIVE_TIME) * (dist > _STAND_TOLERANCE)
-        d_wall, n_wall = self.obstacles.clearance(pos)
+        d_wall, n_wall = self.clearance_field.clearance(pos)
         far = d_wall >= max(self.social.wall_cutoff, self._wall_reach) + cfg.physics_reach
         d_wall[far] = np.inf  # beyond reach: no wall force this step (as in later substeps)
         n_wall[far] = 0.0
@@ -419,7 +419,7 @@ class Simulator:
         d_wall = np.full(len(pos), np.inf)
         n_wall = np.zeros_like(pos)
         if near.size:
-            d_wall[near], n_wall[near] = self.obstacles.clearance(pos[near])
+            d_wall[near], n_wall[near] = self.clearance_field.clearance(pos[near])
         return d_wall, n_wall
 
     def _push_out_of_obstacles(self, plan: "_StepPlan", pos: np.ndarray, vel: np.ndarray, wall) -> None:
@@ -446,7 +446,7 @@ class Simulator:
             pos[hit] += (radii[hit] - d_wall[hit] + _PUSH_MARGIN)[:, None] * normal
             into = vel[hit, 0] * normal[:, 0] + vel[hit, 1] * normal[:, 1]
             vel[hit] -= np.minimum(into, 0.0)[:, None] * normal
-            d_wall[hit], n_wall[hit] = self.obstacles.clearance(pos[hit])
+            d_wall[hit], n_wall[hit] = self.clearance_field.clearance(pos[hit])
             hit = hit[d_wall[hit] < radii[hit]]
             if not hit.size:
                 break
@@ -594,7 +594,7 @@ class Simulator:
                 r = beh.wander_radius * np.sqrt(rng.random(move.size))
                 ang = rng.uniform(0.0, 2 * np.pi, move.size)
                 spot = a.anchor[move] + np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
-                clear, _ = self.obstacles.clearance(spot)
+                clear, _ = self.clearance_field.clearance(spot)
                 ok = clear > a.radius[move] + 0.05
                 a.stand_point[move[ok]] = spot[ok]
 

@@ -379,7 +379,7 @@ def interaction_force(
     """Everything but the goal term: pedestrian, robot, wall, group and fluctuation accelerations,
     ``(N, 2)`` [m/s^2], not clipped (see :func:`social_force` for the sum).
 
-    wall_distance ``(N,)`` [m], wall_normal ``(N, 2)``: :meth:`ObstacleField.clearance` of the positions.
+    wall_distance ``(N,)`` [m], wall_normal ``(N, 2)``: :meth:`ClearanceField.clearance` of the positions.
     others_positions ``(M, 2)`` [m], others_radii ``(M,)`` [m], others_velocities ``(M, 2)`` [m/s]
     (zero if omitted): extra discs the pedestrians avoid (a visible robot) but that get no force.
     pairs: candidate neighbour pairs over pedestrians then others, reused over several substeps:

@@ -26,7 +26,7 @@ from testbed.predict.trajicl.model import TrajICL
 __all__ = ["finetune"]
 
 
-def _held_out_minade(model: TrajICL, windows: WindowSet, chunk: int = 256) -> float:
+def held_out_minade(model: TrajICL, windows: WindowSet, chunk: int = 256) -> float:
     model.eval()
     total = 0.0
     with torch.no_grad():
@@ -82,7 +82,7 @@ def finetune(model: TrajICL, windows: WindowSet, *, steps: int = 200, lr: float 
     n = len(windows)
     best, best_step, best_state, since = float("inf"), 0, None, 0
     if held is not None:
-        best, best_state = _held_out_minade(tuned, held), copy.deepcopy(tuned.state_dict())
+        best, best_state = held_out_minade(tuned, held), copy.deepcopy(tuned.state_dict())
     ran = 0
     for step in range(steps):
         rows = rng.integers(0, n, size=min(batch_size, n))
@@ -95,7 +95,7 @@ def finetune(model: TrajICL, windows: WindowSet, *, steps: int = 200, lr: float 
         optimizer.step()
         ran = step + 1
         if held is not None and ran % eval_every == 0:
-            score = _held_out_minade(tuned, held)
+            score = held_out_minade(tuned, held)
             if score < best:
                 best, best_step, best_state, since = score, ran, copy.deepcopy(tuned.state_dict()), 0
             else:

@@ -16,10 +16,10 @@ import shapely
 from testbed.geometry import Grid, occupancy_grid
 from testbed.scene import Scene
 
-__all__ = ["ObstacleField", "exact_clearance"]
+__all__ = ["ClearanceField", "exact_clearance"]
 
 
-class ObstacleField:
+class ClearanceField:
     """Signed clearance [m] from the nearest obstacle surface (negative inside) and its normal.
 
     resolution: grid cell [m]; coarsened automatically so the grid stays under ``max_cells``.
