@@ -76,3 +76,12 @@ def test_eval_pred_json_records_protocol_seeds_and_checkpoint(tmp_path, capsys):
     assert s["per_window"] == pytest.approx(rows["cvm_s"]["min_fde"]) and s["ci95"][0] <= s["per_identity"] <= s["ci95"][1]
     pairs = {(d["a"], d["b"]) for d in data["paired"]}
     assert ("trajicl@pg_es", "trajicl@stes") in pairs
+
+
+def test_markdown_table_lines_and_alignment():
+    from testbed.experiments.report import markdown_table
+
+    assert markdown_table(["a", "b"], [[1, "x"], [2.5, ""]], align=".r") == [
+        "| a | b |", "|---|---:|", "| 1 | x |", "| 2.5 |  |"]
+    with pytest.raises(ValueError, match="row 0 has 1 cells"):
+        markdown_table(["a", "b"], [["only one"]])

@@ -32,12 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.pipeline.simulate import simulate_tracks
 from testbed.data.windows import WindowSet, extract_windows
 from testbed.errors import UserError
 from testbed.experiments.eval_prediction import evaluate_tracks, protocol_split, run_record
+from testbed.experiments.report import markdown_table
 from testbed.experiments.stats import paired_difference, summarise_errors
 from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
+from testbed.pipeline.simulate import simulate_tracks
 
 __all__ = ["AdaptationConfig", "EvalScene", "evaluation_scenes", "evaluate_layout", "run_adaptation", "METHODS",
            "markdown_summary", "GROUP_SEEDS", "GROUP_FAMILIES", "GROUP_GIVEN"]
@@ -364,27 +365,24 @@ def _targets(summary: dict) -> dict:
 
 def _summary_table(s: dict) -> list[str]:
     zs = s.get("zero_shot", {}).get("min_fde")
-    lines = ["| method | minADE20 [m] | minFDE20 [m] | minFDE vs zero-shot |", "|---|---|---|---|"]
-    for method, v in s.items():
-        rel = f"{100 * (v['min_fde'] / zs - 1):+.1f}%" if zs else ""
-        lines.append(f"| {method} | {v['min_ade']:.3f} | {v['min_fde']:.3f} | {rel} |")
-    return lines
+    body = [[method, f"{v['min_ade']:.3f}", f"{v['min_fde']:.3f}", f"{100 * (v['min_fde'] / zs - 1):+.1f}%" if zs else ""]
+            for method, v in s.items()]
+    return markdown_table(["method", "minADE20 [m]", "minFDE20 [m]", "minFDE vs zero-shot"], body)
 
 
 def _identity_tables(ident: dict, pairs: list[dict]) -> list[str]:
     lines = []
     if ident:
-        lines.append("\n| method | minFDE per window | per identity [95% CI] | identities |\n|---|---|---|---|")
-        for method, v in ident.items():
-            f = v["min_fde"]
-            lines.append(f"| {method} | {f['per_window']:.3f} | {f['per_identity']:.3f} "
-                         f"[{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}] | {f['n_identities']} |")
+        body = [[method, f"{f['per_window']:.3f}", f"{f['per_identity']:.3f} [{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}]",
+                 f["n_identities"]] for method, f in ((m, v["min_fde"]) for m, v in ident.items())]
+        table = markdown_table(["method", "minFDE per window", "per identity [95% CI]", "identities"], body)
+        lines += ["\n" + table[0], *table[1:]]
     pairs = [d for d in pairs if d["metric"] == "min_fde"]
     if pairs:
-        lines.append("\n| A | B | minFDE A - B per identity [95% CI] | relative | verdict |\n|---|---|---|---|---|")
-        for d in pairs:
-            lines.append(f"| {d['a']} | {d['b']} | {d['per_identity']:+.3f} [{d['ci95'][0]:+.3f}, "
-                         f"{d['ci95'][1]:+.3f}] | {100 * d['relative']:+.1f}% | {d['verdict']} |")
+        body = [[d["a"], d["b"], f"{d['per_identity']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]",
+                 f"{100 * d['relative']:+.1f}%", d["verdict"]] for d in pairs]
+        table = markdown_table(["A", "B", "minFDE A - B per identity [95% CI]", "relative", "verdict"], body)
+        lines += ["\n" + table[0], *table[1:]]
     return lines
 
 

@@ -25,6 +25,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from testbed.experiments.report import markdown_table
+
 __all__ = ["GenBenchResult", "run_bench", "format_markdown"]
 
 
@@ -110,12 +112,10 @@ def run_bench(scenes: int = 16, duration_s: float = 150.0, repeats: int = 3, wor
 
 
 def format_markdown(results: list[GenBenchResult]) -> str:
-    lines = ["| backend | workers | median s | windows | windows/s | efficiency vs 1 worker |",
-             "|---|---:|---:|---:|---:|---:|"]
-    for r in results:
-        lines.append(f"| {r.backend} | {r.workers} | {r.seconds:.2f} | {r.windows:,} | {r.windows_per_s:,.0f} | "
-                     f"{r.efficiency:.2f} |")
-    return "\n".join(lines)
+    body = [[r.backend, r.workers, f"{r.seconds:.2f}", f"{r.windows:,}", f"{r.windows_per_s:,.0f}", f"{r.efficiency:.2f}"]
+            for r in results]
+    return "\n".join(markdown_table(["backend", "workers", "median s", "windows", "windows/s", "efficiency vs 1 worker"],
+                                     body, align=".rrrrr"))
 
 
 def as_records(results: list[GenBenchResult]) -> list[dict]:

@@ -39,6 +39,7 @@ import numpy as np
 
 from testbed.errors import UserError
 from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
+from testbed.experiments.report import markdown_table as table_lines
 
 __all__ = [
     "DEFAULT_LAYOUTS",
@@ -398,15 +399,15 @@ MEAN_COLUMNS = [("time_to_goal", "time to goal [s]"), ("path_efficiency", "path 
 def markdown_table(rows: list[dict], keys: tuple[str, ...] = ("agent", "density")) -> str:
     """Markdown table of summary rows: rates as ``p% [lo, hi]`` (Wilson 95 %), then the means."""
     head = list(keys) + ["n"] + [t for _, t in TABLE_COLUMNS] + [t for _, t in MEAN_COLUMNS]
-    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    body = []
     for r in rows:
         cells = [str(r[k]) if not isinstance(r[k], float) else f"{r[k]:g}" for k in keys]
         cells.append(str(int(r["episodes"])))
         cells += [f"{100 * r[k]:.1f}% [{100 * r[k + '_lo']:.1f}, {100 * r[k + '_hi']:.1f}]" if k in r else "-"
                   for k, _ in TABLE_COLUMNS]
         cells += [f"{r[k]:.3g}" if math.isfinite(r[k]) else "-" for k, _ in MEAN_COLUMNS]
-        out.append("| " + " | ".join(cells) + " |")
-    return "\n".join(out)
+        body.append(cells)
+    return "\n".join(table_lines(head, body))
 
 
 def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> dict:

@@ -36,6 +36,7 @@ from testbed.errors import UserError
 from testbed.metrics import min_ade, min_fde
 from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
 from testbed.predict.protocol import Predictor
+from testbed.experiments.report import markdown_table as table_lines
 
 __all__ = ["PAPER_RESULTS", "TRAJICL_VARIANTS", "FileResult", "check_predictor_spec", "build_predictor",
            "evaluate_tracks", "evaluate_file", "evaluate_files", "paper_reference", "markdown_table",
@@ -299,23 +300,22 @@ def markdown_table(results: list[FileResult]) -> str:
     names = list(dict.fromkeys(r.predictor for r in results))
     files = list(dict.fromkeys(r.file for r in results))
     refs = list(PAPER_RESULTS)
-    head = "| file | queries | pool | " + " | ".join(f"{n} (K={_k(results, n)})" for n in names)
-    head += " | " + " | ".join(refs) + " |"
-    lines = [head, "|" + "---|" * (3 + len(names) + len(refs))]
+    head = ["file", "queries", "pool", *(f"{n} (K={_k(results, n)})" for n in names), *refs]
+    body = []
     for f in files:
         row = {r.predictor: r for r in results if r.file == f}
         any_r = next(iter(row.values()))
         key = paper_reference(f)
         cells = [f"{row[n].min_ade:.3f} / {row[n].min_fde:.3f}" if n in row else "" for n in names]
         paper = [("%.2f / %.2f" % PAPER_RESULTS[m][key]) if key in PAPER_RESULTS[m] else "" for m in refs]
-        lines.append(f"| {Path(f).name} | {any_r.n_queries} | {any_r.n_pool} | " + " | ".join(cells + paper) + " |")
-    return "\n".join(lines) + "\n\nminADE / minFDE [m] over K modes; paper columns: minADE20 / minFDE20."
+        body.append([Path(f).name, any_r.n_queries, any_r.n_pool, *cells, *paper])
+    return "\n".join(table_lines(head, body)) + "\n\nminADE / minFDE [m] over K modes; paper columns: minADE20 / minFDE20."
 
 
 def identity_table(results: list[FileResult], metric: str = "min_fde") -> str:
     """Markdown: per-window and per-identity means [95% bootstrap interval over identities]."""
     names = list(dict.fromkeys(r.predictor for r in results))
-    lines = [f"| file | identities | " + " | ".join(names) + " |", "|" + "---|" * (2 + len(names))]
+    body = []
     for f in dict.fromkeys(r.file for r in results):
         row = {r.predictor: r for r in results if r.file == f}
         cells = []
@@ -324,9 +324,10 @@ def identity_table(results: list[FileResult], metric: str = "min_fde") -> str:
             cells.append(f"{s['per_window']:.3f} / {s['per_identity']:.3f} [{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]"
                          if s else "")
         n_id = next(iter(row.values())).summary.get(metric, {}).get("n_identities", "")
-        lines.append(f"| {Path(f).name} | {n_id} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + (f"\n\n{metric} [m]: per-window mean / per-identity mean [95% bootstrap interval "
-                               "over identities]; stochastic predictors averaged over their seeds.")
+        body.append([Path(f).name, n_id, *cells])
+    return "\n".join(table_lines(["file", "identities", *names], body)) + (
+        f"\n\n{metric} [m]: per-window mean / per-identity mean [95% bootstrap interval "
+        "over identities]; stochastic predictors averaged over their seeds.")
 
 
 def paired_differences(results: list[FileResult], pairs=None, metric: str = "min_fde") -> list[dict]:
@@ -349,11 +350,10 @@ def paired_differences(results: list[FileResult], pairs=None, metric: str = "min
 
 
 def paired_table(diffs: list[dict]) -> str:
-    lines = ["| file | A | B | A - B per identity [95% CI] | relative | verdict |", "|---|---|---|---|---|---|"]
-    for d in diffs:
-        lines.append(f"| {Path(d['file']).name} | {d['a']} | {d['b']} | {d['per_identity']:+.3f} "
-                     f"[{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] | {100 * d['relative']:+.1f}% | {d['verdict']} |")
-    return "\n".join(lines)
+    body = [[Path(d["file"]).name, d["a"], d["b"],
+             f"{d['per_identity']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]", f"{100 * d['relative']:+.1f}%",
+             d["verdict"]] for d in diffs]
+    return "\n".join(table_lines(["file", "A", "B", "A - B per identity [95% CI]", "relative", "verdict"], body))
 
 
 def run_record(checkpoints, argv=None) -> dict:

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from testbed.experiments.report import markdown_table
+
 __all__ = ["STANDARD_LAYOUTS", "STANDARD_DENSITIES", "STANDARD_AGENTS", "STANDARD", "Preset", "PRESETS",
            "paired_comparisons", "mcnemar_exact", "comparison_table", "STANDARD_PAIRS"]
 
@@ -140,7 +142,7 @@ def comparison_table(rows: list[dict]) -> str:
     """Markdown table of :func:`paired_comparisons` rows."""
     head = ["A", "B", "robot", "density", "pairs", "collision A", "collision B", "A - B [95% paired bootstrap]",
             "A only / B only (McNemar p)", "success A - B", "time to goal A / B"]
-    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    body = []
 
     def pct(x):
         return f"{100 * x:.1f}%"
@@ -149,10 +151,10 @@ def comparison_table(rows: list[dict]) -> str:
         d = r["density"] if isinstance(r["density"], str) else f"{r['density']:g}"
         ttg = "-" if not math.isfinite(r["ttg_ratio"]) else \
             f"{r['ttg_ratio']:.3f} [{r['ttg_ratio_lo']:.3f}, {r['ttg_ratio_hi']:.3f}]"
-        out.append("| " + " | ".join([
+        body.append([
             r["a"], r["b"], r["visibility"], d, str(r["pairs"]), pct(r["collision_a"]), pct(r["collision_b"]),
             f"{100 * r['collision_diff']:+.1f} pp [{100 * r['diff_lo']:+.1f}, {100 * r['diff_hi']:+.1f}]",
             f"{r['a_only']} / {r['b_only']} ({r['mcnemar_p']:.3g})",
             f"{100 * r['success_diff']:+.1f} pp [{100 * r['success_diff_lo']:+.1f}, {100 * r['success_diff_hi']:+.1f}]",
-            ttg]) + " |")
-    return "\n".join(out)
+            ttg])
+    return "\n".join(markdown_table(head, body))
