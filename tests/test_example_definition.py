@@ -15,7 +15,7 @@ from testbed.predict.examples import mask_neighbour_futures
 from testbed.predict.pool import ExamplePool
 from testbed.predict.trajicl import TrajICL, collate_windows, preset
 from testbed.predict.trajicl.batch import AugmentConfig
-from testbed.predict.trajicl.embedding import TrajectoryEmbedding
+from testbed.predict.trajicl.model import TrajectoryEmbedding
 from testbed.predict.trajicl.predictor import TrajICLPredictor
 from testbed.predict.trajicl.train import StageConfig, TrainConfig, train
 from trajicl_synthetic import synthetic_tracks, synthetic_windows

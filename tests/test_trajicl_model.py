@@ -13,7 +13,7 @@ from testbed.predict.trajicl import TrajICL, collate_windows, count_parameters, 
 from testbed.predict.trajicl.batch import AugmentConfig, drop_least_similar
 from testbed.predict.trajicl.config import TrajICLConfig
 from testbed.predict.trajicl.model import winner_takes_all_loss
-from testbed.predict.trajicl.position import similarity_rank_encoding, slot_ranks
+from testbed.predict.trajicl.model import similarity_rank_encoding, slot_ranks
 from trajicl_synthetic import random_batch, synthetic_windows
 
 

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from testbed.predict.trajicl.layers import TransformerLayer
+from testbed.predict.trajicl.model import TransformerLayer
 
 __all__ = ["NetworkMeter", "matmul_limit_ms"]
 

@@ -9,25 +9,344 @@ depend only on the example window, so a caller may compute them once (``encode_e
 them in ``TrajICLBatch.ex_feat``; RCPE and SRPE depend on the query and are added afterwards.
 
 Left out from the paper's figure: other input modalities of Social-Transmotion (pose, boxes).
+
+Shapes use B batch (queries), N agents per window, T time steps of a window (T_OBS + T_PRED), M
+in-context examples per query, K modes, D model width; inside attention, H heads and L tokens of a
+sequence (Lq of them computing outputs); A the present agents of a batch, E example windows.
+One file, top to bottom: transformer layers, the examples' position encodings, the token
+embedding, the trajectory encoder, the in-context predictor, the decoder, the network.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from testbed.errors import UserError
 from testbed.predict.trajicl.batch import TrajICLBatch, mask_neighbour_futures
 from testbed.predict.trajicl.config import TrajICLConfig
-from testbed.predict.trajicl.decoder import MultiModalDecoder
-from testbed.predict.trajicl.embedding import TrajectoryEmbedding
-from testbed.predict.trajicl.encoder import TrajectoryEncoder
-from testbed.predict.trajicl.icl import InContextPredictor
-from testbed.predict.trajicl.position import RelativeContextPositionEncoding, similarity_rank_encoding, slot_ranks
 
-__all__ = ["TrajICL", "TrajICLOutput", "winner_takes_all_loss", "count_parameters"]
+__all__ = [
+    "TrajICL", "TrajICLOutput", "winner_takes_all_loss", "count_parameters", "TransformerLayer",
+    "TransformerStack", "RelativeContextPositionEncoding", "similarity_rank_encoding", "slot_ranks",
+    "TrajectoryEmbedding", "last_observed", "TrajectoryEncoder", "InContextPredictor", "MultiModalDecoder",
+]
+
+
+# -- transformer layers ----------------------------------------------------------------------------
+# Transformer layers with boolean key-padding masks, safe for sequences with no valid key.
+#
+# The masks here are always boolean (True = valid token), never additive float masks (the release
+# passed a float mask, which PyTorch adds to the attention logits instead of masking). A sequence whose
+# keys are all padding would give NaN in softmax; such rows attend to every key instead (their output
+# is meaningless but finite) and the callers discard them.
+#
+# A layer may compute outputs for only the first ``n_out`` tokens while attending to all of them:
+# the last layer of a stack whose caller keeps only some tokens need not compute the others.
+
+
+def _activation(name: str, inplace: bool = False):
+    if name == "leaky_relu":
+        return F.leaky_relu_ if inplace else F.leaky_relu
+    if name == "relu":
+        return F.relu_ if inplace else F.relu
+    return (lambda x: x.copy_(F.gelu(x))) if inplace else F.gelu
+
+
+class TransformerLayer(nn.Module):
+    """Self-attention + feed-forward block (pre- or post-norm), batch first.
+
+    forward(x ``(B, L, D)``, valid ``(B, L)`` bool or None, n_out) -> ``(B, n_out, D)``: outputs for
+    the first ``n_out`` tokens (all L by default), each attending to every valid token.
+    """
+
+    def __init__(self, config: TrajICLConfig) -> None:
+        super().__init__()
+        d = config.d_model
+        self.n_heads = config.n_heads
+        self.norm_first = config.norm_first
+        self.dropout = config.dropout
+        self.qkv = nn.Linear(d, 3 * d)
+        self.out = nn.Linear(d, d)
+        self.ffn_in = nn.Linear(d, config.d_ffn)
+        self.ffn_out = nn.Linear(config.d_ffn, d)
+        self.norm_attn = nn.LayerNorm(d)
+        self.norm_ffn = nn.LayerNorm(d)
+        self.act = _activation(config.activation)
+        self.act_ = _activation(config.activation, inplace=True)
+
+    def _attention(self, x: torch.Tensor, valid: torch.Tensor | None, n_out: int) -> torch.Tensor:
+        B, L, D = x.shape
+        H = self.n_heads
+        weight = getattr(self.qkv, "weight", None)
+        if isinstance(weight, torch.Tensor) and n_out < L:  # project queries of the kept tokens only
+            w_q, w_kv = weight.split([D, 2 * D])
+            b_q, b_kv = self.qkv.bias.split([D, 2 * D])
+            q = F.linear(x[:, :n_out], w_q, b_q)  # (B, Lq, D)
+            kv = F.linear(x, w_kv, b_kv)  # (B, L, 2D)
+        else:  # one product (also the path of a quantised self.qkv, which has no weight tensor)
+            qkv = self.qkv(x)
+            q, kv = qkv[:, :n_out, :D], qkv[:, :, D:]
+        q = q.reshape(B, n_out, H, D // H).transpose(1, 2)  # (B, H, Lq, D/H)
+        k, v = kv.reshape(B, L, 2, H, D // H).permute(2, 0, 3, 1, 4)  # (B, H, L, D/H) each
+        mask = None if valid is None else valid[:, None, None, :]  # (B, 1, 1, L), True = attend
+        p = self.dropout if self.training else 0.0
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)  # (B, H, Lq, D/H)
+        return self.out(y.transpose(1, 2).reshape(B, n_out, D))  # (B, Lq, D)
+
+    def _ffn(self, x: torch.Tensor) -> torch.Tensor:
+        if not torch.is_grad_enabled():  # inference: the activation in place (one buffer fewer)
+            return self.ffn_out(self.act_(self.ffn_in(x)))
+        return self.ffn_out(F.dropout(self.act(self.ffn_in(x)), self.dropout, self.training))
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor | None = None, n_out: int | None = None) -> torch.Tensor:
+        n_out = x.shape[1] if n_out is None else n_out
+        if not torch.is_grad_enabled() and not self.training:  # inference: residual sums in place (same bits)
+            if self.norm_first:
+                h = self._attention(self.norm_attn(x), valid, n_out)
+                h += x[:, :n_out]
+                out = self._ffn(self.norm_ffn(h))
+                out += h
+                return out
+            h = self._attention(x, valid, n_out)
+            h += x[:, :n_out]
+            h = self.norm_attn(h)
+            out = self._ffn(h)
+            out += h
+            return self.norm_ffn(out)
+        drop = lambda y: F.dropout(y, self.dropout, self.training)  # noqa: E731
+        if self.norm_first:
+            h = x[:, :n_out] + drop(self._attention(self.norm_attn(x), valid, n_out))
+            return h + drop(self._ffn(self.norm_ffn(h)))
+        h = self.norm_attn(x[:, :n_out] + drop(self._attention(x, valid, n_out)))
+        return self.norm_ffn(h + drop(self._ffn(h)))
+
+
+class TransformerStack(nn.Module):
+    """``n_layers`` TransformerLayers (+ a final LayerNorm when pre-norm).
+
+    forward(x ``(B, L, D)``, valid ``(B, L)`` bool, n_out) -> ``(B, n_out, D)``; only the last layer is
+    cut to the first ``n_out`` tokens. Rows with no valid token attend to all tokens (no NaN).
+    """
+
+    def __init__(self, config: TrajICLConfig, n_layers: int) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(TransformerLayer(config) for _ in range(n_layers))
+        self.final_norm = nn.LayerNorm(config.d_model) if (config.norm_first and n_layers) else nn.Identity()
+
+    def forward(self, x: torch.Tensor, valid: torch.Tensor | None = None, n_out: int | None = None) -> torch.Tensor:
+        n_out = x.shape[1] if n_out is None else n_out
+        if not self.layers:
+            return x[:, :n_out]
+        if valid is not None:
+            valid = valid | ~valid.any(dim=1, keepdim=True)  # all-padding rows attend to everything
+            if bool(valid.all()):
+                valid = None  # lets SDPA take its unmasked fast path
+        for i, layer in enumerate(self.layers):
+            x = layer(x, valid, n_out if i == len(self.layers) - 1 else None)
+        return self.final_norm(x)
+
+
+# -- position encodings of the examples ------------------------------------------------------------
+# Position encodings of in-context examples, added to every token of an example.
+#
+# RCPE (relative context position encoding): a small MLP of the example primary's last observed
+# position relative to the target's [m]; each example is centred on its own primary, so without it
+# the predictor could not tell where the example happened relative to the query.
+#
+# SRPE (similarity rank position encoding): the sinusoidal encoding of Vaswani et al. (2017) of the
+# example's similarity rank, 0 for the most similar (the slot next to the query).
+
+
+class RelativeContextPositionEncoding(nn.Module):
+    """ex_rel ``(B, M, 2)`` [m] -> ``(B, M, D)`` (Linear -> LeakyReLU -> Linear of ex_rel / scale)."""
+
+    def __init__(self, config: TrajICLConfig) -> None:
+        super().__init__()
+        self.scale = config.rcpe_scale_m
+        self.hidden = nn.Linear(2, config.rcpe_hidden)
+        self.out = nn.Linear(config.rcpe_hidden, config.d_model)
+
+    def forward(self, ex_rel: torch.Tensor) -> torch.Tensor:
+        return self.out(F.leaky_relu(self.hidden(ex_rel / self.scale)))
+
+
+def similarity_rank_encoding(rank: torch.Tensor, d_model: int) -> torch.Tensor:
+    """Sinusoidal encoding ``(..., D)`` of integer ranks ``(...)``: sin on even, cos on odd features."""
+    half = torch.arange(0, d_model, 2, device=rank.device, dtype=torch.float32)  # (D/2,)
+    freq = torch.exp(-math.log(10000.0) * half / d_model)  # (D/2,)
+    angle = rank.to(torch.float32)[..., None] * freq  # (..., D/2)
+    return torch.stack([angle.sin(), angle.cos()], dim=-1).flatten(-2)  # (..., D)
+
+
+def slot_ranks(num_slots: int, device: torch.device | None = None) -> torch.Tensor:
+    """Similarity rank of each example slot ``(M,)``: slot M-1 (next to the query) has rank 0."""
+    return torch.arange(num_slots - 1, -1, -1, device=device)
+
+
+# -- token embedding -------------------------------------------------------------------------------
+# Token embedding: positions -> D-dimensional tokens, one per agent and time step.
+#
+# A window has T = T_OBS + T_PRED tokens per agent. Observed steps embed their centred position
+# through one Linear(2 -> D). For a query the future is unknown: each agent's future tokens embed its
+# last observed position (0 for the target, which is the origin of the centred frame) plus a learnable
+# query embedding. Examples embed their ground-truth futures. A learnable temporal position embedding
+# over the T tokens is added to every agent's tokens.
+
+
+def last_observed(past: torch.Tensor, past_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each agent's last observed position and whether it was observed at all.
+
+    past: ``(..., T_OBS, 2)`` [m]; past_mask: ``(..., T_OBS)`` bool.
+    Returns ``(..., 2)`` positions (0 for never-observed agents) and ``(...)`` bool presence.
+    """
+    t_obs = past_mask.shape[-1]
+    steps = torch.arange(t_obs, device=past_mask.device)
+    last = torch.where(past_mask, steps, -1).amax(dim=-1)  # (...)
+    present = last >= 0
+    index = last.clamp(min=0)[..., None, None].expand(*last.shape, 1, 2)  # (..., 1, 2)
+    position = torch.gather(past, -2, index).squeeze(-2)  # (..., 2)
+    return torch.where(present[..., None], position, 0.0), present
+
+
+class TrajectoryEmbedding(nn.Module):
+    """Positions ``(..., N, T, 2)`` -> tokens ``(..., N, T, D)`` with a boolean token mask."""
+
+    def __init__(self, config: TrajICLConfig) -> None:
+        super().__init__()
+        self.t_obs, self.t_pred = config.t_obs, config.t_pred
+        self.scale = config.coord_scale_m
+        self.position = nn.Linear(2, config.d_model)
+        self.query_token = nn.Parameter(torch.zeros(config.d_model))
+        self.temporal_position = nn.Parameter(torch.zeros(config.t_total, config.d_model))
+        nn.init.normal_(self.query_token, std=0.02)
+        nn.init.normal_(self.temporal_position, std=0.02)
+
+    def embed_query(self, past: torch.Tensor, past_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Tokens of windows whose future is to be predicted.
+
+        past: ``(B, N, T_OBS, 2)`` centred [m]; past_mask: ``(B, N, T_OBS)`` bool, True = observed.
+        Returns tokens ``(B, N, T, D)`` and token mask ``(B, N, T)`` (future tokens are valid for every
+        agent observed at least once).
+        """
+        last, present = last_observed(past, past_mask)  # (B, N, 2), (B, N)
+        past = torch.where(past_mask[..., None], past, 0.0)
+        future = last[..., None, :].expand(*last.shape[:-1], self.t_pred, 2)  # (B, N, T_PRED, 2)
+        tokens = self.position(torch.cat([past, future], dim=-2) / self.scale)  # (B, N, T, D)
+        is_future = torch.arange(self.t_obs + self.t_pred, device=past.device) >= self.t_obs  # (T,)
+        tokens = tokens + is_future[:, None] * self.query_token + self.temporal_position  # (B, N, T, D)
+        future_mask = present[..., None].expand(*present.shape, self.t_pred)  # (B, N, T_PRED)
+        return tokens, torch.cat([past_mask, future_mask], dim=-1)
+
+    def embed_full(self, traj: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Tokens of complete windows (in-context examples): past and ground-truth future.
+
+        traj: ``(E, N, T, 2)`` centred [m]; mask: ``(E, N, T)`` bool. Returns ``(E, N, T, D)``, ``(E, N, T)``.
+        """
+        traj = torch.where(mask[..., None], traj, 0.0)
+        return self.position(traj / self.scale) + self.temporal_position, mask
+
+
+# -- trajectory encoder ----------------------------------------------------------------------------
+# Trajectory encoder (Social-Transmotion style, trajectory only).
+#
+# Tokens ``(B, N, T, D)`` -> the primary agent's T tokens ``(B, T, D)``:
+#
+# 1. temporal transformer per agent over its T tokens (agents with no valid token are skipped);
+# 2. social transformer over all agents' tokens of a window (N * T tokens); only the primary's T
+#    outputs are computed in its last layer, since only those are kept.
+#
+# Agents beyond the last one present anywhere in the batch are cut before attention.
+
+
+class TrajectoryEncoder(nn.Module):
+    """forward(tokens ``(B, N, T, D)``, token_mask ``(B, N, T)`` bool) -> primary tokens ``(B, T, D)``."""
+
+    def __init__(self, config: TrajICLConfig) -> None:
+        super().__init__()
+        self.temporal = TransformerStack(config, config.n_temporal_layers)
+        self.social = TransformerStack(config, config.n_social_layers)
+
+    def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor) -> torch.Tensor:
+        B, N, T, D = tokens.shape
+        if B == 0:
+            return tokens.new_zeros(0, T, D)
+        agent_present = token_mask.any(dim=-1)  # (B, N)
+        agent_present[:, 0] = True  # the primary always keeps its slot
+        n_used = int(torch.nonzero(agent_present.any(dim=0)).max()) + 1
+        tokens, token_mask, agent_present = tokens[:, :n_used], token_mask[:, :n_used], agent_present[:, :n_used]
+        N = n_used
+
+        # temporal: one sequence per present agent
+        flat = tokens.reshape(B * N, T, D)  # (B*N, T, D)
+        flat_mask = token_mask.reshape(B * N, T)  # (B*N, T)
+        rows = torch.nonzero(agent_present.reshape(-1)).squeeze(-1)  # (A,)
+        encoded = self.temporal(flat[rows], flat_mask[rows])  # (A, T, D)
+        flat = torch.zeros_like(flat).index_copy(0, rows, encoded)  # (B*N, T, D), absent agents 0
+
+        # social: all agents' tokens of one window; the primary's tokens come first
+        social_in = flat.view(B, N * T, D)  # (B, N*T, D), agent-major
+        social_mask = token_mask.reshape(B, N * T)  # (B, N*T)
+        return self.social(social_in, social_mask, n_out=T)  # (B, T, D)
+
+
+# -- in-context predictor --------------------------------------------------------------------------
+# In-context predictor: a transformer over [example tokens..., query tokens].
+#
+# Examples come ordered least similar first, most similar last (next to the query); their tokens
+# already carry RCPE + SRPE. Attention has no notion of sequence position, so the order in which the
+# tokens are laid out in memory does not change the result (the similarity order is carried by SRPE);
+# the query's future tokens are laid out first so that the last layer computes only them.
+
+
+class InContextPredictor(nn.Module):
+    """forward(query ``(B, T, D)``, query_mask ``(B, T)``, examples ``(B, M, T, D)``, example_mask
+    ``(B, M, T)``) -> the query's future tokens ``(B, T_PRED, D)`` after attending to the examples."""
+
+    def __init__(self, config: TrajICLConfig) -> None:
+        super().__init__()
+        self.t_obs = config.t_obs
+        self.stack = TransformerStack(config, config.n_icl_layers)
+
+    def forward(self, query: torch.Tensor, query_mask: torch.Tensor,
+                examples: torch.Tensor, example_mask: torch.Tensor) -> torch.Tensor:
+        B, T, D = query.shape
+        M = examples.shape[1]
+        t_pred = T - self.t_obs
+        tokens = torch.cat([query[:, self.t_obs:], query[:, :self.t_obs], examples.reshape(B, M * T, D)],
+                           dim=1)  # (B, T + M*T, D): query future, query past, examples
+        valid = torch.cat([query_mask[:, self.t_obs:], query_mask[:, :self.t_obs],
+                           example_mask.reshape(B, M * T)], dim=1)  # (B, T + M*T)
+        return self.stack(tokens, valid, n_out=t_pred)  # (B, T_PRED, D)
+
+
+# -- multi-modal decoder ---------------------------------------------------------------------------
+# Multi-modal decoder: K linear heads on the query's future tokens -> K futures, centred [m].
+
+
+class MultiModalDecoder(nn.Module):
+    """future tokens ``(B, T_PRED, D)`` -> positions ``(B, K, T_PRED, 2)`` in the centred frame.
+
+    The K heads Linear(D -> 2) are stored as one Linear(D -> 2K) (the same function, one matmul).
+    """
+
+    def __init__(self, config: TrajICLConfig) -> None:
+        super().__init__()
+        self.k = config.k_modes
+        self.scale = config.coord_scale_m
+        self.heads = nn.Linear(config.d_model, 2 * config.k_modes)
+
+    def forward(self, future_tokens: torch.Tensor) -> torch.Tensor:
+        B, T, _ = future_tokens.shape
+        out = self.heads(future_tokens).view(B, T, self.k, 2).transpose(1, 2)  # (B, K, T_PRED, 2)
+        return out * self.scale
+
+
+# -- the network -----------------------------------------------------------------------------------
 
 
 @dataclass
@@ -89,12 +408,12 @@ class TrajICL(nn.Module):
             return batch.ex_feat
         B, M, N, T, _ = batch.ex_traj.shape
         feat = batch.query.new_zeros(B * M, T, self.config.d_model)
-        rows = torch.nonzero(batch.ex_valid.reshape(-1)).squeeze(-1)
+        rows = torch.nonzero(batch.ex_valid.reshape(-1)).squeeze(-1)  # (E,) valid slots of B*M
         if len(rows):
-            flat_traj = batch.ex_traj.reshape(B * M, N, T, 2)[rows]
-            flat_mask = batch.ex_mask.reshape(B * M, N, T)[rows]
+            flat_traj = batch.ex_traj.reshape(B * M, N, T, 2)[rows]  # (E, N, T, 2)
+            flat_mask = batch.ex_mask.reshape(B * M, N, T)[rows]  # (E, N, T)
             feat = feat.index_copy(0, rows, self.encode_examples(flat_traj, flat_mask))
-        return feat.view(B, M, T, self.config.d_model)
+        return feat.view(B, M, T, self.config.d_model)  # (B, M, T, D)
 
     def predict_from_features(self, query_feat: torch.Tensor, query_token_mask: torch.Tensor,
                               ex_feat: torch.Tensor, ex_rel: torch.Tensor, ex_valid: torch.Tensor) -> torch.Tensor:
@@ -109,7 +428,7 @@ class TrajICL(nn.Module):
             if self.config.use_srpe:
                 offset = offset + similarity_rank_encoding(slot_ranks(M, ex_valid.device), self.config.d_model)
             ex_feat = ex_feat + offset[:, :, None]
-        ex_token_mask = ex_valid[:, :, None].expand(B, M, T)
+        ex_token_mask = ex_valid[:, :, None].expand(B, M, T)  # (B, M, T)
         future = self.icl(query_feat, query_token_mask, ex_feat, ex_token_mask)  # (B, T_PRED, D)
         return self.decoder(future)
 
