@@ -23,10 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from testbed import OBS_DT
+from testbed.sim.robot import KINEMATICS
 
 __all__ = ["Agent", "RobotModel", "velocity_to_action", "KINEMATICS"]
-
-KINEMATICS = ("holonomic", "unicycle")
 
 
 @dataclass(frozen=True)

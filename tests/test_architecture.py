@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("testbed", "agents", "scenes")
 
 LAYERS = [
-    ("testbed", "testbed.errors", "testbed.inputs", "testbed._import_root", "testbed.parallel"),
+    ("testbed", "testbed.errors", "testbed.config", "testbed.inputs", "testbed._import_root", "testbed.parallel"),
     ("testbed.geometry",),
     ("testbed.scene",),
     ("testbed.data", "scenes"),
@@ -30,7 +30,7 @@ LAYERS = [
 ]
 """Lowest first. A module may import modules of its own layer or of a lower one."""
 
-CORE = ("testbed.errors", "testbed.inputs", "testbed.geometry", "testbed.scene", "testbed.data", "scenes",
+CORE = ("testbed.errors", "testbed.config", "testbed.inputs", "testbed.geometry", "testbed.scene", "testbed.data", "scenes",
         "testbed.sim")
 """Layers that must run without the heavy or optional stacks below."""
 CORE_NEVER_IMPORTS = ("torch", "viser", "gymnasium")

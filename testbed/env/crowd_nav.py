@@ -17,15 +17,16 @@ import numpy as np
 from gymnasium import spaces
 
 from testbed import T_OBS, T_PRED
+from testbed.config import config_from_mapping
 from testbed.env.perception import PeopleFrame, Perception, PerceptionConfig, TrackHistory
 from testbed.env.static_map import StaticMap
 from testbed.metrics import DISCOMFORT_DISTANCE, NavEpisodeMetrics, navigation_metrics
 from testbed.scene import Scene
 from testbed.sim import SimConfig, Simulator
+from testbed.sim.robot import KINEMATICS
 
 __all__ = ["CrowdNavConfig", "RewardConfig", "CrowdNavEnv", "EpisodeLog", "KINEMATICS", "OUTCOMES_RUNNING"]
 
-KINEMATICS = ("holonomic", "unicycle")
 OUTCOMES_RUNNING = ("running", "success", "collision", "timeout")
 """Values of ``info["outcome"]``."""
 
@@ -98,19 +99,9 @@ class CrowdNavConfig:
     @classmethod
     def from_overrides(cls, base: "CrowdNavConfig | None" = None, **overrides) -> "CrowdNavConfig":
         """``base`` (default config) with fields replaced; ``perception``, ``reward`` and ``sim`` may be
-        dicts of their own fields. Unknown names raise ValueError listing the known ones."""
-        base = base or cls()
-        known = {f.name for f in dataclasses.fields(cls)}
-        nested = {"perception": PerceptionConfig, "reward": RewardConfig, "sim": SimConfig}
-        kw = {}
-        for key, value in overrides.items():
-            if key not in known:
-                raise ValueError(f"CrowdNavEnv: unknown argument {key!r}; known: {', '.join(sorted(known))}")
-            if key in nested and isinstance(value, dict):
-                value = (SimConfig.from_dict(value, "CrowdNavEnv") if key == "sim"
-                         else dataclasses.replace(getattr(base, key), **value))
-            kw[key] = value
-        return dataclasses.replace(base, **kw)
+        dicts of their own fields. An unknown or invalid name is a :class:`~testbed.config.ConfigError`
+        (a ValueError) listing the known ones."""
+        return config_from_mapping(cls, overrides, "CrowdNavEnv", what="argument", base=base or cls())
 
 
 def _scaled_scene(scene: Scene, density: float) -> Scene:

@@ -15,7 +15,11 @@ import pymunk
 
 from testbed.sim.world import GHOST_CATEGORY, PED_CATEGORY, ROBOT_CATEGORY
 
-__all__ = ["RobotBody"]
+__all__ = ["RobotBody", "KINEMATICS"]
+
+KINEMATICS = ("holonomic", "unicycle")
+"""How a robot may be driven: ``holonomic`` (a world velocity) or ``unicycle`` (forward speed, turn rate);
+the env's action space and the agents' controllers both follow this."""
 
 
 class RobotBody:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from testbed import OBS_DT
+from testbed.config import config_from_mapping
 from testbed.data.tracks import Tracks
 from testbed.scene import Behaviour, Circle, Scene
 from testbed.sim.clearance import ClearanceField
@@ -95,23 +96,9 @@ class SimConfig:
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "<config>") -> "SimConfig":
-        """Build from a TOML-shaped dict (tables ``physics``, ``social``, ``routing``); unknown keys
-        raise ``ValueError`` naming ``source`` and the key."""
-        nested = {"physics": PhysicsParams, "social": SocialForceParams, "routing": RoutingParams}
-        kwargs = {}
-        top = {f.name for f in dataclasses.fields(cls)}
-        for key, value in data.items():
-            if key not in top:
-                raise ValueError(f"{source}: sim.{key}: unknown setting (known: {sorted(top)})")
-            if key in nested:
-                known = {f.name for f in dataclasses.fields(nested[key])}
-                bad = set(value) - known
-                if bad:
-                    raise ValueError(f"{source}: sim.{key}.{sorted(bad)[0]}: unknown setting (known: {sorted(known)})")
-                kwargs[key] = nested[key](**value)
-            else:
-                kwargs[key] = value
-        return cls(**kwargs)
+        """Build from a TOML-shaped dict (tables ``physics``, ``social``, ``routing``); an unknown or
+        invalid key is a :class:`~testbed.config.ConfigError` naming ``source`` and the key."""
+        return config_from_mapping(cls, data, f"{source}: sim", what="setting")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -20,9 +20,10 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from testbed import K_MODES, T_OBS, T_PRED
+from testbed.config import config_from_mapping
 from testbed.errors import UserError
 
-__all__ = ["TrajICLConfig", "PRESETS", "preset", "ACTIVATIONS", "config_from_mapping"]
+__all__ = ["TrajICLConfig", "PRESETS", "preset", "ACTIVATIONS"]
 
 ACTIVATIONS = ("leaky_relu", "relu", "gelu")
 
@@ -103,24 +104,7 @@ class TrajICLConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, source: str = "config") -> "TrajICLConfig":
         """Build from a mapping (TOML table, checkpoint JSON); unknown keys are an error naming ``source``."""
-        return config_from_mapping(cls, data, source, what="TrajICL config")
-
-
-def config_from_mapping(kind, data: Mapping[str, Any], source: str, what: str = "config"):
-    """Build the config dataclass ``kind`` from a mapping; a non-table, an unknown field or a value the
-    dataclass rejects is a UserError naming ``source``."""
-    if not isinstance(data, Mapping):
-        raise UserError(f"{source}: {what} must be a table, got {type(data).__name__}")
-    known = {f.name for f in dataclasses.fields(kind)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise UserError(f"{source}: unknown {what} field(s) {unknown}; known: {sorted(known)}")
-    try:
-        return kind(**dict(data))
-    except UserError as err:
-        raise UserError(f"{source}: {err}") from None
-    except TypeError as err:
-        raise UserError(f"{source}: bad {what}: {err}") from None
+        return config_from_mapping(cls, data, source, what="TrajICL config field")
 
 
 PRESETS: dict[str, TrajICLConfig] = {

@@ -59,7 +59,8 @@ from testbed.predict.examples import NEIGHBOUR_FUTURES_META_KEY, mask_neighbour_
 from testbed.predict.selection import stes_scores, top_m
 from testbed.predict.trajicl.batch import AugmentConfig, TrajICLBatch, collate_windows
 from testbed.predict.trajicl.checkpoint import load_checkpoint, load_tensors, save_checkpoint, save_tensors
-from testbed.predict.trajicl.config import PRESETS, TrajICLConfig, config_from_mapping, preset
+from testbed.config import config_from_mapping
+from testbed.predict.trajicl.config import PRESETS, TrajICLConfig, preset
 from testbed.predict.trajicl.model import TrajICL, count_parameters
 
 __all__ = ["StageConfig", "TrainConfig", "TrainResult", "train", "load_train_config", "load_run_config",
