@@ -19,7 +19,7 @@ from testbed.data.dataset import Dataset
 from testbed.predict.trajicl.batch import AugmentConfig, collate_windows
 from testbed.predict.trajicl.config import preset
 from testbed.predict.trajicl.model import TrajICL
-from testbed.predict.trajicl.train import _examples_for, _gather_corpus
+from testbed.predict.trajicl.train_data import examples_for, gather_corpus
 
 
 def main() -> None:
@@ -33,8 +33,8 @@ def main() -> None:
     torch.set_num_threads(1)
     torch.manual_seed(0)
     mc = preset(args.preset)
-    corpus = _gather_corpus([Dataset(args.dataset).read_shard(0)], mc.max_agents, mc.t_obs, mc.t_total)
-    examples = _examples_for(corpus, args.examples, mc, "no_future_overlap")
+    corpus = gather_corpus([Dataset(args.dataset).read_shard(0)], mc.max_agents, mc.t_obs, mc.t_total)
+    examples = examples_for(corpus, args.examples, mc, "no_future_overlap")
     model = TrajICL(mc).train()
     rng = np.random.default_rng(0)
     medians = {}

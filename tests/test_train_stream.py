@@ -9,7 +9,8 @@ import torch
 from testbed.data.dataset import Dataset
 from testbed.pipeline.generate import GenerateConfig, generate_dataset
 from testbed.predict.trajicl import load_checkpoint, preset
-from testbed.predict.trajicl.train import StageConfig, TrainConfig, _ShardStream, train
+from testbed.predict.trajicl.train import StageConfig, TrainConfig, train
+from testbed.predict.trajicl.train_data import ShardStream
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def _config(**overrides) -> TrainConfig:
 def test_stream_blocks_hold_at_most_k_shards_and_cover_each_epoch(dataset):
     cfg = _config()
     train_shards = np.arange(len(dataset) - 1)  # the last one validates
-    stream = _ShardStream(dataset, train_shards, 2, 16, cfg.seed, cfg.stage2, 2, cfg.model, cfg.example_rule,
+    stream = ShardStream(dataset, train_shards, 2, 16, cfg.seed, cfg.stage2, 2, cfg.model, cfg.example_rule,
                           prepare=lambda b: b)
     seen: dict[int, list] = {}
     step = 0

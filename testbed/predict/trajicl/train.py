@@ -34,6 +34,9 @@ from ``seed``, so a resumed run continues bit for bit (same weights, same log lo
 number of torch threads.
 
 Optimiser: AdamW, linear warmup then cosine decay to ``min_lr_ratio * lr``, gradient clipping.
+
+The settings are in :mod:`~testbed.predict.trajicl.train_config`, the batches and the examples in
+:mod:`~testbed.predict.trajicl.train_data`; this module holds the loop, its state files and its log.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Callable, Iterable
 
 import numpy as np
 import torch
@@ -56,319 +59,16 @@ from tqdm import tqdm
 from testbed.data.windows import WindowSet
 from testbed.errors import UserError
 from testbed.predict.examples import NEIGHBOUR_FUTURES_META_KEY, mask_neighbour_futures
-from testbed.predict.selection import stes_scores, top_m
 from testbed.predict.trajicl.batch import AugmentConfig, TrajICLBatch, collate_windows
 from testbed.predict.trajicl.checkpoint import load_checkpoint, load_tensors, save_checkpoint, save_tensors
 from testbed.config import config_from_mapping
-from testbed.predict.trajicl.config import PRESETS, TrajICLConfig, preset
+from testbed.predict.trajicl.config import TrajICLConfig
 from testbed.predict.trajicl.model import TrajICL, count_parameters
+from testbed.predict.trajicl.train_config import EXAMPLE_RULES, StageConfig, TrainConfig, load_train_config, lr_at
+from testbed.predict.trajicl.train_data import Block, Corpus, select_training_examples, training_data
 
 __all__ = ["StageConfig", "TrainConfig", "TrainResult", "train", "load_train_config", "load_run_config",
-           "select_training_examples", "lr_at", "EXAMPLE_RULES"]
-
-EXAMPLE_RULES = ("no_future_overlap", "causal")
-
-
-@dataclass(frozen=True)
-class StageConfig:
-    """One training stage.
-
-    steps: optimiser steps. batch_size: queries per step. lr: peak learning rate.
-    warmup_steps: linear warmup from 0. min_lr_ratio: final lr / peak lr of the cosine decay.
-    num_examples: M examples per query (0 in stage 1).
-    freeze_encoder: train only RCPE, the in-context predictor and the heads; example features are
-        computed once (this disables rotation of examples, so rotation augmentation is off).
-    example_gradients: False = encode the examples without gradient (the encoder learns from the
-        queries only; the in-context layers, RCPE and heads still learn from the examples). With
-        8 examples a CPU step of the medium preset takes about 1/3 of the time (most of a stage-2
-        step is the backward pass through 8 example encodings).
-    """
-
-    steps: int
-    batch_size: int = 64
-    lr: float = 1e-3
-    warmup_steps: int = 200
-    min_lr_ratio: float = 0.0
-    num_examples: int = 0
-    freeze_encoder: bool = False
-    example_gradients: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("steps", "batch_size"):
-            if getattr(self, name) < 1:
-                raise UserError(f"StageConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.warmup_steps < 0 or self.num_examples < 0:
-            raise UserError("StageConfig.warmup_steps and num_examples must be >= 0")
-        if not self.lr > 0 or not 0 <= self.min_lr_ratio <= 1:
-            raise UserError(f"StageConfig: lr must be > 0 and min_lr_ratio in [0, 1] (got {self.lr}, {self.min_lr_ratio})")
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything a training run depends on (saved into every checkpoint's meta).
-
-    model: network config (default: the ``cpu`` preset). The default stages take about 15 + 50 min
-    on a 2-core CPU (measured about 0.09 s per stage-1 step of 64 and 0.33 s per stage-2 step of
-    32 queries x 8 examples, about 5.6 agents per window).
-    stage1, stage2: the two stages (stage 2 with M = 8 STES examples by default).
-    augment: training augmentation. weight_decay: AdamW decoupled weight decay.
-    grad_clip: max global gradient norm. seed: everything random derives from it.
-    checkpoint_every: steps between training-state checkpoints (also written at stage ends).
-    log_every: steps between log rows. val_groups: scene groups held out for validation (the last
-    ones). val_queries: at most this many validation queries (evaluated at each checkpoint).
-    example_rule: which windows may serve as a query's examples (see the module docstring).
-    threads: torch CPU threads (None: leave torch's default). device: torch device of the model
-        ("cpu", "cuda"); the data, example selection and training state stay on the CPU.
-    stream_shards: with a :class:`~testbed.data.dataset.Dataset` as data, hold only this many
-        shards (scenes) in memory at a time (0: load everything). See :class:`_ShardStream`.
-    """
-
-    model: TrajICLConfig = PRESETS["cpu"]
-    stage1: StageConfig = StageConfig(steps=8000, batch_size=64, lr=1e-3, warmup_steps=300)
-    stage2: StageConfig = StageConfig(steps=8000, batch_size=32, lr=5e-4, warmup_steps=300, num_examples=8)
-    augment: AugmentConfig = AugmentConfig()
-    weight_decay: float = 0.01
-    grad_clip: float = 1.0
-    seed: int = 0
-    checkpoint_every: int = 500
-    log_every: int = 25
-    val_groups: int = 0
-    val_queries: int = 1024
-    example_rule: str = "no_future_overlap"
-    threads: int | None = None
-    progress: bool = True
-    device: str = "cpu"
-    stream_shards: int = 0
-
-    def __post_init__(self) -> None:
-        if self.example_rule not in EXAMPLE_RULES:
-            raise UserError(f"TrainConfig.example_rule must be one of {EXAMPLE_RULES}, got {self.example_rule!r}")
-        if self.checkpoint_every < 1 or self.log_every < 1:
-            raise UserError("TrainConfig.checkpoint_every and log_every must be >= 1")
-        if self.val_groups < 0 or self.val_queries < 1:
-            raise UserError("TrainConfig.val_groups must be >= 0 and val_queries >= 1")
-        if not self.grad_clip > 0 or self.weight_decay < 0:
-            raise UserError("TrainConfig.grad_clip must be > 0 and weight_decay >= 0")
-        if self.stream_shards < 0:
-            raise UserError(f"TrainConfig.stream_shards must be >= 0, got {self.stream_shards}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], *, source: str = "train config") -> "TrainConfig":
-        """From a mapping (TOML): ``model`` is a preset name or a table (``preset = "cpu"`` + overrides)."""
-        data = dict(data)
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise UserError(f"{source}: unknown field(s) {unknown}; known: {sorted(known)}")
-        model = data.pop("model", "cpu")
-        if isinstance(model, str):
-            data["model"] = preset(model)
-        elif isinstance(model, Mapping):
-            model = dict(model)
-            data["model"] = preset(model.pop("preset", "cpu"), **model)
-        else:
-            raise UserError(f"{source}: model must be a preset name or a table")
-        for name, kind in (("stage1", StageConfig), ("stage2", StageConfig), ("augment", AugmentConfig)):
-            if name in data:
-                data[name] = config_from_mapping(kind, data[name], f"{source} [{name}]")
-        try:
-            return cls(**data)
-        except TypeError as err:
-            raise UserError(f"{source}: {err}") from None
-
-
-def load_train_config(path: str | Path) -> TrainConfig:
-    """Read a TrainConfig from a TOML file (errors name the file and field)."""
-    path = Path(path)
-    if not path.exists():
-        raise UserError(f"{path}: train config not found")
-    from testbed.inputs import read_toml
-
-    data = read_toml(path, "train config")
-    return TrainConfig.from_dict(data, source=str(path))
-
-
-def lr_at(stage: StageConfig, step: int) -> float:
-    """Learning rate at ``step`` (0-based): linear warmup, then cosine to ``min_lr_ratio * lr``."""
-    if step < stage.warmup_steps:
-        return stage.lr * (step + 1) / stage.warmup_steps
-    span = max(1, stage.steps - stage.warmup_steps)
-    progress = min(1.0, (step - stage.warmup_steps) / span)
-    floor = stage.lr * stage.min_lr_ratio
-    return floor + (stage.lr - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
-
-
-# -- data ------------------------------------------------------------------------------------------
-
-
-@dataclass
-class _Corpus:
-    """All windows in one array, world frame, cut to the model's agents; ``group`` = scene group id."""
-
-    traj: np.ndarray  # (W, N, T, 2) float32
-    mask: np.ndarray  # (W, N, T) bool
-    t0: np.ndarray  # (W,) int64
-    group: np.ndarray  # (W,) int64
-    group_names: list[str]
-    t_obs: int
-
-    def rows_of_groups(self, groups: np.ndarray) -> np.ndarray:
-        return np.nonzero(np.isin(self.group, groups))[0]
-
-
-def _gather_corpus(data, n_agents: int, t_obs: int, t_total: int) -> _Corpus:
-    if callable(data):
-        data = data()
-    trajs, masks, t0s, groups, names = [], [], [], [], []
-    for i, ws in enumerate(data):
-        if not isinstance(ws, WindowSet):
-            raise UserError(f"train: data item {i} is a {type(ws).__name__}, expected a WindowSet")
-        if ws.t_obs != t_obs or ws.num_steps != t_total:
-            raise UserError(f"train: data item {i} has t_obs={ws.t_obs}, T={ws.num_steps}; "
-                            f"the model expects t_obs={t_obs}, T={t_total}")
-        if len(ws) == 0:
-            continue
-        ws = ws.with_agents(n_agents)
-        for s in np.unique(ws.scene):
-            rows = ws.scene == s
-            groups.append(np.full(int(rows.sum()), len(names), np.int64))
-            names.append(f"{i}:{ws.scene_names[s]}")
-            trajs.append(ws.traj[rows])
-            masks.append(ws.mask[rows])
-            t0s.append(ws.t0[rows])
-    if not trajs:
-        raise UserError("train: no windows in the training data")
-    return _Corpus(np.concatenate(trajs), np.concatenate(masks), np.concatenate(t0s), np.concatenate(groups),
-                   names, t_obs)
-
-
-def select_training_examples(primary_past: np.ndarray, t0: np.ndarray, group: np.ndarray, m: int, *,
-                             t_obs: int, t_total: int, rule: str = "no_future_overlap",
-                             chunk: int = 256) -> np.ndarray:
-    """STES examples for every window among the eligible windows of its own scene group.
-
-    primary_past: ``(W, T_OBS, 2)`` world [m]; t0: ``(W,)`` first step of each window; group: ``(W,)``.
-    Scores are C2's ``stes_scores`` normalised over the whole group; ineligible windows (see the
-    module docstring) are then excluded. Returns ``(W, m)`` int64 row indices ordered least..most
-    similar, -1 (at the front) where fewer than m windows are eligible.
-    """
-    if rule not in EXAMPLE_RULES:
-        raise UserError(f"select_training_examples: rule must be one of {EXAMPLE_RULES}, got {rule!r}")
-    W = len(t0)
-    t_pred = t_total - t_obs
-    out = np.full((W, m), -1, np.int64)
-    if m == 0:
-        return out
-    for g in np.unique(group):
-        rows = np.nonzero(group == g)[0]
-        pool_past, pool_t0 = primary_past[rows], t0[rows]
-        for s in range(0, len(rows), chunk):
-            q = rows[s:s + chunk]
-            scores = stes_scores(primary_past[q], pool_past)  # (q, P)
-            dt = pool_t0[None, :] - t0[q][:, None]  # candidate start - query start
-            if rule == "causal":
-                eligible = dt <= -t_pred  # finished by the query's last observed step
-            else:
-                eligible = (dt <= -t_pred) | (dt >= t_total)  # no step inside the query's future
-            scores = np.where(eligible, scores, -np.inf)
-            local = top_m(scores, m)  # (q, <=m) ascending similarity
-            ok = np.isfinite(np.take_along_axis(scores, local, axis=1))
-            chosen = np.where(ok, rows[local], -1)
-            out[q, m - chosen.shape[1]:] = chosen
-    return out
-
-
-def _epoch_rows(n: int, batch: int, seed: int, stage: int, step: int, cache: dict) -> np.ndarray:
-    """Rows of batch ``step``: consecutive slices of one seeded permutation per epoch."""
-    start = step * batch
-    idx = np.arange(start, start + batch)
-    epochs, pos = idx // n, idx % n
-    out = np.empty(batch, np.int64)
-    for e in np.unique(epochs):
-        if e not in cache:
-            cache.clear()
-            cache[e] = np.random.default_rng([seed, stage, int(e)]).permutation(n)
-        out[epochs == e] = cache[e][pos[epochs == e]]
-    return out
-
-
-@dataclass
-class _Block:
-    """Windows a stretch of training steps draws from: a corpus, its trainable rows, their examples."""
-
-    corpus: _Corpus
-    rows: np.ndarray  # (R,) trainable rows of corpus
-    examples: np.ndarray | None  # (W, M) example rows for every corpus row, or None in stage 1
-    features: torch.Tensor | None = None  # frozen-encoder example features (W, T, D)
-
-
-def _examples_for(corpus: _Corpus, m: int, mc: TrajICLConfig, rule: str) -> np.ndarray | None:
-    if not m:
-        return None
-    return select_training_examples(corpus.traj[:, 0, :mc.t_obs], corpus.t0, corpus.group, m,
-                                    t_obs=mc.t_obs, t_total=mc.t_total, rule=rule)
-
-
-class _InMemory:
-    """All training windows in one block; batches are slices of one permutation per epoch."""
-
-    def __init__(self, block: _Block, batch: int, seed: int, stage: int) -> None:
-        self.block, self.batch, self.seed, self.stage = block, batch, seed, stage
-        self._perm: dict = {}
-
-    def batch_rows(self, step: int) -> tuple[_Block, np.ndarray]:
-        local = _epoch_rows(len(self.block.rows), self.batch, self.seed, self.stage, step, self._perm)
-        return self.block, self.block.rows[local]
-
-
-class _ShardStream:
-    """Training blocks of ``k`` dataset shards, so memory holds about k shards at a time.
-
-    Each epoch visits the training shards in a seeded order, k at a time; a block serves
-    ``ceil(windows / batch)`` steps (one pass over its windows, in a seeded permutation), then the
-    next block is loaded. The schedule is a function of (seed, stage, the manifest's window counts),
-    so a resumed run loads the same blocks at the same steps. Examples (stage 2) are chosen within
-    each shard, as in memory.
-    """
-
-    def __init__(self, dataset, shards: np.ndarray, k: int, batch: int, seed: int, stage: StageConfig,
-                 stage_id: int, mc: TrajICLConfig, rule: str, prepare: Callable[[_Block], _Block]) -> None:
-        self.dataset, self.shards, self.k, self.batch = dataset, np.asarray(shards), k, batch
-        self.seed, self.stage, self.stage_id, self.mc, self.rule = seed, stage, stage_id, mc, rule
-        self.prepare = prepare
-        self.counts = np.array([dataset.shards[i].num_windows for i in range(len(dataset))])
-        self.starts: list[int] = [0]  # first step of each scheduled block, plus the end of the last
-        self.members: list[tuple[int, ...]] = []
-        self.keys: list[tuple[int, int]] = []  # (epoch, block in epoch)
-        self._loaded: tuple[int, _Block, np.ndarray] | None = None
-
-    def _extend(self) -> None:
-        epoch = self.keys[-1][0] + 1 if self.keys else 0
-        order = self.shards[np.random.default_rng([self.seed, self.stage_id, epoch, 7]).permutation(len(self.shards))]
-        for b, start in enumerate(range(0, len(order), self.k)):
-            members = tuple(int(i) for i in order[start:start + self.k])
-            n = int(self.counts[list(members)].sum())
-            self.members.append(members)
-            self.keys.append((epoch, b))
-            self.starts.append(self.starts[-1] + max(1, math.ceil(n / self.batch)))
-
-    def batch_rows(self, step: int) -> tuple[_Block, np.ndarray]:
-        while self.starts[-1] <= step:
-            self._extend()
-        index = int(np.searchsorted(self.starts, step, side="right")) - 1
-        if self._loaded is None or self._loaded[0] != index:
-            windows = [self.dataset.read_shard(i) for i in self.members[index]]
-            corpus = _gather_corpus(windows, self.mc.max_agents, self.mc.t_obs, self.mc.t_total)
-            block = self.prepare(_Block(corpus, np.arange(len(corpus.traj)),
-                                        _examples_for(corpus, self.stage.num_examples, self.mc, self.rule)))
-            perm = np.random.default_rng([self.seed, self.stage_id, *self.keys[index], 8]).permutation(len(block.rows))
-            self._loaded = (index, block, perm)
-        _, block, perm = self._loaded
-        offset = (step - self.starts[index]) * self.batch
-        return block, block.rows[perm[np.arange(offset, offset + self.batch) % len(perm)]]
+           "select_training_examples", "lr_at", "EXAMPLE_RULES"]  # configs and data re-exported from their modules
 
 
 # -- state files -----------------------------------------------------------------------------------
@@ -530,7 +230,7 @@ def _device(model: TrajICL) -> torch.device:
     return next(model.parameters()).device
 
 
-def _evaluate(model: TrajICL, corpus: _Corpus, rows: np.ndarray, examples: np.ndarray | None,
+def _evaluate(model: TrajICL, corpus: Corpus, rows: np.ndarray, examples: np.ndarray | None,
               batch_size: int) -> dict[str, float]:
     """minADE / minFDE [m] over ``rows`` without augmentation."""
     model.eval()
@@ -549,7 +249,7 @@ def _evaluate(model: TrajICL, corpus: _Corpus, rows: np.ndarray, examples: np.nd
     return {"minade": float(torch.cat(ade).mean()), "minfde": float(torch.cat(fde).mean())}
 
 
-def _precompute_example_features(model: TrajICL, corpus: _Corpus, rows: np.ndarray, chunk: int = 256) -> torch.Tensor:
+def _precompute_example_features(model: TrajICL, corpus: Corpus, rows: np.ndarray, chunk: int = 256) -> torch.Tensor:
     """Encoder features ``(W, T, D)`` of the windows in ``rows`` (other rows stay 0), unaugmented."""
     feat = torch.zeros(len(corpus.traj), corpus.traj.shape[2], model.config.d_model)
     model.eval()
@@ -566,12 +266,12 @@ def _precompute_example_features(model: TrajICL, corpus: _Corpus, rows: np.ndarr
     return feat
 
 
-def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: Callable, val: _Block | None,
+def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: Callable, val: Block | None,
                config: TrainConfig, out_dir: Path, log: _Log, budget: int | None,
                stop: _StopRequest | None = None) -> tuple[float, dict[str, float], int]:
     """Run (the rest of) one stage, at most ``budget`` steps, or until ``stop`` holds a signal;
     returns (last logged loss, last validation, steps run). ``make_source(prepare)`` gives the batch
-    source (:class:`_InMemory` or :class:`_ShardStream`), which calls ``prepare`` on every block it
+    source (:class:`InMemory` or :class:`ShardStream`), which calls ``prepare`` on every block it
     builds."""
     trainable = model.parameters()
     if stage.freeze_encoder:
@@ -591,7 +291,7 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
     if freeze:
         augment = dataclasses.replace(augment, rotate=False)  # cached features cannot be rotated
 
-    def prepare(block: _Block) -> _Block:
+    def prepare(block: Block) -> Block:
         if freeze and block.examples is not None:
             used = np.unique(block.examples[block.examples >= 0])
             block.features = _precompute_example_features(model, block.corpus, used)
@@ -664,82 +364,6 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
     return last_loss, val_scores, end - start
 
 
-@dataclass
-class _TrainingData:
-    """Where a run's batches come from: in memory (one corpus) or streamed from a Dataset."""
-
-    config: TrainConfig
-    num_train: int
-    num_val: int
-    num_groups: int
-    group_names: list
-    stream: bool
-    corpus: _Corpus | None = None  # in memory
-    train_rows: np.ndarray | None = None
-    val_rows: np.ndarray | None = None
-    dataset: Any = None  # streamed
-    train_shards: np.ndarray | None = None
-    val_corpus: _Corpus | None = None
-    _examples: dict = field(default_factory=dict)
-
-    def _stage_examples(self, corpus: _Corpus, m: int) -> np.ndarray | None:
-        key = (id(corpus), m)
-        if key not in self._examples:
-            self._examples[key] = _examples_for(corpus, m, self.config.model, self.config.example_rule)
-        return self._examples[key]
-
-    def factory(self, stage_id: int, stage: StageConfig) -> Callable:
-        cfg = self.config
-        if not self.stream:
-            block = _Block(self.corpus, self.train_rows, self._stage_examples(self.corpus, stage.num_examples))
-            return lambda prepare: _InMemory(prepare(block), stage.batch_size, cfg.seed, stage_id)
-        return lambda prepare: _ShardStream(self.dataset, self.train_shards, cfg.stream_shards, stage.batch_size,
-                                            cfg.seed, stage, stage_id, cfg.model, cfg.example_rule, prepare)
-
-    def validation(self, stage: StageConfig) -> _Block | None:
-        corpus = self.val_corpus if self.stream else self.corpus
-        if corpus is None or not len(self.val_rows):
-            return None
-        return _Block(corpus, self.val_rows, self._stage_examples(corpus, stage.num_examples))
-
-
-def _training_data(config: TrainConfig, data) -> _TrainingData:
-    from testbed.data.dataset import Dataset
-
-    mc = config.model
-    stream = isinstance(data, Dataset) and config.stream_shards > 0
-    if isinstance(data, Dataset) and not stream:
-        data = data.iter_windows
-    if not stream:
-        corpus = _gather_corpus(data, mc.max_agents, mc.t_obs, mc.t_total)
-        n_groups = len(corpus.group_names)
-        if config.val_groups >= n_groups:
-            raise UserError(f"train: val_groups={config.val_groups} leaves no training scene (there are {n_groups})")
-        val_group_ids = np.arange(n_groups - config.val_groups, n_groups)
-        train_rows = np.nonzero(~np.isin(corpus.group, val_group_ids))[0]
-        val_rows = _cap_validation(corpus.rows_of_groups(val_group_ids), config)
-        return _TrainingData(config, len(train_rows), len(val_rows), n_groups, corpus.group_names, False,
-                             corpus=corpus, train_rows=train_rows, val_rows=val_rows)
-    n_groups = len(data)
-    if config.val_groups >= n_groups:
-        raise UserError(f"train: val_groups={config.val_groups} leaves no training shard (the dataset has {n_groups})")
-    n_train = n_groups - config.val_groups
-    val_corpus, val_rows = None, np.zeros(0, np.int64)
-    if config.val_groups:
-        val_corpus = _gather_corpus(list(data.iter_windows(range(n_train, n_groups))), mc.max_agents, mc.t_obs,
-                                    mc.t_total)
-        val_rows = _cap_validation(np.arange(len(val_corpus.traj)), config)
-    names = [s.name for s in data.shards]
-    return _TrainingData(config, sum(s.num_windows for s in data.shards[:n_train]), len(val_rows), n_groups, names,
-                         True, dataset=data, train_shards=np.arange(n_train), val_rows=val_rows, val_corpus=val_corpus)
-
-
-def _cap_validation(rows: np.ndarray, config: TrainConfig) -> np.ndarray:
-    if len(rows) > config.val_queries:
-        rows = np.sort(np.random.default_rng([config.seed, 99]).choice(rows, config.val_queries, replace=False))
-    return rows
-
-
 _RUN_FILE = "run.json"
 _RUN_FREE_FIELDS = ("threads", "progress", "device")
 """TrainConfig fields a resumed run may change (they do not change what is computed, except that
@@ -805,7 +429,7 @@ def train(config: TrainConfig, data: Iterable[WindowSet] | Callable[[], Iterable
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     mc = config.model
-    sources = _training_data(config, data)
+    sources = training_data(config, data)
     torch.manual_seed(config.seed)
     model = TrajICL(mc).to(config.device)
     n_params = count_parameters(model)
