@@ -20,13 +20,12 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
-import scipy.ndimage as ndi
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from testbed.geometry import Grid, occupancy_grid
+from testbed.geometry import Grid, occupancy_grid, signed_clearance
 
-__all__ = ["NavigationField", "MapKnowledge", "PatchField", "clearance_raster"]
+__all__ = ["NavigationField", "MapKnowledge", "PatchField"]
 
 
 class NavigationField(Protocol):
@@ -38,18 +37,6 @@ class NavigationField(Protocol):
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance [m] ``(n,)`` from ``points`` ``(n, 2)`` to the nearest obstacle or wall surface
         (negative inside an obstacle)."""
-
-
-def clearance_raster(occupied: np.ndarray, resolution: float) -> np.ndarray:
-    """Signed distance [m] ``(ny, nx)`` from each cell centre to the occupied/free boundary:
-    positive in free cells, negative in occupied ones (cell-centre distance transform, half a cell
-    taken off so that a free cell next to an obstacle reads about half a cell)."""
-    occupied = np.asarray(occupied, bool)
-    if not occupied.any():
-        return np.full(occupied.shape, 1e3)
-    out = ndi.distance_transform_edt(~occupied) * resolution
-    inside = ndi.distance_transform_edt(occupied) * resolution if (~occupied).any() else np.full(occupied.shape, 1e3)
-    return np.where(occupied, -inside + 0.5 * resolution, out - 0.5 * resolution)
 
 
 class _GridField:
@@ -76,7 +63,7 @@ class MapKnowledge:
         occupied = np.pad(occupied, 1, constant_values=True)  # a ring of wall cells around the bounds
         res = clearance_resolution
         self._clear_grid = Grid((grid.origin[0] - res, grid.origin[1] - res), res, occupied.shape)
-        self._clear = clearance_raster(occupied, res)
+        self._clear = signed_clearance(occupied, res)
         self._goal: np.ndarray | None = None
         self._field: _GridField | None = None
 
@@ -115,7 +102,7 @@ class PatchField:
         self.goal = np.asarray(goal, np.float64).reshape(2)
         origin = center - C * cell / 2.0  # lower-left corner of cell (0, 0)
         self.grid = Grid((float(origin[0]), float(origin[1])), float(cell), (C, C))
-        self._clear = clearance_raster(occ, cell)
+        self._clear = signed_clearance(occ, cell)
         self._lo, self._hi = origin, origin + C * cell
         self._values = self._local_distance(self._clear > robot_radius)
 

@@ -1,11 +1,15 @@
-"""Grids over a scene: occupancy rasterisation and continuous lookups.
+"""Grids over a scene: occupancy rasterisation, signed clearance and continuous lookups.
 
-The routing fields, the wall-distance field of the steering model and the reachability check of the
-scene loader all sample the scene on the same kind of regular grid, defined here once.
+The static map of a scene is rasterised here only: the scene validator, the router, the
+simulator's clearance field, the env's planning map and the agents' map knowledge all take their
+occupancy rasters from :func:`occupancy_grid` / :func:`conservative_occupancy` and their signed
+clearance from :func:`signed_clearance`. A raster is built once per (scene, resolution, inflation)
+and shared (the arrays are read-only); scenes are frozen, so a cached raster never goes stale.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -15,7 +19,7 @@ import shapely
 if TYPE_CHECKING:  # geometry works on any scene-like object and sits below the scene package
     from testbed.scene.model import Scene
 
-__all__ = ["Grid", "occupancy_grid", "conservative_occupancy", "free_space"]
+__all__ = ["Grid", "occupancy_grid", "conservative_occupancy", "signed_clearance", "free_space"]
 
 
 @dataclass(frozen=True)
@@ -90,8 +94,29 @@ def _bounds_grid(scene: Scene, resolution: float, caller: str) -> Grid:
     return Grid((b.xmin, b.ymin), float(resolution), (ny, nx))
 
 
+_RASTER_CACHE_SIZE = 64
+"""Rasters kept (each holds its scene alive): enough for the scenes of a sweep's worker."""
+
+
+def _shared(build):
+    """Cache ``build(scene, resolution, inflate)`` per arguments; the returned array is read-only."""
+    @functools.lru_cache(maxsize=_RASTER_CACHE_SIZE)
+    def cached(scene, resolution: float, inflate: float):
+        grid, occupied = build(scene, resolution, inflate)
+        occupied.setflags(write=False)
+        return grid, occupied
+
+    @functools.wraps(build)
+    def shared(scene, resolution: float = 0.1, inflate: float = 0.0) -> tuple[Grid, np.ndarray]:
+        return cached(scene, float(resolution), float(inflate))
+
+    shared.cache_clear = cached.cache_clear
+    return shared
+
+
+@_shared
 def occupancy_grid(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) -> tuple[Grid, np.ndarray]:
-    """Rasterise the obstacles of ``scene`` onto a grid over its bounds.
+    """Rasterise the obstacles of ``scene`` onto a grid over its bounds (shared, read-only).
 
     resolution: cell edge [m]. inflate: obstacles and the bounds' walls grow by this much [m]
     (e.g. a pedestrian radius, so that free cells are where a centre may go).
@@ -113,6 +138,7 @@ def occupancy_grid(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) 
     return grid, occupied
 
 
+@_shared
 def conservative_occupancy(scene: Scene, resolution: float = 0.1, inflate: float = 0.0) -> tuple[Grid, np.ndarray]:
     """:func:`occupancy_grid` that resolves every obstacle, however thin: a cell is occupied when its
     centre lies within ``inflate`` of an obstacle or of the bounds' edge (as there) *or* when an
@@ -159,3 +185,19 @@ def conservative_occupancy(scene: Scene, resolution: float = 0.1, inflate: float
             touched = shapely.intersects(geom, shapely.box(px - half, py - half, px + half, py + half))
             window[cy[touched], cx[touched]] = True
     return grid, occupied
+
+
+def signed_clearance(occupied: np.ndarray, resolution: float) -> np.ndarray:
+    """Signed distance [m] ``(ny, nx)`` from each cell centre to the occupied/free boundary of a
+    raster: positive in free cells, negative in occupied ones (cell-centre distance transform, half
+    a cell taken off, so that a free cell next to an obstacle reads about half a cell). 1e3 where
+    there is no boundary (nothing or everything occupied)."""
+    from scipy import ndimage
+
+    occupied = np.asarray(occupied, bool)
+    if not occupied.any():
+        return np.full(occupied.shape, 1e3)
+    out = ndimage.distance_transform_edt(~occupied) * resolution
+    inside = (ndimage.distance_transform_edt(occupied) * resolution if (~occupied).any()
+              else np.full(occupied.shape, 1e3))
+    return np.where(occupied, -inside + 0.5 * resolution, out - 0.5 * resolution)

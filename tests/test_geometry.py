@@ -1,6 +1,7 @@
 """Occupancy rasterisation and bilinear lookups against direct geometric checks."""
 
 import numpy as np
+import pytest
 
 from testbed.geometry import Grid, occupancy_grid
 from testbed.scene import Bounds, Circle, Rectangle, Scene
@@ -35,3 +36,31 @@ def test_bilinear_sample_is_exact_for_linear_fields():
     np.testing.assert_allclose(grid.sample(field, pts), 2 * pts[:, 0] - 3 * pts[:, 1] + 1, atol=1e-9)
     vec = np.stack([field, -field], -1)
     assert grid.sample(vec, pts).shape == (50, 2)
+
+
+def test_a_raster_is_built_once_per_scene_and_resolution_and_is_read_only():
+    from testbed.geometry import conservative_occupancy
+
+    s = scene()
+    a, b = occupancy_grid(s, 0.25, 0.1), occupancy_grid(scene(), 0.25, 0.1)  # equal scenes share it
+    assert a[1] is b[1] and occupancy_grid(s, 0.25, 0.2)[1] is not a[1]
+    assert conservative_occupancy(s, 0.25)[1] is not occupancy_grid(s, 0.25)[1]
+    with pytest.raises(ValueError):
+        a[1][0, 0] = True
+
+
+def test_signed_clearance_matches_brute_force():
+    from testbed.geometry import signed_clearance
+
+    rng = np.random.default_rng(3)
+    occupied = rng.random((9, 11)) < 0.3
+    res = 0.2
+    got = signed_clearance(occupied, res)
+    iy, ix = np.indices(occupied.shape)
+    cells = np.stack([iy.ravel(), ix.ravel()], 1)
+    for (y, x), value in zip(cells, got.ravel()):
+        other = cells[occupied.ravel() != occupied[y, x]]  # nearest cell of the other kind
+        d = np.sqrt(((other - [y, x]) ** 2).sum(1)).min() * res
+        expected = -d + 0.5 * res if occupied[y, x] else d - 0.5 * res
+        assert value == pytest.approx(expected)
+    assert (signed_clearance(np.zeros((3, 3), bool), res) == 1e3).all()

@@ -137,7 +137,7 @@ def test_robot_is_moved_by_velocity_and_pose_and_reports_clearance():
 def test_config_from_dict_rejects_unknown_keys():
     cfg = SimConfig.from_dict({"substeps": 8, "social": {"ped_strength": 4.0}})
     assert cfg.substeps == 8 and cfg.social.ped_strength == 4.0
-    with pytest.raises(ValueError, match="sim.social.bogus"):
+    with pytest.raises(ValueError, match=r"x.toml: sim.social: unknown setting 'bogus'"):
         SimConfig.from_dict({"social": {"bogus": 1}}, "x.toml")
 
 

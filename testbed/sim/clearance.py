@@ -10,10 +10,9 @@ closer than ``exact_within`` are refined with the exact nearest point on the obs
 from __future__ import annotations
 
 import numpy as np
-import scipy.ndimage as ndi
 import shapely
 
-from testbed.geometry import Grid, occupancy_grid
+from testbed.geometry import Grid, occupancy_grid, signed_clearance
 from testbed.scene import Scene
 
 __all__ = ["ClearanceField", "exact_clearance"]
@@ -45,9 +44,7 @@ class ClearanceField:
         self.grid = grid
         res = grid.resolution
         if self.has_obstacles and occupied.any():
-            outside = ndi.distance_transform_edt(~occupied) * res - 0.5 * res
-            inside = ndi.distance_transform_edt(occupied) * res - 0.5 * res
-            signed = np.where(occupied, -inside, outside)
+            signed = signed_clearance(occupied, res)
             gy, gx = np.gradient(signed, res)
             normal = np.stack([gx, gy], axis=-1)
             norm = np.linalg.norm(normal, axis=-1, keepdims=True)
