@@ -45,7 +45,6 @@ LONG_MODULES = {
     "testbed/viz/viewer.py": "not split yet (issue 15)",
     "testbed/env/crowd_nav.py": "not split yet (issue 15): the env, its geometry helpers and its episode log",
     "testbed/sim/simulator.py": "the step loop and the behaviour state machine (one concept, 650 lines)",
-    "scenes/procedural.py": "not split yet (issue 15): ten families in one module",
 }
 
 
