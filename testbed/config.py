@@ -6,6 +6,10 @@ against the dataclass's fields (an unknown one is an error listing the known one
 settings dataclasses from nested tables (starting from the field's current value, so a table sets
 only the keys it names), and reports what the dataclass rejects as a :class:`ConfigError` that
 names the source and the field. The simulator, the env and the TrajICL configs all load this way.
+
+Naming: a ``...Config`` says how a component runs (``SimConfig``, ``CrowdNavConfig``,
+``TrainConfig``, ``ViewerConfig``); ``...Params`` are the parameters of a model
+(``PhysicsParams``, ``SocialForceParams``, ``RoutingParams``, ``PedestrianParams``).
 """
 
 from __future__ import annotations

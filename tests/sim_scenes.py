@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from testbed.scene import (Bounds, Circle, Flow, Region, Rectangle, Scene, SimSettings, Wall)
+from testbed.scene import (Bounds, Circle, Flow, Region, Rectangle, Scene, PopulationLimits, Wall)
 
 DOOR_Y = (4.5, 5.5)
 """The door's span in y [m] in :func:`door_scene` (wall at x = 10)."""
@@ -26,7 +26,7 @@ def door_scene(rate: float = 1.0, cap: int = 200, initial: int = 0, back_rate: f
     if back_rate > 0:
         flows.append(Flow("e2w", "east", "west", back_rate, group_share=0.3))
     return Scene("door", Bounds(0, 0, 20, 10), obstacles, regions, tuple(flows),
-                 sim=SimSettings(max_population=cap, initial_population=initial))
+                 sim=PopulationLimits(max_population=cap, initial_population=initial))
 
 
 def open_corridor(rate: float = 0.5, cap: int = 50, source_height: float = 0.4) -> Scene:
@@ -36,4 +36,4 @@ def open_corridor(rate: float = 0.5, cap: int = 50, source_height: float = 0.4) 
         Region("east", Rectangle((19.5, 3), (1.0, 6))),
     )
     return Scene("corridor", Bounds(0, 0, 20, 6), (), regions, (Flow("w2e", "west", "east", rate),),
-                 sim=SimSettings(max_population=cap))
+                 sim=PopulationLimits(max_population=cap))

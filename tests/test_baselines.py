@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from testbed.data.windows import WindowSet
-from testbed.predict import CVMS, ConstantVelocity, KnnSTES, Mix, Oracle, Predictor, make_predictor
+from testbed.predict import CVMS, ConstantVelocity, KnnSTES, RetrievalMix, Oracle, Predictor, make_predictor
 from testbed.predict.baselines import fill_past, last_state
 from testbed.errors import UserError
 
@@ -88,7 +88,7 @@ def test_knn_small_pool_falls_back_to_cvms_and_mix_split():
     out = knn.predict(q, np.ones((2, 9), bool))
     cv = CVMS(seed=1).predict(q, np.ones((2, 9), bool))
     np.testing.assert_allclose(out[:, 3:], cv[:, 3:])
-    mix = Mix(seed=1)
+    mix = RetrievalMix(seed=1)
     mix.observe(w)
     out = mix.predict(q, np.ones((2, 9), bool))
     assert out.shape == (2, 20, 12, 2)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from testbed.predict.selection import (STESIndex, minmax_normalise, pgs_scores, pgs_select, random_select,
+from testbed.predict.selection import (STESIndex, minmax_normalise, pg_es_scores, pg_es_select, random_select,
                                        stes_scores, stes_select, top_m)
 
 
@@ -86,7 +86,7 @@ def test_index_is_exact(n):
     np.testing.assert_allclose(val, np.sort(dense, 1)[:, -20:], atol=1e-9)
 
 
-def pgs_loop(q, pred, cp, cf, reduce):
+def pg_es_loop(q, pred, cp, cf, reduce):
     out = np.zeros(cp.shape[:2])
     for i in range(len(q)):
         per_k = []
@@ -107,8 +107,8 @@ def test_pgs_against_loops(reduce):
     full = trajs(rng, 2 + 2 * 7, t=21)
     q, pred = full[:2, :9], np.stack([full[:2, 9:] + rng.normal(0, 0.3, (2, 12, 2)) for _ in range(4)], 1)
     cand = full[2:].reshape(2, 7, 21, 2)
-    got = pgs_scores(q, pred, cand[:, :, :9], cand[:, :, 9:], reduce)
-    np.testing.assert_allclose(got, pgs_loop(q, pred, cand[:, :, :9], cand[:, :, 9:], reduce), atol=1e-9)
+    got = pg_es_scores(q, pred, cand[:, :, :9], cand[:, :, 9:], reduce)
+    np.testing.assert_allclose(got, pg_es_loop(q, pred, cand[:, :, :9], cand[:, :, 9:], reduce), atol=1e-9)
 
 
 def test_pgs_reductions_differ_and_select_handles_empty_slots():
@@ -118,13 +118,13 @@ def test_pgs_reductions_differ_and_select_handles_empty_slots():
     q = past[:2] + 0.01
     pred = np.stack([fut[:2] + rng.normal(0, 1.0, (2, 12, 2)) for _ in range(5)], 1)
     cand = np.array([[0, 5, 7, 9, -1], [1, 2, 3, -1, -1]])
-    sel_min = pgs_select(q, pred, cand, past, fut, 4, "min_similarity")
-    sel_max = pgs_select(q, pred, cand, past, fut, 4, "max_similarity")
+    sel_min = pg_es_select(q, pred, cand, past, fut, 4, "min_similarity")
+    sel_max = pg_es_select(q, pred, cand, past, fut, 4, "max_similarity")
     assert sel_min.shape == (2, 4)
     assert sel_min[1, 0] == -1 and set(sel_min[1, 1:]) == {1, 2, 3}
     assert set(sel_min[0]) == {0, 5, 7, 9}
-    smin = pgs_scores(q, pred, past[np.maximum(cand, 0)], fut[np.maximum(cand, 0)], "min_similarity", cand >= 0)
-    smax = pgs_scores(q, pred, past[np.maximum(cand, 0)], fut[np.maximum(cand, 0)], "max_similarity", cand >= 0)
+    smin = pg_es_scores(q, pred, past[np.maximum(cand, 0)], fut[np.maximum(cand, 0)], "min_similarity", cand >= 0)
+    smax = pg_es_scores(q, pred, past[np.maximum(cand, 0)], fut[np.maximum(cand, 0)], "max_similarity", cand >= 0)
     assert np.isneginf(smin[cand < 0]).all() and (smax[cand >= 0] >= smin[cand >= 0]).all()
     assert sel_max.shape == (2, 4)
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from sim_scenes import door_scene
-from testbed.scene import Bounds, Flow, Rectangle, Region, Scene, SimSettings
+from testbed.scene import Bounds, Flow, Rectangle, Region, Scene, PopulationLimits
 from testbed.sim import SimConfig, Simulator, exact_clearance
 from testbed.sim.world import PhysicsWorld
 
@@ -16,7 +16,7 @@ def _wall_scene() -> Scene:
     """10 x 6 m room, a 0.2 m thick wall x in [5, 5.2], y in [0, 4]; one person walking west to east."""
     return Scene("wall", Bounds(0, 0, 10, 6), (Rectangle((WALL_FACE + 0.1, 2.0), (0.2, 4.0)),),
                  (Region("west", Rectangle((1, 3), (1, 4))), Region("east", Rectangle((9, 3), (1, 4)))),
-                 (Flow("w2e", "west", "east", 1e-4),), sim=SimSettings(max_population=5, initial_population=1))
+                 (Flow("w2e", "west", "east", 1e-4),), sim=PopulationLimits(max_population=5, initial_population=1))
 
 
 @pytest.mark.parametrize("substeps", [1, 4])

@@ -11,7 +11,7 @@ import shapely
 from testbed.cli import main
 from testbed.viz import meshes
 from testbed.data.recording import Frame, InContextExamples, Predictions, read_recording
-from testbed.viz.viewer import (EpisodeViewer, ReplayController, ViewerOptions, export_html, metrics_markdown,
+from testbed.viz.viewer import (EpisodeViewer, ReplayController, ViewerConfig, export_html, metrics_markdown,
                                 pick_pedestrian)
 from tests.viz_episodes import record_episode, yard_scene
 
@@ -86,7 +86,7 @@ def test_pick_pedestrian_returns_first_cylinder_on_the_ray():
 # -- drawing -----------------------------------------------------------------------------------------
 
 def test_update_draws_every_layer(server, recording):
-    viewer = EpisodeViewer(server, recording.scene, robot=recording.robot, options=ViewerOptions(max_modes=3))
+    viewer = EpisodeViewer(server, recording.scene, robot=recording.robot, options=ViewerConfig(max_modes=3))
     frame = recording.frame(recording.num_steps - 1)
     viewer.seed_history(recording.frame(s) for s in range(frame.step - 3, frame.step))
     viewer.update(frame)
@@ -131,7 +131,7 @@ def test_update_draws_every_layer(server, recording):
 
 
 def test_trails_follow_consecutive_steps_and_restart_after_a_jump(server, recording):
-    viewer = EpisodeViewer(server, recording.scene, options=ViewerOptions(trail_steps=4), gui=False)
+    viewer = EpisodeViewer(server, recording.scene, options=ViewerConfig(trail_steps=4), gui=False)
     for s in range(6):
         viewer.update(recording.frame(s))
     segs = viewer._trails.handle.points
@@ -156,7 +156,7 @@ def test_two_hundred_people_with_predictions_are_all_drawn(server):
     """Frames of 200 people with K=20 modes of 12 steps each: every body is drawn, and (default
     view) each person's most likely mode as 12 segments from the present position."""
     scene = yard_scene()
-    viewer = EpisodeViewer(server, scene, options=ViewerOptions(max_modes=20))
+    viewer = EpisodeViewer(server, scene, options=ViewerConfig(max_modes=20))
     rng = np.random.default_rng(1)
     n = 200
     for s in range(6):
@@ -218,7 +218,7 @@ def test_replay_steps_seeks_and_plays(server, recording):
 
 
 def test_export_html_is_standalone(tmp_path, recording):
-    out = export_html(recording, tmp_path / "ep.html", options=ViewerOptions(max_modes=2))
+    out = export_html(recording, tmp_path / "ep.html", options=ViewerConfig(max_modes=2))
     text = out.read_text()
     assert text.startswith("<!") and "window.__VISER_EMBED_DATA__=" in text
     assert "http://" not in text.split("window.__VISER_EMBED_DATA__=")[1][:200]

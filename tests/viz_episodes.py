@@ -15,7 +15,7 @@ import numpy as np
 
 from testbed import K_MODES, T_OBS, T_PRED
 from testbed.predict.baselines import CVMS
-from testbed.scene import Bounds, Circle, Flow, Rectangle, Region, Scene, SimSettings, Wall
+from testbed.scene import Bounds, Circle, Flow, Rectangle, Region, Scene, PopulationLimits, Wall
 from testbed.sim import Simulator
 from testbed.data.recording import EpisodeWriter, InContextExamples, Predictions, RobotSpec
 
@@ -31,7 +31,7 @@ def yard_scene() -> Scene:
                Region("south", Rectangle((8.0, 1.0), (6.0, 1.2))), Region("north", Rectangle((8.0, 9.0), (6.0, 1.2))))
     flows = (Flow("w2e", "west", "east", 1.2), Flow("e2w", "east", "west", 1.0), Flow("s2n", "south", "north", 0.6))
     return Scene("yard", Bounds(0, 0, 16, 10), obstacles, regions, flows,
-                 sim=SimSettings(max_population=60, initial_population=25))
+                 sim=PopulationLimits(max_population=60, initial_population=25))
 
 
 def record_episode(path, steps: int = 20, seed: int = 0, scene: Scene | None = None, k: int = K_MODES) -> Path:

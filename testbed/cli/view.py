@@ -61,7 +61,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from testbed import K_MODES
     from testbed.data.recording import read_recording
-    from testbed.viz.viewer import ViewerOptions, export_html, serve_recording, serve_until_interrupted
+    from testbed.viz.viewer import ViewerConfig, export_html, serve_recording, serve_until_interrupted
 
     if not 0 <= args.port <= 65535:
         raise UserError(f"--port must be in 0..65535, got {args.port}")
@@ -70,7 +70,7 @@ def run(args) -> int:
     if args.max_modes is not None and args.max_modes < 0:
         raise UserError(f"--max-modes must be >= 0, got {args.max_modes}")
     recording = read_recording(args.file)
-    options = ViewerOptions(color_by=args.color_by, all_modes=args.all_modes)
+    options = ViewerConfig(color_by=args.color_by, all_modes=args.all_modes)
     if args.max_modes is not None:
         options.max_modes = min(args.max_modes, K_MODES)
     summary = (f"{args.file}: scene {recording.scene.name}, {recording.num_steps} steps of {recording.dt:g} s, "

@@ -25,9 +25,9 @@ from testbed.scene import Scene
 from testbed.sim import SimConfig, Simulator
 from testbed.sim.robot import KINEMATICS
 
-__all__ = ["CrowdNavConfig", "RewardConfig", "CrowdNavEnv", "EpisodeLog", "KINEMATICS", "OUTCOMES_RUNNING"]
+__all__ = ["CrowdNavConfig", "RewardConfig", "CrowdNavEnv", "EpisodeLog", "KINEMATICS", "OUTCOMES"]
 
-OUTCOMES_RUNNING = ("running", "success", "collision", "timeout")
+OUTCOMES = ("running", "success", "collision", "timeout")
 """Values of ``info["outcome"]``."""
 
 

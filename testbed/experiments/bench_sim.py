@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from testbed.scene import Bounds, Circle, Flow, Rectangle, Region, Scene, SimSettings
+from testbed.scene import Bounds, Circle, Flow, Rectangle, Region, Scene, PopulationLimits
 
 __all__ = ["BenchResult", "bench_scene", "run_bench", "format_markdown"]
 
@@ -57,7 +57,7 @@ def bench_scene(n: int) -> Scene:
     flows = (Flow("we", "west", "east", rate), Flow("ew", "east", "west", rate),
              Flow("sn", "south", "north", rate), Flow("ns", "north", "south", rate))
     return Scene(f"bench_{n}", Bounds(0.0, 0.0, side, side), pillars, regions, flows,
-                 sim=SimSettings(max_population=n, initial_population=n),
+                 sim=PopulationLimits(max_population=n, initial_population=n),
                  description="benchmark room: pillars, four crossing flows, constant population")
 
 

@@ -37,7 +37,7 @@ from testbed.scene import (
     Rectangle,
     Region,
     Scene,
-    SimSettings,
+    PopulationLimits,
 )
 from testbed.sim.simulator import SimConfig, Simulator
 
@@ -306,7 +306,7 @@ def corridor_scene(inflow: float, exit_width: float | None = None, length: float
         regions=regions,
         flows=(Flow("eastbound", "west", "east", float(inflow)),),
         pedestrians=pedestrians or PedestrianParams(),
-        sim=SimSettings(max_population=max_population, initial_population=0),
+        sim=PopulationLimits(max_population=max_population, initial_population=0),
         description=f"{length:g} x {width:g} m corridor, inflow {inflow:g} ped/s, {tag}",
         source="testbed.experiments.calibrate.corridor_scene",
     )
@@ -341,7 +341,7 @@ def door_room_scene(door_width: float = 1.0, inflow: float = 4.0, room: float = 
         regions=regions,
         flows=(Flow("evacuation", "room", "exit", float(inflow)),),
         pedestrians=pedestrians or PedestrianParams(),
-        sim=SimSettings(max_population=max_population, initial_population=0),
+        sim=PopulationLimits(max_population=max_population, initial_population=0),
         description=f"{room:g} x {room:g} m room, {door_width:g} m door, inflow {inflow:g} ped/s",
         source="testbed.experiments.calibrate.door_room_scene",
     )

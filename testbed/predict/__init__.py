@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import Callable
 
-from testbed.predict.baselines import CVMS, ConstantVelocity, KnnSTES, Mix, Oracle
+from testbed.predict.baselines import CVMS, ConstantVelocity, KnnSTES, RetrievalMix, Oracle
 from testbed.predict.pool import ExamplePool
 from testbed.predict.protocol import Predictor
 
@@ -20,7 +20,7 @@ __all__ = [
     "CVMS",
     "Oracle",
     "KnnSTES",
-    "Mix",
+    "RetrievalMix",
     "ExamplePool",
     "PREDICTORS",
     "make_predictor",
@@ -32,7 +32,7 @@ PREDICTORS: dict[str, Callable | str] = {
     "cvm_s": CVMS,
     "oracle": Oracle,
     "knn_stes": KnnSTES,
-    "mix": Mix,
+    "mix": RetrievalMix,
     "trajicl": "testbed.predict.trajicl.predictor:TrajICLPredictor",  # lazy: imports torch
 }
 """Name -> predictor class (or ``"module:attr"`` imported on first use)."""

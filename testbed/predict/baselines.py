@@ -15,7 +15,7 @@ gets zero velocity; one with no observed step gets all-zero predictions.
 - :class:`Oracle`: the true future, from a callback or a setter; K copies.
 - :class:`KnnSTES`: the futures of the K pool examples ranked most similar by STES, as displacements
   from their own last observed position, added to the target's; CVM-S fills slots the pool cannot.
-- :class:`Mix`: ``n_cv`` CVM-S samples + the ``K - n_cv`` most similar examples.
+- :class:`RetrievalMix`: ``n_cv`` CVM-S samples + the ``K - n_cv`` most similar examples.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from testbed.data.windows import WindowSet
 from testbed.predict.pool import ExamplePool
 from testbed.predict.protocol import check_inputs
 
-__all__ = ["ConstantVelocity", "CVMS", "Oracle", "KnnSTES", "Mix", "last_state", "fill_past"]
+__all__ = ["ConstantVelocity", "CVMS", "Oracle", "KnnSTES", "RetrievalMix", "last_state", "fill_past"]
 
 
 def last_state(past: np.ndarray, mask: np.ndarray, n_vel: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -229,10 +229,10 @@ class KnnSTES:
         return out
 
 
-class Mix(KnnSTES):
+class RetrievalMix(KnnSTES):
     """``n_cv`` CVM-S samples and ``k - n_cv`` most similar examples (default 10 + 10)."""
 
     def __init__(self, k: int = K_MODES, n_cv: int = 10, **kw):
         if not 0 <= n_cv <= k:
-            raise ValueError(f"Mix: n_cv={n_cv} must lie in [0, k={k}]")
+            raise ValueError(f"RetrievalMix: n_cv={n_cv} must lie in [0, k={k}]")
         super().__init__(k=k, n_examples=k - n_cv, **kw)

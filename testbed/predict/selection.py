@@ -32,8 +32,8 @@ __all__ = [
     "minmax_normalise",
     "stes_scores",
     "stes_select",
-    "pgs_scores",
-    "pgs_select",
+    "pg_es_scores",
+    "pg_es_select",
     "random_select",
     "top_m",
     "STESIndex",
@@ -151,7 +151,7 @@ def stes_select(query_past: np.ndarray, pool_past: np.ndarray, m: int) -> np.nda
     return top_m(stes_scores(query_past, pool_past), m)
 
 
-def pgs_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray, cand_future: np.ndarray,
+def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray, cand_future: np.ndarray,
                reduce: str = "min_similarity", cand_valid: np.ndarray | None = None) -> np.ndarray:
     """Prediction-guided similarity of each query's candidates.
 
@@ -163,22 +163,22 @@ def pgs_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray, 
     Returns ``(Q, C)`` float64.
     """
     if reduce not in PGS_REDUCTIONS:
-        raise ValueError(f"pgs_scores: reduce={reduce!r}, expected one of {PGS_REDUCTIONS}")
-    q = _as_traj(query_past, "pgs_scores: query_past", 3)
-    y = _as_traj(pred, "pgs_scores: pred", 4)
-    cp = _as_traj(cand_past, "pgs_scores: cand_past", 4)
-    cf = _as_traj(cand_future, "pgs_scores: cand_future", 4)
+        raise ValueError(f"pg_es_scores: reduce={reduce!r}, expected one of {PGS_REDUCTIONS}")
+    q = _as_traj(query_past, "pg_es_scores: query_past", 3)
+    y = _as_traj(pred, "pg_es_scores: pred", 4)
+    cp = _as_traj(cand_past, "pg_es_scores: cand_past", 4)
+    cf = _as_traj(cand_future, "pg_es_scores: cand_future", 4)
     Q, K = y.shape[:2]
     C = cp.shape[1]
     if q.shape[0] != Q or cp.shape[:2] != (Q, C) or cf.shape[:2] != (Q, C):
-        raise ValueError(f"pgs_scores: inconsistent shapes query {q.shape}, pred {y.shape}, "
+        raise ValueError(f"pg_es_scores: inconsistent shapes query {q.shape}, pred {y.shape}, "
                          f"cand_past {cp.shape}, cand_future {cf.shape}")
     if cp.shape[2] != q.shape[1] or cf.shape[2] != y.shape[2]:
-        raise ValueError("pgs_scores: candidate past/future steps differ from query past/prediction steps")
+        raise ValueError("pg_es_scores: candidate past/future steps differ from query past/prediction steps")
     if cand_valid is not None:
         cand_valid = np.asarray(cand_valid, dtype=bool)
         if cand_valid.shape != (Q, C):
-            raise ValueError(f"pgs_scores: cand_valid has shape {cand_valid.shape}, expected {(Q, C)}")
+            raise ValueError(f"pg_es_scores: cand_valid has shape {cand_valid.shape}, expected {(Q, C)}")
     ref = q[:, None, -1:, :]  # (Q, 1, 1, 2): MSEs are translation invariant; small coordinates keep
     # the |a|^2 + |b|^2 - 2 a.b expansion below accurate to ~1e-12 m^2
     full_q = np.concatenate([np.broadcast_to(q[:, None] - ref, (Q, K) + q.shape[1:]), y - ref], axis=2)  # (Q, K, T, 2)
@@ -200,7 +200,7 @@ def _batched_mse(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return d
 
 
-def pgs_select(query_past: np.ndarray, pred: np.ndarray, cand_index: np.ndarray, pool_past: np.ndarray,
+def pg_es_select(query_past: np.ndarray, pred: np.ndarray, cand_index: np.ndarray, pool_past: np.ndarray,
                pool_future: np.ndarray, m: int, reduce: str = "min_similarity") -> np.ndarray:
     """Re-rank candidates (e.g. the STES top-C) by PG-ES and keep the top ``m``.
 
@@ -210,16 +210,16 @@ def pgs_select(query_past: np.ndarray, pred: np.ndarray, cand_index: np.ndarray,
     """
     cand_index = np.asarray(cand_index, dtype=np.int64)
     if cand_index.ndim != 2:
-        raise ValueError(f"pgs_select: cand_index has shape {cand_index.shape}, expected (Q, C)")
+        raise ValueError(f"pg_es_select: cand_index has shape {cand_index.shape}, expected (Q, C)")
     valid = cand_index >= 0
     safe = np.where(valid, cand_index, 0)
     pool_past, pool_future = np.asarray(pool_past), np.asarray(pool_future)  # converted after gathering
     if valid.any() and cand_index.max() >= len(pool_past):
-        raise ValueError(f"pgs_select: candidate index {cand_index.max()} outside pool of {len(pool_past)}")
+        raise ValueError(f"pg_es_select: candidate index {cand_index.max()} outside pool of {len(pool_past)}")
     if cand_index.shape[1] == 0 or len(pool_past) == 0:
         return np.full((cand_index.shape[0], 0 if cand_index.shape[1] == 0 else min(m, cand_index.shape[1])),
                        -1, np.int64)
-    s = pgs_scores(query_past, pred, pool_past[safe], pool_future[safe], reduce, cand_valid=valid)
+    s = pg_es_scores(query_past, pred, pool_past[safe], pool_future[safe], reduce, cand_valid=valid)
     local = top_m(s, m)
     chosen = np.take_along_axis(cand_index, local, axis=1)
     ok = np.take_along_axis(valid, local, axis=1)

@@ -25,7 +25,7 @@ from testbed.scene.model import (
     Region,
     Scene,
     SceneError,
-    SimSettings,
+    PopulationLimits,
     Wall,
 )
 from testbed.scene.toml_format import load_scene, parse_scene, scene_to_dict
@@ -33,6 +33,6 @@ from testbed.scene.validation import validate_scene
 
 __all__ = [
     "Bounds", "Polygon", "Rectangle", "Circle", "Wall", "Obstacle", "Region", "Flow", "Attractor",
-    "PedestrianParams", "DomainShift", "Behaviour", "BEHAVIOUR_LIMITS", "GROUP_FORMATIONS", "SimSettings",
+    "PedestrianParams", "DomainShift", "Behaviour", "BEHAVIOUR_LIMITS", "GROUP_FORMATIONS", "PopulationLimits",
     "Scene", "SceneError", "load_scene", "parse_scene", "scene_to_dict", "validate_scene",
 ]

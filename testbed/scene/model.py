@@ -34,7 +34,7 @@ __all__ = [
     "Behaviour",
     "BEHAVIOUR_LIMITS",
     "GROUP_FORMATIONS",
-    "SimSettings",
+    "PopulationLimits",
     "Scene",
     "SceneError",
 ]
@@ -333,8 +333,8 @@ BEHAVIOUR_LIMITS: dict[str, tuple[float, float]] = {
 
 
 @dataclass(frozen=True)
-class SimSettings:
-    """Per-scene simulator settings.
+class PopulationLimits:
+    """How many people a scene holds (its ``[sim]`` table).
 
     max_population: cap on pedestrians present at once; arrivals beyond it wait.
     initial_population: pedestrians placed along their routes at t=0, so the scene starts populated.
@@ -357,7 +357,7 @@ class Scene:
     pedestrians: PedestrianParams = field(default_factory=PedestrianParams)
     domain: DomainShift = field(default_factory=DomainShift)
     behaviour: Behaviour = field(default_factory=Behaviour)
-    sim: SimSettings = field(default_factory=SimSettings)
+    sim: PopulationLimits = field(default_factory=PopulationLimits)
     description: str = ""
     source: str | None = None
     """Where the scene came from (a file path or a procedural family with its seed)."""

@@ -190,7 +190,7 @@ from testbed.scene.model import (
     Region,
     Scene,
     SceneError,
-    SimSettings,
+    PopulationLimits,
     Wall,
 )
 from testbed.scene.validation import COORD_LIMIT, MAX_OBSTACLES, field_path, fmt_number, validate_scene
@@ -512,14 +512,14 @@ class _SceneParser:
             sensor_noise=self.number(t.get("sensor_noise", 0.0), "domain.sensor_noise", ge=0.0),
         )
 
-    def sim(self, value: Any) -> SimSettings:
+    def sim(self, value: Any) -> PopulationLimits:
         t = self.table(value, "sim", (), ("max_population", "initial_population"))
-        d = SimSettings()
+        d = PopulationLimits()
         cap = self.integer(t.get("max_population", d.max_population), "sim.max_population", ge=1, le=100_000)
         init = self.integer(t.get("initial_population", d.initial_population), "sim.initial_population", ge=0)
         if init > cap:
             self.fail("sim.initial_population", f"must be <= max_population ({cap}), got {init}")
-        return SimSettings(max_population=cap, initial_population=init)
+        return PopulationLimits(max_population=cap, initial_population=init)
 
     def scene(self, data: Any) -> Scene:
         t = self.table(data, "", _TOP_REQUIRED, _TOP_OPTIONAL)

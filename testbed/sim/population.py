@@ -13,7 +13,7 @@ Randomised quantities (all from the simulator's seeded generators):
   into the route where it adds the least geodesic detour; dwell [s] ~ N(mean, std) clipped at 0;
 - spawn spot: uniform in the source region (group members within 1 m of a uniform centre),
   accepted only where the body overlaps neither obstacles nor other people; arrivals that find no
-  free spot, or would exceed ``SimSettings.max_population``, wait in a FIFO queue (arrivals
+  free spot, or would exceed ``PopulationLimits.max_population``, wait in a FIFO queue (arrivals
   beyond ``max_queue`` waiting ones are dropped and counted in ``Spawner.rejected``);
 - initial population: flow chosen in proportion to its rate, placed uniformly by arc length along
   a traced route of that flow (no groups).

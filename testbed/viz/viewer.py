@@ -43,7 +43,7 @@ from testbed import K_MODES, T_OBS
 from testbed.viz import meshes
 from testbed.data.recording import EpisodeRecording, Frame, RobotSpec
 
-__all__ = ["ViewerOptions", "EpisodeViewer", "ReplayController", "export_html", "serve_recording",
+__all__ = ["ViewerConfig", "EpisodeViewer", "ReplayController", "export_html", "serve_recording",
            "mode_likelihoods", "prediction_segments",
            "serve_until_interrupted",
            "OBSTACLE_RGB", "ROBOT_RGB"]
@@ -57,7 +57,7 @@ NO_PEDESTRIAN = "none"
 
 
 @dataclass
-class ViewerOptions:
+class ViewerConfig:
     """Initial viewer settings (the GUI changes them live).
 
     trail_steps: history trail length [steps]; all_modes: draw every pedestrian's modes (default
@@ -82,9 +82,9 @@ class ViewerOptions:
 
     def __post_init__(self):
         if self.color_by not in ("flow", "speed"):
-            raise ValueError(f"ViewerOptions.color_by must be 'flow' or 'speed', got {self.color_by!r}")
+            raise ValueError(f"ViewerConfig.color_by must be 'flow' or 'speed', got {self.color_by!r}")
         if self.trail_steps < 0 or self.max_modes < 0:
-            raise ValueError(f"ViewerOptions: trail_steps ({self.trail_steps}) and max_modes ({self.max_modes}) "
+            raise ValueError(f"ViewerConfig: trail_steps ({self.trail_steps}) and max_modes ({self.max_modes}) "
                              "must be >= 0")
 
 
@@ -115,12 +115,12 @@ class EpisodeViewer:
     gui: add the layer, picker and metrics panels (off for HTML export).
     """
 
-    def __init__(self, server, scene, robot: RobotSpec | None = None, options: ViewerOptions | None = None,
+    def __init__(self, server, scene, robot: RobotSpec | None = None, options: ViewerConfig | None = None,
                  example_past_steps: int = T_OBS, gui: bool = True):
         self.server = server
         self.scene = scene
         self.robot = robot
-        self.options = options or ViewerOptions()
+        self.options = options or ViewerConfig()
         self.example_past_steps = int(example_past_steps)
         self.selected: int | None = None
         self.outcome: str | None = None
@@ -672,7 +672,7 @@ def serve_until_interrupted(server, replay) -> None:
 
 
 def serve_recording(recording: EpisodeRecording, host: str = "127.0.0.1", port: int = 8080,
-                    options: ViewerOptions | None = None, autoplay: bool = True, speed: float = 1.0,
+                    options: ViewerConfig | None = None, autoplay: bool = True, speed: float = 1.0,
                     verbose: bool = True):
     """Start a viser server replaying ``recording``; returns (server, viewer, replay controller)."""
     server = _server(host, port, verbose)
@@ -682,7 +682,7 @@ def serve_recording(recording: EpisodeRecording, host: str = "127.0.0.1", port: 
     return server, viewer, replay
 
 
-def export_html(recording: EpisodeRecording, path, options: ViewerOptions | None = None,
+def export_html(recording: EpisodeRecording, path, options: ViewerConfig | None = None,
                 speed: float = 1.0) -> Path:
     """Write a standalone HTML file that plays ``recording`` in a browser without Python.
 

@@ -45,7 +45,7 @@ from testbed.predict.baselines import fill_past
 from testbed.predict.examples import trained_with_masked_neighbour_futures
 from testbed.predict.pool import ExamplePool
 from testbed.predict.protocol import check_inputs
-from testbed.predict.selection import PGS_REDUCTIONS, pgs_select, random_select
+from testbed.predict.selection import PGS_REDUCTIONS, pg_es_select, random_select
 from testbed.predict.trajicl.checkpoint import load_checkpoint
 from testbed.predict.trajicl.model import TrajICL
 
@@ -197,9 +197,9 @@ class TrajICLPredictor:
             pred = self._run(q_feat, q_tok_mask, cand[:, -m:], origin)
             if self.selection == "stes":
                 return pred
-            step = max(1, 4096 // max(1, cand.shape[1]))  # queries per pgs_select call: bounded memory
-            for _ in range(self.pg_iterations):  # pool views: pgs_select converts only the candidates
-                chosen = np.concatenate([pgs_select(filled[s:s + step], pred[s:s + step], cand[s:s + step],
+            step = max(1, 4096 // max(1, cand.shape[1]))  # queries per pg_es_select call: bounded memory
+            for _ in range(self.pg_iterations):  # pool views: pg_es_select converts only the candidates
+                chosen = np.concatenate([pg_es_select(filled[s:s + step], pred[s:s + step], cand[s:s + step],
                                                     self.pool.past, self.pool.future, m, self.pg_reduce)
                                          for s in range(0, len(cand), step)])
                 pred = self._run(q_feat, q_tok_mask, chosen, origin)
