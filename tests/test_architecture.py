@@ -43,7 +43,6 @@ LONG_MODULES = {
     "testbed/data/recording.py": "not split yet (issue 15): the episode format and its layers",
     "testbed/predict/selection.py": "not split yet (issue 15): scoring rules and the exact STES index",
     "testbed/viz/viewer.py": "not split yet (issue 15)",
-    "testbed/env/crowd_nav.py": "not split yet (issue 15): the env, its geometry helpers and its episode log",
     "testbed/sim/simulator.py": "the step loop and the behaviour state machine (one concept, 650 lines)",
 }
 

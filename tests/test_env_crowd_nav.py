@@ -256,16 +256,15 @@ def test_config_errors():
         CrowdNavEnv(privileged_future=True)
 
 
-def test_episode_log_metrics(room):
-    env = CrowdNavEnv(scene=room)
+def test_recorded_episode_metrics(room):
+    env = testbed.env.RecordNavMetrics(CrowdNavEnv(scene=room))
     obs, info = env.reset(seed=0, options={"start": [1.0, 1.0], "goal": [3.0, 1.0]})
-    log = testbed.env.EpisodeLog(env, info)
     while True:
         obs, _, term, trunc, info = env.step([1.0, 0.0])
-        log.add(info)
         if term or trunc:
             break
-    m = log.metrics()
+    m = info["nav_metrics"]
+    assert m == env.metrics()
     assert m.outcome == "success" and m.steps == 5 and m.time_to_goal == pytest.approx(2.0)
     assert m.path_length == pytest.approx(2.0) and m.spl == pytest.approx(1.0)
     assert m.min_obstacle_clearance == pytest.approx(0.7)  # 1 m from the walls, robot radius 0.3

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import gymnasium
 
-from testbed.env.crowd_nav import CrowdNavConfig, CrowdNavEnv, EpisodeLog, RewardConfig
+from testbed.env.crowd_nav import CrowdNavConfig, CrowdNavEnv, RewardConfig
+from testbed.env.episode_metrics import RecordNavMetrics
 from testbed.env.perception import PeopleFrame, Perception, PerceptionConfig, TrackHistory
 from testbed.env.prediction import PredictionWrapper
 from testbed.env.static_map import StaticMap
@@ -32,7 +33,7 @@ __all__ = [
     "CrowdNavEnv",
     "CrowdNavConfig",
     "RewardConfig",
-    "EpisodeLog",
+    "RecordNavMetrics",
     "PerceptionConfig",
     "Perception",
     "PeopleFrame",

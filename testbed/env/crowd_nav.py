@@ -1,8 +1,8 @@
 """The crowd-navigation environment: a robot among the simulated crowd of a scene (Gymnasium API).
 
 :class:`CrowdNavEnv` is the environment (its docstring is its specification), :class:`CrowdNavConfig`
-and :class:`RewardConfig` its settings, :class:`EpisodeLog` turns the ``info`` dicts of one episode
-into :class:`~testbed.metrics.NavEpisodeMetrics`.
+and :class:`RewardConfig` its settings; the wrapper :class:`~testbed.env.episode_metrics.RecordNavMetrics`
+turns the ``info`` dicts of one episode into :class:`~testbed.metrics.NavEpisodeMetrics`.
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ from testbed import T_OBS, T_PRED
 from testbed.config import config_from_mapping
 from testbed.env.perception import PeopleFrame, Perception, PerceptionConfig, TrackHistory
 from testbed.env.static_map import StaticMap
-from testbed.metrics import DISCOMFORT_DISTANCE, NavEpisodeMetrics, navigation_metrics
+from testbed.metrics import DISCOMFORT_DISTANCE
 from testbed.scene import Scene
 from testbed.sim import SimConfig, Simulator
 from testbed.sim.robot import KINEMATICS
 
-__all__ = ["CrowdNavConfig", "RewardConfig", "CrowdNavEnv", "EpisodeLog", "KINEMATICS", "OUTCOMES"]
+__all__ = ["CrowdNavConfig", "RewardConfig", "CrowdNavEnv", "KINEMATICS", "OUTCOMES"]
 
 OUTCOMES = ("running", "success", "collision", "timeout")
 """Values of ``info["outcome"]``."""
@@ -576,54 +576,3 @@ def _segment_point_distance(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> floa
     den = float(ab @ ab)
     t = 0.0 if den < 1e-18 else float(np.clip((p - a) @ ab / den, 0.0, 1.0))
     return float(np.linalg.norm(a + t * ab - p))
-
-
-class EpisodeLog:
-    """Collects one episode from the env's ``info`` dicts and computes its navigation metrics.
-
-    Example::
-
-        obs, info = env.reset(seed=0)
-        log = EpisodeLog(env.unwrapped, info)
-        while True:
-            obs, r, term, trunc, info = env.step(agent.act(obs))
-            log.add(info)
-            if term or trunc:
-                break
-        m = log.metrics()            # NavEpisodeMetrics
-    """
-
-    def __init__(self, env: CrowdNavEnv, reset_info: dict):
-        self.robot_radius = env.config.robot_radius
-        self.goal_radius = env.config.goal_radius
-        self.dt = env.dt
-        self.goal = np.asarray(reset_info["goal"], dtype=float)
-        self.shortest = float(reset_info["shortest_path_length"])
-        self.infos = [reset_info]
-
-    def add(self, info: dict) -> None:
-        self.infos.append(info)
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(robot ``(T+1, 2)``, people ``(T+1, P, 2)``, present ``(T+1, P)``, radii ``(P,)``) [m] over
-        everyone present at some instant (true positions)."""
-        robot = np.stack([i["robot_position"] for i in self.infos])
-        frames = [i["privileged_crowd"] for i in self.infos]
-        ids = np.unique(np.concatenate([f.ids for f in frames]))
-        T, P = len(frames), len(ids)
-        peds = np.zeros((T, P, 2))
-        mask = np.zeros((T, P), bool)
-        radii = np.zeros(P)
-        for t, f in enumerate(frames):
-            col = np.searchsorted(ids, f.ids)
-            peds[t, col], mask[t, col], radii[col] = f.positions, True, f.radii
-        return robot, peds, mask, radii
-
-    def metrics(self) -> NavEpisodeMetrics:
-        last = self.infos[-1]
-        outcome = last["outcome"] if last["outcome"] != "running" else "timeout"
-        robot, peds, mask, radii = self.arrays()
-        return navigation_metrics(robot, peds, mask, radii, self.goal, robot_radius=self.robot_radius,
-                                  goal_radius=self.goal_radius, dt=self.dt, outcome=outcome,
-                                  collision_kind=last["collision_kind"], shortest_length=self.shortest,
-                                  obstacle_clearance=np.array([i["clearance_obstacle"] for i in self.infos]))

@@ -217,15 +217,15 @@ def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: 
     field, act_ms_mean / act_ms_max [ms], wall_s, pool_prefill, errors ([pool size, minADE, minFDE]
     of every scored prediction).
     """
-    from testbed.env import EpisodeLog
+    from testbed.env import RecordNavMetrics
 
     t0 = time.perf_counter()
     env, ag = make_episode_env(layout, density, agent, visible=visible, time_limit=time_limit, n_max=n_max,
                                pool_warmup_s=pool_warmup_s, checkpoint=checkpoint, predictor=predictor,
                                env_overrides=env_overrides)
-    obs, info = env.reset(seed=seed)
+    recorder = RecordNavMetrics(env)
+    obs, info = recorder.reset(seed=seed)
     ag.reset(seed)
-    log = EpisodeLog(env.unwrapped, info)
     if on_step is not None:
         on_step(env, ag, obs, info)
     act_times = []
@@ -233,13 +233,12 @@ def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: 
         t = time.perf_counter()
         action = ag.act(obs)
         act_times.append(time.perf_counter() - t)
-        obs, _, terminated, truncated, info = env.step(action)
-        log.add(info)
+        obs, _, terminated, truncated, info = recorder.step(action)
         if on_step is not None:
             on_step(env, ag, obs, info)
         if terminated or truncated:
             break
-    m = log.metrics()
+    m = info["nav_metrics"]
     appeared = bool(info.get("collision_appeared", False))
     prefill = getattr(getattr(env, "predictor", None), "prefill", 0)
     errors = [[p + prefill, a, f] for p, a, f in getattr(env, "error_history", [])]
