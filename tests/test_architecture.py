@@ -39,7 +39,6 @@ MAX_LINES = 600
 LONG_MODULES = {
     "testbed/scene/toml_format.py": "the file format's reference (about 170 lines of docstring) lives with its parser",
     "testbed/experiments/calibrate.py": "not split yet (issue 15): measurements, calibration scenes and report",
-    "testbed/experiments/eval_nav.py": "not split yet (issue 15): the sweep and the closed-loop benchmark",
     "testbed/data/recording.py": "not split yet (issue 15): the episode format and its layers",
     "testbed/predict/selection.py": "not split yet (issue 15): scoring rules and the exact STES index",
     "testbed/viz/viewer.py": "not split yet (issue 15)",

@@ -215,7 +215,7 @@ def test_encode_pool_and_memo_across_resets(model, windows):
 
 
 def test_closed_loop_benchmark_fast_and_full_agree_on_relevant_people():
-    from testbed.experiments.eval_nav import closed_loop_benchmark, closed_loop_pair
+    from testbed.experiments.closed_loop_bench import closed_loop_benchmark, closed_loop_pair
 
     kw = dict(n_peds=10, pool_warmup_s=10.0, density=0.5, warmup_steps=0)
     pair = closed_loop_pair(14, **kw)

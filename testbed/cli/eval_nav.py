@@ -203,7 +203,7 @@ def run_pool_study(args) -> int:
 
 
 def run_bench(args) -> int:
-    from testbed.experiments.eval_nav import closed_loop_benchmark, closed_loop_pair
+    from testbed.experiments.closed_loop_bench import closed_loop_benchmark, closed_loop_pair
 
     if args.bench_steps < 1 or args.bench_people < 1 or args.bench_threads < 1:
         raise UserError("--bench-steps, --bench-people and --bench-threads must be >= 1")
