@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from testbed.predict.selection import (STESIndex, minmax_normalise, pg_es_scores, pg_es_select, random_select,
-                                       stes_scores, stes_select, top_m)
+from testbed.predict.selection import (minmax_normalise, pg_es_scores, pg_es_select, random_select, stes_scores,
+                                       stes_select, top_m)
+from testbed.predict.stes_index import STESIndex
 
 
 def trajs(rng, n, t=9, spread=10.0):

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from testbed.predict.selection import STESIndex, kd_order, stes_scores, top_m
+from testbed.predict.selection import stes_scores, top_m
+from testbed.predict.stes_index import STESIndex, kd_order
 
 P = 3000  # above STESIndex.DENSE_BELOW: the block search runs
 

@@ -227,8 +227,8 @@ class ExamplePool:
                          self._t0[:n].copy(), np.zeros(n, np.int64), ["pool"], self.t_obs)
 
     def stes_index(self):
-        """An :class:`~testbed.predict.selection.STESIndex` over the current entries (rebuilt on change)."""
-        from testbed.predict.selection import STESIndex
+        """An :class:`~testbed.predict.stes_index.STESIndex` over the current entries (rebuilt on change)."""
+        from testbed.predict.stes_index import STESIndex
 
         if self._index is None or self._index_version != self.version:
             self._index = STESIndex(self.past)

@@ -45,7 +45,7 @@ from testbed.predict.baselines import fill_past
 from testbed.predict.examples import trained_with_masked_neighbour_futures
 from testbed.predict.pool import ExamplePool
 from testbed.predict.protocol import check_inputs
-from testbed.predict.selection import PGS_REDUCTIONS, pg_es_select, random_select
+from testbed.predict.selection import PG_ES_REDUCTIONS, pg_es_select, random_select
 from testbed.predict.trajicl.checkpoint import load_checkpoint
 from testbed.predict.trajicl.model import TrajICL
 
@@ -85,8 +85,8 @@ class TrajICLPredictor:
                  device: str = "cpu", quantize: str = "none", memo_size: int | None = None):
         if selection not in SELECTIONS:
             raise UserError(f"TrajICLPredictor: selection must be one of {SELECTIONS}, got {selection!r}")
-        if pg_reduce not in PGS_REDUCTIONS:
-            raise UserError(f"TrajICLPredictor: pg_reduce must be one of {PGS_REDUCTIONS}, got {pg_reduce!r}")
+        if pg_reduce not in PG_ES_REDUCTIONS:
+            raise UserError(f"TrajICLPredictor: pg_reduce must be one of {PG_ES_REDUCTIONS}, got {pg_reduce!r}")
         if not 1 <= pg_iterations <= 3:
             raise UserError(f"TrajICLPredictor: pg_iterations must be 1, 2 or 3, got {pg_iterations}")
         if quantize not in QUANTIZE:
