@@ -61,7 +61,8 @@ def register(sub) -> None:
 def run(args) -> int:
     from testbed import K_MODES
     from testbed.data.recording import read_recording
-    from testbed.viz.viewer import ViewerConfig, export_html, serve_recording, serve_until_interrupted
+    from testbed.viz.replay import export_html, serve_recording, serve_until_interrupted
+    from testbed.viz.viewer import ViewerConfig
 
     if not 0 <= args.port <= 65535:
         raise UserError(f"--port must be in 0..65535, got {args.port}")
