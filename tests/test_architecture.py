@@ -38,7 +38,6 @@ CORE_NEVER_IMPORTS = ("torch", "viser", "gymnasium")
 MAX_LINES = 600
 LONG_MODULES = {
     "testbed/scene/toml_format.py": "the file format's reference (about 170 lines of docstring) lives with its parser",
-    "testbed/data/recording.py": "not split yet (issue 15): the episode format and its layers",
     "testbed/sim/simulator.py": "the step loop and the behaviour state machine (one concept, 650 lines)",
 }
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from testbed.data.recording import read_recording
+from testbed.data.recording_reader import read_recording
 from tests.viz_episodes import record_episode
 
 CHROMIUM = Path("/usr/bin/chromium") if Path("/usr/bin/chromium").exists() else shutil.which("chromium")

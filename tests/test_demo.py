@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from testbed.cli import main
-from testbed.data.recording import read_recording
+from testbed.data.recording_reader import read_recording
 
 
 def test_headless_demo_writes_a_recording_with_plan_and_predictions(tmp_path, capsys, monkeypatch):

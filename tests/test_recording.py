@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 
 from testbed.cli import main
 from testbed.data.recording import (FORMAT, VERSION, EpisodeWriter, Frame, InContextExamples, Predictions,
-                                   RecordingError, RobotSpec, read_recording)
+                                   RecordingError, RobotSpec)
+from testbed.data.recording_reader import read_recording
 from tests.sim_scenes import door_scene
 from tests.viz_episodes import record_episode, yard_scene
 

@@ -10,7 +10,8 @@ import shapely
 
 from testbed.cli import main
 from testbed.viz import meshes
-from testbed.data.recording import Frame, InContextExamples, Predictions, read_recording
+from testbed.data.recording import Frame, InContextExamples, Predictions
+from testbed.data.recording_reader import read_recording
 from testbed.viz.replay import ReplayController, export_html
 from testbed.viz.viewer import EpisodeViewer, ViewerConfig, metrics_markdown, pick_pedestrian
 from tests.viz_episodes import record_episode, yard_scene

@@ -193,7 +193,7 @@ def run(args) -> int:
 
 
 def _serve(path: Path, host: str, port: int) -> int:
-    from testbed.data.recording import read_recording
+    from testbed.data.recording_reader import read_recording
     from testbed.viz.replay import serve_recording, serve_until_interrupted
 
     server, _, replay = serve_recording(read_recording(path), host=host, port=port, verbose=False)

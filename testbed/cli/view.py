@@ -60,7 +60,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from testbed import K_MODES
-    from testbed.data.recording import read_recording
+    from testbed.data.recording_reader import read_recording
     from testbed.viz.replay import export_html, serve_recording, serve_until_interrupted
     from testbed.viz.viewer import ViewerConfig
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed.data.recording import EpisodeRecording
+from testbed.data.recording_reader import EpisodeRecording
 from testbed.viz.viewer import EpisodeViewer, ViewerConfig
 
 __all__ = ["ReplayController", "serve_recording", "serve_until_interrupted", "export_html"]
