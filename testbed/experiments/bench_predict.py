@@ -59,6 +59,7 @@ import numpy as np
 
 from testbed import T_OBS
 from testbed.errors import UserError
+from testbed.experiments.report import markdown_table
 
 __all__ = ["run_bench_predict", "add_arguments", "run_from_args", "format_markdown", "pool_windows",
            "query_pedestrians", "main"]
@@ -396,35 +397,34 @@ def format_markdown(record: dict, machine: bool = True) -> str:
     """Markdown tables of the medians (latency, cost against the machine's limit, int8), with the
     model, pool and machine notes under them."""
     mb = 1024.0**2
-    lines = ["| pool | zero-shot [ms] | STES [ms] | PG-ES [ms] | retrieval [ms] | dense retrieval [ms] | exact "
-             "| index build [ms] | pool [MiB] | pool + feature cache [MiB] | index [MiB] |",
-             "|---:|---:|---:|---:|---:|---:|:---:|---:|---:|---:|---:|"]
-    for r in record["results"]:
-        lines.append(f"| {r['pool_size']} | {r['zero-shot_ms']:.1f} | {r['stes_ms']:.1f} | {r['pg_es_ms']:.1f} "
-                     f"| {r['retrieval_ms']:.2f} | {r['dense_retrieval_ms']:.1f} | {'yes' if r['retrieval_exact'] else 'NO'} "
-                     f"| {r['index_build_ms']:.0f} | {r['pool_bytes'] / mb:.1f} | {r['pool_bytes_with_cache'] / mb:.1f} "
-                     f"| {r['index_bytes'] / mb:.1f} |")
+    lines = markdown_table(
+        ["pool", "zero-shot [ms]", "STES [ms]", "PG-ES [ms]", "retrieval [ms]", "dense retrieval [ms]", "exact",
+         "index build [ms]", "pool [MiB]", "pool + feature cache [MiB]", "index [MiB]"],
+        [[r["pool_size"], f"{r['zero-shot_ms']:.1f}", f"{r['stes_ms']:.1f}", f"{r['pg_es_ms']:.1f}",
+          f"{r['retrieval_ms']:.2f}", f"{r['dense_retrieval_ms']:.1f}", "yes" if r["retrieval_exact"] else "NO",
+          f"{r['index_build_ms']:.0f}", f"{r['pool_bytes'] / mb:.1f}", f"{r['pool_bytes_with_cache'] / mb:.1f}",
+          f"{r['index_bytes'] / mb:.1f}"] for r in record["results"]], align="rrrrrrcrrrr")
     if "zero-shot_gflop" in record["results"][0]:
-        lines += ["", "| pool | method | GFLOP per call | ms | GFLOP/s | matmul limit 1 / 2 threads [GFLOP/s] "
-                  "| limit [ms] 1 / 2 threads | of limit | outside network |",
-                  "|---:|:---|---:|---:|---:|---:|---:|---:|---:|"]
-        for r in record["results"]:
-            for mth in METHODS:
-                lines.append(f"| {r['pool_size']} | {mth} | {r[mth + '_gflop']:.2f} | {r[mth + '_ms']:.1f} "
-                             f"| {r[mth + '_gflops']:.1f} | {r[mth + '_gflops_limit_1t']:.0f} / {r[mth + '_gflops_limit_2t']:.0f} "
-                             f"| {r[mth + '_limit_1t_ms']:.1f} / {r[mth + '_limit_2t_ms']:.1f} "
-                             f"| {100 * r[mth + '_of_limit']:.0f}% | {100 * r[mth + '_outside_share']:.0f}% |")
+        lines += ["", *markdown_table(
+            ["pool", "method", "GFLOP per call", "ms", "GFLOP/s", "matmul limit 1 / 2 threads [GFLOP/s]",
+             "limit [ms] 1 / 2 threads", "of limit", "outside network"],
+            [[r["pool_size"], mth, f"{r[mth + '_gflop']:.2f}", f"{r[mth + '_ms']:.1f}", f"{r[mth + '_gflops']:.1f}",
+              f"{r[mth + '_gflops_limit_1t']:.0f} / {r[mth + '_gflops_limit_2t']:.0f}",
+              f"{r[mth + '_limit_1t_ms']:.1f} / {r[mth + '_limit_2t_ms']:.1f}",
+              f"{100 * r[mth + '_of_limit']:.0f}%", f"{100 * r[mth + '_outside_share']:.0f}%"]
+             for r in record["results"] for mth in METHODS], align="rlrrrrrrr")]
     if record.get("int8"):
         q = record["int8"]
         lines += ["", f"int8 dynamic quantisation of the linear layers, pool {q['pool_size']} "
                   f"(kept only if minADE and minFDE change by at most {100 * q['tolerance']:g}%): "
-                  f"{'kept' if q['keep'] else 'not kept'}",
-                  "| method | float32 [ms] | int8 [ms] | speed-up | minADE f32 / int8 [m] | minFDE f32 / int8 [m] "
-                  "| change ADE / FDE | scored |", "|:---|---:|---:|---:|---:|---:|---:|---:|"]
-        for mth, r in q["methods"].items():
-            lines.append(f"| {mth} | {r['fp32_ms']:.1f} | {r['int8_ms']:.1f} | {r['speedup']:.2f}x "
-                         f"| {r['fp32_min_ade']:.4f} / {r['int8_min_ade']:.4f} | {r['fp32_min_fde']:.4f} / {r['int8_min_fde']:.4f} "
-                         f"| {100 * r['min_ade_change']:+.2f}% / {100 * r['min_fde_change']:+.2f}% | {r['scored']} |")
+                  f"{'kept' if q['keep'] else 'not kept'}"]
+        lines += markdown_table(
+            ["method", "float32 [ms]", "int8 [ms]", "speed-up", "minADE f32 / int8 [m]", "minFDE f32 / int8 [m]",
+             "change ADE / FDE", "scored"],
+            [[mth, f"{r['fp32_ms']:.1f}", f"{r['int8_ms']:.1f}", f"{r['speedup']:.2f}x",
+              f"{r['fp32_min_ade']:.4f} / {r['int8_min_ade']:.4f}", f"{r['fp32_min_fde']:.4f} / {r['int8_min_fde']:.4f}",
+              f"{100 * r['min_ade_change']:+.2f}% / {100 * r['min_fde_change']:+.2f}%", r["scored"]]
+             for mth, r in q["methods"].items()], align="lrrrrrrr")
     lines += ["",
               f"{record['n_peds']} pedestrians per call, M={record['m']}; medians of {record['repeats']} calls after a "
               f"warm-up; PG-ES: {record['pg_es']}; retrieval = exact STES top-{record['m']} of all queries.",

@@ -34,7 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from testbed.scene import Bounds, Circle, Flow, Rectangle, Region, Scene, PopulationLimits
+from testbed.experiments.report import markdown_table
+from testbed.scene import Bounds, Circle, Flow, PopulationLimits, Rectangle, Region, Scene
 
 __all__ = ["BenchResult", "bench_scene", "run_bench", "format_markdown"]
 
@@ -270,9 +271,9 @@ def format_markdown(results: list[BenchResult]) -> str:
     """Markdown table of ms per step and the ratios full/raw, pysocialforce/full and jupedsim/full."""
     by = {(r.stepper, r.n): r for r in results}
     sizes = sorted({r.n for r in results})
-    lines = ["| N | full [ms/step] | raw pymunk [ms/step] | pysocialforce [ms/step] | JuPedSim [ms/step] | full / raw | "
-             "full / raw (CPU time) | pysocialforce / full | JuPedSim / full |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    header = ["N", "full [ms/step]", "raw pymunk [ms/step]", "pysocialforce [ms/step]", "JuPedSim [ms/step]",
+              "full / raw", "full / raw (CPU time)", "pysocialforce / full", "JuPedSim / full"]
+    rows = []
 
     def fmt(x):
         return "skipped" if x is None else f"{x:.2f}"
@@ -285,8 +286,8 @@ def format_markdown(results: list[BenchResult]) -> str:
         ratio_cpu = f"{fc / rc:.2f}" if fc and rc else "-"
         ratio_psf = f"{p / f:.1f}" if f and p else "-"
         ratio_jps = f"{j / f:.1f}" if f and j else "-"
-        lines.append(f"| {n} | {fmt(f)} | {fmt(r_)} | {fmt(p)} | {fmt(j)} | {ratio_raw} | {ratio_cpu} | {ratio_psf} "
-                     f"| {ratio_jps} |")
+        rows.append([n, fmt(f), fmt(r_), fmt(p), fmt(j), ratio_raw, ratio_cpu, ratio_psf, ratio_jps])
+    lines = markdown_table(header, rows, align="r" * len(header))
     notes = sorted({(r.stepper, r.note) for r in results if r.note})
     for stepper, note in notes:
         lines.append(f"\n{stepper}: {note}")

@@ -35,6 +35,7 @@ from testbed.experiments.crowd_measures import (FD_TOLERANCE, SPECIFIC_FLOW_RANG
                                                 MeasurementArea, area_density_speed, bin_fundamental_diagram,
                                                 lane_order, lane_order_series, line_crossing_times, steady_flow,
                                                 weidmann_speed)
+from testbed.experiments.report import markdown_table
 from testbed.scene import Bounds, PedestrianParams, Scene
 from testbed.sim.simulator import SimConfig, Simulator
 
@@ -369,26 +370,23 @@ def markdown_report(result: CalibrationResult) -> str:
     """The three tables (fundamental diagram, door flow, lanes) as markdown."""
     fd, door, lanes = result.fundamental_diagram, result.door_flow, result.lanes
     lines = [f"## Fundamental diagram (corridor 4 x 44 m, area x [{fd.area.xmin:g}, {fd.area.xmax:g}] m) "
-             f"vs Weidmann, tolerance {FD_TOLERANCE:.0%}: {_mark(fd.passed)}", "",
-             "| density bin [ped/m^2] | samples | density | sim speed [m/s] | Weidmann [m/s] | rel. error | |",
-             "|---|---|---|---|---|---|---|"]
-    for b in fd.bins:
-        if b.samples == 0:
-            lines.append(f"| {b.lo:.2f}-{b.hi:.2f} | 0 | - | - | - | - | no data |")
-        else:
-            lines.append(f"| {b.lo:.2f}-{b.hi:.2f} | {b.samples} | {b.density:.2f} | {b.speed:.2f} | "
-                         f"{b.reference:.2f} | {b.rel_error:+.0%} | {_mark(b.passed)} |")
+             f"vs Weidmann, tolerance {FD_TOLERANCE:.0%}: {_mark(fd.passed)}", ""]
+    lines += markdown_table(
+        ["density bin [ped/m^2]", "samples", "density", "sim speed [m/s]", "Weidmann [m/s]", "rel. error", "check"],
+        [[f"{b.lo:.2f}-{b.hi:.2f}", 0, "-", "-", "-", "-", "no data"] if b.samples == 0 else
+         [f"{b.lo:.2f}-{b.hi:.2f}", b.samples, f"{b.density:.2f}", f"{b.speed:.2f}", f"{b.reference:.2f}",
+          f"{b.rel_error:+.0%}", _mark(b.passed)] for b in fd.bins])
     lo, hi = SPECIFIC_FLOW_RANGE
     lines += ["", f"## Specific flow through a door (steady window {door.window[0]:g}-{door.window[1]:g} s), "
-              f"reference for 1 m: {lo}-{hi} ped/(m s): {_mark(door.passed)}", "",
-              "| door width [m] | runs | flow [ped/s] | specific flow [ped/(m s)] |", "|---|---|---|---|"]
+              f"reference for 1 m: {lo}-{hi} ped/(m s): {_mark(door.passed)}", ""]
+    rows = []
     for w in sorted({r["door_width"] for r in door.runs}):
         flows = [r["flow"] for r in door.runs if r["door_width"] == w]
         m, s = door.specific_flow(w)
-        lines.append(f"| {w:g} | {len(flows)} | {np.mean(flows):.2f} | {m:.2f} +- {s:.2f} |")
-    lines += ["", f"## Lane formation ({result.settings.lane_scene}): {_mark(lanes.passed)}", "",
-              "| rate scale | seed | people present | phi | phi shuffled (random mixing) |", "|---|---|---|---|---|"]
-    for r in lanes.runs:
-        lines.append(f"| {r['rate_scale']:g} | {r['seed']} | {r['mean_present']:.0f} | {r['phi']:.2f} | "
-                     f"{r['phi_shuffled']:.2f} |")
+        rows.append([f"{w:g}", len(flows), f"{np.mean(flows):.2f}", f"{m:.2f} +- {s:.2f}"])
+    lines += markdown_table(["door width [m]", "runs", "flow [ped/s]", "specific flow [ped/(m s)]"], rows)
+    lines += ["", f"## Lane formation ({result.settings.lane_scene}): {_mark(lanes.passed)}", ""]
+    lines += markdown_table(["rate scale", "seed", "people present", "phi", "phi shuffled (random mixing)"],
+                            [[f"{r['rate_scale']:g}", r["seed"], f"{r['mean_present']:.0f}", f"{r['phi']:.2f}",
+                              f"{r['phi_shuffled']:.2f}"] for r in lanes.runs])
     return "\n".join(lines)

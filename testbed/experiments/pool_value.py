@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from testbed.experiments.report import markdown_table
+
 __all__ = ["DEFAULT_WARMUPS", "run_pool_study", "summarise_pool_study", "write_pool_study"]
 
 DEFAULT_WARMUPS = (0.0, 30.0, 120.0)
@@ -101,6 +103,28 @@ def summarise_pool_study(records: list[dict], n_boot: int = 2000, seed: int = 0)
     return {"rows": rows, "curves": curves}
 
 
+def pool_value_markdown(meta: dict, summary: dict) -> str:
+    """pool_value.md: one row per run (:func:`summarise_pool_study` rows)."""
+    def pct(x):
+        return f"{100 * x:.1f}%"
+
+    rows = []
+    for r in summary["rows"]:
+        v = r.get("vs_warmup0")
+        vs = "-" if v is None else (f"{100 * v['collision_diff']:+.1f} pp [{100 * v['diff_lo']:+.1f}, "
+                                    f"{100 * v['diff_hi']:+.1f}], {v['a_only']} / {v['b_only']} ({v['mcnemar_p']:.3g})")
+        rows.append([r["label"], r["episodes"], f"{r['pool_prefill']:.0f}",
+                     f"{pct(r['collision'])} [{pct(r['collision_lo'])}, {pct(r['collision_hi'])}]", vs,
+                     pct(r["success"]), f"{r['min_fde']:.3f} [{r['min_fde_lo']:.3f}, {r['min_fde_hi']:.3f}]",
+                     r["scored"]])
+    header = ["run", "episodes", "pool windows at start", "collision [Wilson 95%]",
+              "vs warm-up 0: diff [paired 95%], A only / B only (McNemar p)", "success",
+              "online minFDE [m] [bootstrap 95%]", "predictions scored"]
+    md = ["# What the online pool buys in the loop", "", f"{meta.get('description', '')}", "",
+          *markdown_table(header, rows)]
+    return "\n".join(md) + "\n"
+
+
 def write_pool_study(records: list[dict], out, meta: dict) -> dict:
     """pool_value.md / .json / .png and episodes.jsonl in ``out``; returns the summary."""
     import matplotlib
@@ -117,22 +141,7 @@ def write_pool_study(records: list[dict], out, meta: dict) -> dict:
     with open(out / "pool_value.json", "w") as fh:
         json.dump({"meta": meta, **s}, fh, indent=1, default=float)
 
-    def pct(x):
-        return f"{100 * x:.1f}%"
-
-    md = ["# What the online pool buys in the loop", "",
-          f"{meta.get('description', '')}", "",
-          "| run | episodes | pool windows at start | collision [Wilson 95%] | vs warm-up 0: diff [paired 95%], "
-          "A only / B only (McNemar p) | success | online minFDE [m] [bootstrap 95%] | predictions scored |",
-          "|---|---|---|---|---|---|---|---|"]
-    for r in s["rows"]:
-        v = r.get("vs_warmup0")
-        vs = "-" if v is None else (f"{100 * v['collision_diff']:+.1f} pp [{100 * v['diff_lo']:+.1f}, "
-                                    f"{100 * v['diff_hi']:+.1f}], {v['a_only']} / {v['b_only']} ({v['mcnemar_p']:.3g})")
-        md.append(f"| {r['label']} | {r['episodes']} | {r['pool_prefill']:.0f} | {pct(r['collision'])} "
-                  f"[{pct(r['collision_lo'])}, {pct(r['collision_hi'])}] | {vs} | {pct(r['success'])} | "
-                  f"{r['min_fde']:.3f} [{r['min_fde_lo']:.3f}, {r['min_fde_hi']:.3f}] | {r['scored']} |")
-    (out / "pool_value.md").write_text("\n".join(md) + "\n")
+    (out / "pool_value.md").write_text(pool_value_markdown(meta, s))
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     pool_rows = [r for r in s["rows"] if r["agent"] == WITH_POOL]

@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from testbed.data.tracks import Tracks
 from testbed.errors import UserError
 from testbed.experiments.motion_stats import MotionStats, motion_statistics
+from testbed.experiments.report import markdown_table
 from testbed.scene import Scene
 from testbed.sim.clearance import exact_clearance
 from testbed.sim.simulator import SimConfig, Simulator
@@ -320,20 +321,17 @@ _STAT_COLUMNS = [("speed_mean", "speed mean", "{:.2f}"), ("speed_median", "media
 
 def markdown_report(result: RealismResult) -> str:
     """Two tables: motion statistics (scenes and real data) and the targets per scene."""
-    head = "| scene | " + " | ".join(c[1] for c in _STAT_COLUMNS) + " |"
     lines = [f"## Motion statistics (sim: {result.duration:g} s, statistics after {result.warmup:g} s; "
-             "speeds [m/s])", "", head, "|" + "---|" * (len(_STAT_COLUMNS) + 1)]
+             "speeds [m/s])", ""]
 
     def row(name, stats: dict):
-        cells = [fmt.format(stats[key]) if stats[key] is not None and math.isfinite(stats[key]) else "-"
-                 for key, _, fmt in _STAT_COLUMNS]
-        return f"| {name} | " + " | ".join(cells) + " |"
+        return [name] + [fmt.format(stats[key]) if stats[key] is not None and math.isfinite(stats[key]) else "-"
+                         for key, _, fmt in _STAT_COLUMNS]
 
-    for s in result.scenes:
-        lines.append(row(s.name, s.stats.as_dict()))
-    for name, st in result.real.items():
-        label = f"**{name.upper()}** (real, dt {REAL_DATASETS[name][1]:.3g} s)"
-        lines.append(row(label, st.as_dict()))
+    rows = [row(s.name, s.stats.as_dict()) for s in result.scenes]
+    rows += [row(f"**{name.upper()}** (real, dt {REAL_DATASETS[name][1]:.3g} s)", st.as_dict())
+             for name, st in result.real.items()]
+    lines += markdown_table(["scene", *(c[1] for c in _STAT_COLUMNS)], rows)
 
     def mark(ok):
         return "" if ok else " FAIL"
@@ -341,30 +339,29 @@ def markdown_report(result: RealismResult) -> str:
     lo_v, hi_v = TARGETS["speed_mean"]
     lo_s, hi_s = TARGETS["standing_share"]
     lines += ["", f"## Targets: speed mean {lo_v}-{hi_v} m/s, standing {lo_s:.0%}-{hi_s:.0%}, completion >= "
-              f"{TARGETS['completion'][0]:.0%}, obstacle penetration < {TARGETS['penetration_max'][1] * 100:g} cm", "",
-              "| scene | speed mean | standing | spawned | arrived / spawned | completion (cohort) | "
-              "penetration [cm] | body overlap p99 / max [cm] |", "|---|---|---|---|---|---|---|---|"]
+              f"{TARGETS['completion'][0]:.0%}, obstacle penetration < {TARGETS['penetration_max'][1] * 100:g} cm", ""]
+    rows = []
     for s in result.judged():
         c = s.checks()
-        lines.append(
-            f"| {s.name} | {s.stats.speed_mean:.2f}{mark(c['speed_mean'])} | "
-            f"{s.stats.standing_share:.1%}{mark(c['standing_share'])} | {s.spawned} | {s.arrival_share:.1%} | "
-            f"{s.completion:.1%} ({s.cohort}){mark(c['completion'])} | "
-            f"{s.penetration_max * 100:.2f}{mark(c['penetration_max'])} | "
-            f"{s.overlap_p99 * 100:.1f} / {s.overlap_max * 100:.1f} |")
+        rows.append([s.name, f"{s.stats.speed_mean:.2f}{mark(c['speed_mean'])}",
+                     f"{s.stats.standing_share:.1%}{mark(c['standing_share'])}", s.spawned, f"{s.arrival_share:.1%}",
+                     f"{s.completion:.1%} ({s.cohort}){mark(c['completion'])}",
+                     f"{s.penetration_max * 100:.2f}{mark(c['penetration_max'])}",
+                     f"{s.overlap_p99 * 100:.1f} / {s.overlap_max * 100:.1f}"])
+    lines += markdown_table(["scene", "speed mean", "standing", "spawned", "arrived / spawned", "completion (cohort)",
+                             "penetration [cm]", "body overlap p99 / max [cm]"], rows)
     if result.judged():
         lo, hi = result.speed_span()
         lines += ["", f"Scene mean speeds span {lo:.2f}-{hi:.2f} m/s (target about {lo_v}-{hi_v})."]
     if result.sampled:
         sp = spread(result)
-        lines += ["", "## Spread of scene-level statistics (min-max over scenes)", "",
-                  "| group | scenes | mean speed [m/s] | standing (< 0.2 m/s) | still (< 0.1 m/s) |",
-                  "|---|---|---|---|---|"]
-        for g, v in sp.items():
-            label = {"sampled": "**all sampled**", "real": "**real** (ETH, HOTEL, ZARA1)"}.get(g, g)
-            lines.append(f"| {label} | {v['scenes']} | {v['speed_mean'][0]:.2f}-{v['speed_mean'][1]:.2f} | "
-                         f"{v['standing_share'][0]:.1%}-{v['standing_share'][1]:.1%} | "
-                         f"{v['still_share'][0]:.1%}-{v['still_share'][1]:.1%} |")
+        lines += ["", "## Spread of scene-level statistics (min-max over scenes)", ""]
+        labels = {"sampled": "**all sampled**", "real": "**real** (ETH, HOTEL, ZARA1)"}
+        lines += markdown_table(
+            ["group", "scenes", "mean speed [m/s]", "standing (< 0.2 m/s)", "still (< 0.1 m/s)"],
+            [[labels.get(g, g), v["scenes"], f"{v['speed_mean'][0]:.2f}-{v['speed_mean'][1]:.2f}",
+              f"{v['standing_share'][0]:.1%}-{v['standing_share'][1]:.1%}",
+              f"{v['still_share'][0]:.1%}-{v['still_share'][1]:.1%}"] for g, v in sp.items()])
         (sv, sh), (tv, th) = SPREAD_TARGETS["speed_mean"], SPREAD_TARGETS["still_share"]
         cov = sp["sampled"]["covers"]
         lines += ["", f"Sampled scenes must span at least {sv}-{sh} m/s mean speed "
