@@ -343,7 +343,7 @@ def assert_loads_or_scene_error(call) -> None:
         assert isinstance(result, Scene)
 
 
-# SCENE_FUZZ_EXAMPLES=5000 pytest tests/test_scene_loader.py -k fuzz  for a long run.
+# SCENE_FUZZ_EXAMPLES=5000 pytest tests/test_scene_format.py -k fuzz  for a long run.
 FUZZ = settings(max_examples=int(os.environ.get("SCENE_FUZZ_EXAMPLES", "150")), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
