@@ -38,7 +38,7 @@ CORE_NEVER_IMPORTS = ("torch", "viser", "gymnasium")
 MAX_LINES = 600
 LONG_MODULES = {
     "testbed/scene/toml_format.py": "the file format's reference (about 170 lines of docstring) lives with its parser",
-    "testbed/sim/simulator.py": "the step loop and the behaviour state machine (one concept, 650 lines)",
+    "testbed/sim/simulator.py": "the step loop and the people's behaviour state machine, one concept (about 640 lines)",
 }
 
 
