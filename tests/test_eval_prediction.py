@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from testbed.cli import main
+from testbed.errors import UserError
 from testbed.data.formats import read_eth_ucy
 from testbed.experiments.eval_prediction import PAPER_RESULTS, evaluate_tracks, paper_reference
 from testbed.predict import ConstantVelocity, CVMS
@@ -58,3 +59,32 @@ def test_cli_errors(tmp_path, capsys):
     assert main(["eval-pred", str(f), "--predictors", f"trajicl:{tmp_path / 'missing.safetensors'}"]) == 2
     assert main(["eval-pred", str(f), "--predictors", "trajicl@bogus"]) == 2
     assert main(["eval-pred", str(tmp_path / "missing.txt")]) == 2
+
+
+def test_finetuned_trajicl_is_tuned_on_the_files_pool_only(tmp_path, monkeypatch):
+    """trajicl@finetune_full: the shipped weights tuned on the pool windows of the file (no query
+    identity's window), then zero-shot; reproducible at a seed."""
+    import testbed.predict.trajicl.finetune as ft
+    from testbed.experiments.eval_prediction import build_predictor, evaluate_file, usable_windows
+
+    f = tmp_path / "hotel_like.txt"
+    write_scene(f, n_peds=16, steps=50, seed=3)
+    seen, real = [], ft.finetune
+
+    def recording(model, windows, **kw):
+        seen.append((windows, kw))
+        return real(model, windows, **kw)
+
+    monkeypatch.setattr(ft, "finetune", recording)
+    tuned = evaluate_file(str(f), "trajicl@finetune_full", seed=0, finetune_steps=30)
+    again = evaluate_file(str(f), "trajicl@finetune_head", seed=0, finetune_steps=30)
+    pool, queries = usable_windows(read_eth_ucy(f), str(f))
+    (w1, kw1), (w2, kw2) = seen
+    assert set(w1.primary_id) == set(pool.primary_id) and not set(w1.primary_id) & set(queries.primary_id)
+    assert kw1["steps"] == 30 and kw1["val_frac"] == 0.2 and not kw1["head_only"] and kw2["head_only"]
+    assert tuned.min_fde == evaluate_file(str(f), "trajicl@finetune_full", seed=0, finetune_steps=30).min_fde
+    assert np.isfinite(again.min_fde)
+    with pytest.raises(UserError, match="needs the file's pool"):
+        build_predictor("trajicl@finetune_head")
+    with pytest.raises(UserError, match="finetune_head"):
+        build_predictor("trajicl@finetune_tail")

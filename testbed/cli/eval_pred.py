@@ -31,6 +31,9 @@ def register(sub) -> None:
                    help="sampling predictors (cvm_s, knn_stes, mix, trajicl@random) run at this many seeds, "
                         "errors averaged (default: %(default)s)")
     p.add_argument("--frac", type=real(gt=0.0, le=1.0), default=0.8, help="fraction of identities in the pool (default: %(default)s)")
+    p.add_argument("--finetune-steps", type=count(1, 100_000), default=2000,
+                   help="most AdamW steps of trajicl@finetune_full / @finetune_head on each file's pool, "
+                        "early-stopped on its latest 20%% of identities (default: %(default)s)")
     p.add_argument("--json", type=Path, default=None, help="write results as JSON here")
     p.add_argument("--plot", type=Path, default=None, help="bar plot PNG (default: next to --json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -46,7 +49,8 @@ def run(args) -> int:
 
     specs = [s.strip() for s in args.predictors.split(",") if s.strip()]
     results, report = evaluate_files(args.files, specs, seed=args.seed, seeds=args.seeds, frac=args.frac,
-                                     progress=not args.no_progress, backend=backend_from_args(args))
+                                     progress=not args.no_progress, backend=backend_from_args(args),
+                                     finetune_steps=args.finetune_steps)
     if results:
         print(markdown_table(results))
         print()
@@ -56,7 +60,7 @@ def run(args) -> int:
             print()
             print(paired_table(diffs))
         config = {"files": [str(f) for f in args.files], "predictors": specs, "seed": args.seed,
-                  "seeds": args.seeds, "frac": args.frac}
+                  "seeds": args.seeds, "frac": args.frac, "finetune_steps": args.finetune_steps}
         if args.json:
             record = run_record([c for c in map(spec_checkpoint, specs) if c])
             write_json(results, args.json, config, {**record, "paired": diffs})

@@ -89,6 +89,11 @@ TRAJICL_VARIANTS = {
 }
 """``trajicl@VARIANT``: how the examples are chosen (``none`` = zero-shot; ``*_pool2``: PG-ES over the
 whole pool, two iterations)."""
+FINETUNE_VARIANTS = {"finetune_full": {"head_only": False, "lr": 3e-4}, "finetune_head": {"head_only": True, "lr": 1e-3}}
+"""``trajicl@finetune_full`` / ``@finetune_head``: the weights (all, or the K heads) fine-tuned on the
+file's pool windows (at most ``finetune_steps`` AdamW steps, early-stopped on the latest 20 % of the
+pool's identities, as the adaptation test does), then zero-shot."""
+FINETUNE_VAL_FRAC = 0.2
 SEEDED_BASELINES = ("cvm_s", "knn_stes", "mix")
 """Registry names that take the run's ``seed``."""
 
@@ -118,9 +123,9 @@ def check_predictor_spec(spec: str) -> None:
     name, _, arg = spec.partition(":")
     if name.split("@")[0] == "trajicl":
         variant = name.partition("@")[2] or "pg_es"
-        if variant not in TRAJICL_VARIANTS:
+        if variant not in TRAJICL_VARIANTS and variant not in FINETUNE_VARIANTS:
             raise UserError(f"--predictors: unknown TrajICL variant {variant!r} in {spec!r}; "
-                            f"known: {', '.join(TRAJICL_VARIANTS)}")
+                            f"known: {', '.join([*TRAJICL_VARIANTS, *FINETUNE_VARIANTS])}")
         if arg and not Path(arg).exists():
             raise UserError(f"--predictors: checkpoint {arg} does not exist")
         if arg:  # a bad checkpoint fails here in one line, not in every job
@@ -136,11 +141,12 @@ def check_predictor_spec(spec: str) -> None:
         raise UserError(f"--predictors: unknown predictor {name!r}; known: {', '.join(sorted(PREDICTORS))}")
 
 
-def build_predictor(spec: str, seed: int = 0) -> Predictor:
+def build_predictor(spec: str, seed: int = 0, pool=None, finetune_steps: int = 2000) -> Predictor:
     """A predictor from ``NAME`` (a :data:`testbed.predict.PREDICTORS` name) or
     ``trajicl[@VARIANT][:CHECKPOINT]`` (default variant PG-ES, default checkpoint the shipped one).
 
-    seed: for the sampling predictors (:data:`SEEDED_BASELINES` and TrajICL's random selection).
+    seed: for the sampling predictors (:data:`SEEDED_BASELINES` and TrajICL's random selection) and
+    the fine-tuning's batches. pool: the windows a :data:`FINETUNE_VARIANTS` variant is tuned on.
     Names added with ``register_predictor`` exist only in the process that added them (not in
     spawned or Ray workers).
     """
@@ -151,10 +157,24 @@ def build_predictor(spec: str, seed: int = 0) -> Predictor:
     if name.split("@")[0] == "trajicl":
         variant = name.partition("@")[2] or "pg_es"
         kwargs = {"checkpoint": arg} if arg else {}
+        if variant in FINETUNE_VARIANTS:
+            return _finetuned(kwargs, pool, seed, finetune_steps, **FINETUNE_VARIANTS[variant])
         return make_predictor("trajicl", seed=seed, **kwargs, **TRAJICL_VARIANTS[variant])
     if name in SEEDED_BASELINES:
         return make_predictor(name, seed=seed)
     return make_predictor(name)
+
+
+def _finetuned(kwargs: dict, pool, seed: int, steps: int, *, head_only: bool, lr: float) -> Predictor:
+    from testbed.predict.trajicl.finetune import finetune
+    from testbed.predict.trajicl.predictor import TrajICLPredictor
+
+    if pool is None or len(pool) == 0:
+        raise UserError("--predictors: a fine-tuned TrajICL needs the file's pool windows (none given)")
+    base = TrajICLPredictor(**kwargs, selection="none", num_examples=0, seed=seed)
+    model = finetune(base.model, pool, steps=steps, lr=lr, head_only=head_only, seed=seed,
+                     val_frac=FINETUNE_VAL_FRAC)
+    return TrajICLPredictor(model=model, selection="none", num_examples=0, seed=seed)
 
 
 def paper_reference(path: str | Path) -> str | None:
@@ -227,22 +247,26 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
     return results
 
 
-def evaluate_file(file: str, spec: str, seed: int = 0, frac: float = 0.8, query_stride: int = 1) -> FileResult:
-    """One job of :func:`evaluate_files`: read ``file``, build predictor ``spec``, evaluate it there.
+def evaluate_file(file: str, spec: str, seed: int = 0, frac: float = 0.8, query_stride: int = 1,
+                  finetune_steps: int = 2000) -> FileResult:
+    """One job of :func:`evaluate_files`: read ``file``, build predictor ``spec`` (a fine-tuned one on
+    the file's pool windows), evaluate it there.
 
     A TrajICL predictor runs on one torch thread (the same numbers on every backend).
     """
     from testbed.data.formats import read_tracks
 
     with torch_threads(1, import_torch=spec.startswith("trajicl")):
-        predictor = build_predictor(spec, seed)
-        [result] = evaluate_tracks(read_tracks(file), {spec: predictor}, file=str(file), frac=frac,
-                                   query_stride=query_stride)
+        tracks = read_tracks(file)
+        pool = usable_windows(tracks, file, frac)[0] if "@finetune" in spec.partition(":")[0] else None
+        predictor = build_predictor(spec, seed, pool=pool, finetune_steps=finetune_steps)
+        [result] = evaluate_tracks(tracks, {spec: predictor}, file=str(file), frac=frac, query_stride=query_stride)
     return result
 
 
 def evaluate_files(files, specs, *, seed: int = 0, seeds: int = 5, frac: float = 0.8, query_stride: int = 1,
-                   progress: bool = True, backend: Backend | str = "local") -> tuple[list[FileResult], RunReport]:
+                   progress: bool = True, backend: Backend | str = "local",
+                   finetune_steps: int = 2000) -> tuple[list[FileResult], RunReport]:
     """Every predictor spec on every file, one job per (file, spec) pair on ``backend``.
 
     files: tracks files (see :func:`testbed.data.formats.read_tracks`); specs: :func:`build_predictor`
@@ -268,7 +292,7 @@ def evaluate_files(files, specs, *, seed: int = 0, seeds: int = 5, frac: float =
     if seeds < 1:
         raise UserError(f"--seeds: {seeds} must be >= 1")
     runs = {spec: [seed + i for i in range(seeds)] if is_stochastic(spec) else [seed] for spec in specs}
-    jobs = [Job(f"{f} {spec} seed={s}", evaluate_file, (f, spec, s, frac, query_stride))
+    jobs = [Job(f"{f} {spec} seed={s}", evaluate_file, (f, spec, s, frac, query_stride, finetune_steps))
             for f in files for spec in specs for s in runs[spec]]
     report = run_jobs(jobs, backend, progress="eval-pred (file, predictor, seed) jobs" if progress else None)
     results = []
