@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -35,6 +35,7 @@ __all__ = [
     "classify_outcome",
     "wilson_interval",
     "NavEpisodeMetrics",
+    "NavEpisode",
     "navigation_metrics",
     "aggregate_navigation",
 ]
@@ -266,22 +267,38 @@ class NavEpisodeMetrics:
         return asdict(self)
 
 
-def navigation_metrics(robot: np.ndarray, peds: np.ndarray, ped_mask: np.ndarray | None, ped_radii, goal, *,
-                       robot_radius: float, goal_radius: float, dt: float = OBS_DT,
-                       outcome: str | None = None, collision_kind: str | None = None,
-                       shortest_length: float | None = None, obstacle_clearance: np.ndarray | None = None,
-                       horizon: int = T_PRED, stall_window_s: float = 10.0,
-                       stall_distance: float = 0.5) -> NavEpisodeMetrics:
-    """Metrics of one episode.
+@dataclass(frozen=True)
+class NavEpisode:
+    """One recorded episode, what :func:`navigation_metrics` scores.
 
     robot ``(T+1, 2)`` [m] positions at t = 0..T; peds ``(T+1, P, 2)`` [m]; ped_mask ``(T+1, P)``
-    (True = present; None: all); ped_radii ``(P,)`` or ``(T+1, P)`` [m]; goal ``(2,)`` [m].
+    (True = present; None: all); ped_radii ``(P,)`` or ``(T+1, P)`` [m]; goal ``(2,)`` [m];
+    robot_radius, goal_radius [m]; dt: step [s].
     outcome / collision_kind: as decided by the environment (which checks along the motion within
     each step); when None they are derived from the recorded instants: collision when a clearance to
     people or ``obstacle_clearance`` ``(T+1,)`` [m] is < 0, success when the distance to ``goal`` is
     <= ``goal_radius``, the earliest event winning (:func:`classify_outcome`).
     shortest_length: the shortest (e.g. geodesic) path length from start to goal [m]; default the
-    straight-line distance. Definitions:
+    straight-line distance.
+    """
+
+    robot: np.ndarray
+    peds: np.ndarray
+    ped_mask: np.ndarray | None
+    ped_radii: Any
+    goal: Any
+    robot_radius: float
+    goal_radius: float
+    dt: float = OBS_DT
+    outcome: str | None = None
+    collision_kind: str | None = None
+    shortest_length: float | None = None
+    obstacle_clearance: np.ndarray | None = None
+
+
+def navigation_metrics(episode: NavEpisode, *, horizon: int = T_PRED, stall_window_s: float = 10.0,
+                       stall_distance: float = 0.5) -> NavEpisodeMetrics:
+    """Metrics of one :class:`NavEpisode`. Definitions:
 
     - time_to_goal = (instant of success) * dt; path_length: :func:`path_length` of the whole run.
     - path_efficiency = l / max(L, l) and SPL = S * l / max(L, l) (Anderson et al. 2018), l the
@@ -294,8 +311,11 @@ def navigation_metrics(robot: np.ndarray, peds: np.ndarray, ped_mask: np.ndarray
     - stalled: a timeout where the robot moved less than ``stall_distance`` [m] (net) over the last
       ``stall_window_s`` [s] of the episode.
     """
-    robot, peds, mask, radii = _robot_and_crowd(robot, peds, ped_mask, ped_radii)
-    goal = np.asarray(goal, dtype=np.float64).reshape(2)
+    e = episode
+    robot_radius, goal_radius, dt, outcome, collision_kind = e.robot_radius, e.goal_radius, e.dt, e.outcome, e.collision_kind
+    shortest_length, obstacle_clearance = e.shortest_length, e.obstacle_clearance
+    robot, peds, mask, radii = _robot_and_crowd(e.robot, e.peds, e.ped_mask, e.ped_radii)
+    goal = np.asarray(e.goal, dtype=np.float64).reshape(2)
     T = len(robot) - 1
     if T < 0:
         raise ValueError("navigation_metrics: empty robot trajectory")

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from testbed.metrics import (NavEpisodeMetrics, aggregate_navigation, classify_outcome, heading_change, mean_jerk,
+from testbed.metrics import (NavEpisode, NavEpisodeMetrics, aggregate_navigation, classify_outcome, heading_change, mean_jerk,
                              navigation_metrics, path_length, prediction_intrusion, robot_clearance, wilson_interval)
 
 
@@ -46,8 +46,8 @@ def test_clearance_intrusion_and_frequencies_against_loops():
         intr.append(hit)
     np.testing.assert_array_equal(prediction_intrusion(robot, 0.3, peds, mask, radii, horizon=H), intr)
     goal = robot[-1] + [50.0, 0.0]
-    m = navigation_metrics(robot, peds, mask, radii, goal, robot_radius=0.3, goal_radius=0.3, outcome="timeout",
-                           horizon=H)
+    m = navigation_metrics(NavEpisode(robot, peds, mask, radii, goal, robot_radius=0.3, goal_radius=0.3,
+                                      outcome="timeout"), horizon=H)
     assert m.discomfort == pytest.approx(np.mean(c[1:] < 0.2))
     assert m.intrusion_intimate == pytest.approx(np.mean(c[1:] < 0.45))
     assert m.intrusion_personal == pytest.approx(np.mean(c[1:] < 1.2))
@@ -82,29 +82,29 @@ def test_path_jerk_heading_against_loops():
 def test_outcomes_time_to_goal_and_spl():
     robot = np.stack([np.linspace(0, 4, 11), np.zeros(11)], 1)  # 0.4 m per step to (4, 0)
     none = np.zeros((11, 0, 2))
-    m = navigation_metrics(robot, none, None, np.zeros(0), [4.0, 0.0], robot_radius=0.3, goal_radius=0.3)
+    m = navigation_metrics(NavEpisode(robot, none, None, np.zeros(0), [4.0, 0.0], robot_radius=0.3, goal_radius=0.3))
     assert m.outcome == "success" and m.steps == 10
     assert m.time_to_goal == pytest.approx(10 * 0.4)  # at 3.6 m the distance is 0.4 > 0.3
     assert m.path_efficiency == pytest.approx(1.0) and m.spl == pytest.approx(1.0)
     assert m.min_clearance == math.inf
     detour = np.concatenate([robot[:1], [[2.0, 1.5]], robot[-1:]])
-    m = navigation_metrics(detour, np.zeros((3, 0, 2)), None, np.zeros(0), [4.0, 0.0], robot_radius=0.3,
-                           goal_radius=0.3, shortest_length=4.0)
+    m = navigation_metrics(NavEpisode(detour, np.zeros((3, 0, 2)), None, np.zeros(0), [4.0, 0.0], robot_radius=0.3,
+                                      goal_radius=0.3, shortest_length=4.0))
     assert m.spl == pytest.approx(4.0 / 5.0) and m.path_efficiency == pytest.approx(0.8)
     peds = np.zeros((11, 1, 2)) + [2.0, 0.0]  # someone standing on the path: collision at t = 4
-    m = navigation_metrics(robot, peds, None, [0.25], [4.0, 0.0], robot_radius=0.3, goal_radius=0.3)
+    m = navigation_metrics(NavEpisode(robot, peds, None, [0.25], [4.0, 0.0], robot_radius=0.3, goal_radius=0.3))
     assert m.outcome == "collision" and m.collision_kind == "human" and m.spl == 0.0
     obs = np.full(11, 1.0)
     obs[2] = -0.1
-    m = navigation_metrics(robot, none, None, np.zeros(0), [4.0, 0.0], robot_radius=0.3, goal_radius=0.3,
-                           obstacle_clearance=obs)
+    m = navigation_metrics(NavEpisode(robot, none, None, np.zeros(0), [4.0, 0.0], robot_radius=0.3, goal_radius=0.3,
+                                      obstacle_clearance=obs))
     assert m.outcome == "collision" and m.collision_kind == "obstacle"
     assert classify_outcome([0, 0, 1], [0, 0, 1]) == ("collision", 2)
     assert classify_outcome([0, 0, 1], [0, 1, 1]) == ("success", 1)
     assert classify_outcome([0, 0], [0, 0]) == ("timeout", -1)
     frozen = np.zeros((40, 2))
-    m = navigation_metrics(frozen, np.zeros((40, 0, 2)), None, np.zeros(0), [5.0, 0.0], robot_radius=0.3,
-                           goal_radius=0.3)
+    m = navigation_metrics(NavEpisode(frozen, np.zeros((40, 0, 2)), None, np.zeros(0), [5.0, 0.0], robot_radius=0.3,
+                                      goal_radius=0.3))
     assert m.outcome == "timeout" and m.stalled
 
 
@@ -126,8 +126,9 @@ def test_aggregate_rates_sum_to_one_and_means():
     for i in range(12):
         robot, peds, mask, radii = episode(rng, T=10)
         outcome = ("success", "collision", "timeout")[i % 3]
-        eps.append(navigation_metrics(robot, peds, mask, radii, robot[-1], robot_radius=0.3, goal_radius=0.3,
-                                      outcome=outcome, collision_kind="human" if outcome == "collision" else None))
+        eps.append(navigation_metrics(NavEpisode(robot, peds, mask, radii, robot[-1], robot_radius=0.3, goal_radius=0.3,
+                                                 outcome=outcome,
+                                                 collision_kind="human" if outcome == "collision" else None)))
     agg = aggregate_navigation(eps)
     assert agg["success"] + agg["collision"] + agg["timeout"] == pytest.approx(1.0)
     assert agg["collision_human"] == agg["collision"] == pytest.approx(1 / 3)

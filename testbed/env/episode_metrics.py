@@ -17,7 +17,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from testbed.metrics import NavEpisodeMetrics, navigation_metrics
+from testbed.metrics import NavEpisode, NavEpisodeMetrics, navigation_metrics
 
 __all__ = ["RecordNavMetrics"]
 
@@ -70,7 +70,7 @@ class RecordNavMetrics(gym.Wrapper):
         last = self.infos[-1]
         outcome = last["outcome"] if last["outcome"] != "running" else "timeout"
         robot, peds, mask, radii = self.arrays()
-        return navigation_metrics(robot, peds, mask, radii, self.goal, robot_radius=base.config.robot_radius,
-                                  goal_radius=base.config.goal_radius, dt=base.dt, outcome=outcome,
-                                  collision_kind=last["collision_kind"], shortest_length=self.shortest,
-                                  obstacle_clearance=np.array([i["clearance_obstacle"] for i in self.infos]))
+        return navigation_metrics(NavEpisode(
+            robot, peds, mask, radii, self.goal, robot_radius=base.config.robot_radius,
+            goal_radius=base.config.goal_radius, dt=base.dt, outcome=outcome, collision_kind=last["collision_kind"],
+            shortest_length=self.shortest, obstacle_clearance=np.array([i["clearance_obstacle"] for i in self.infos])))
