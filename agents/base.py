@@ -58,10 +58,11 @@ class RobotModel:
         """The robot of a :class:`~testbed.env.CrowdNavEnv` (or any wrapper around one)."""
         base = env.unwrapped
         cfg = getattr(base, "config", None)
-        if cfg is None or not hasattr(cfg, "kinematics"):
+        robot = getattr(cfg, "robot", None)
+        if robot is None or not hasattr(robot, "kinematics"):
             raise TypeError(f"RobotModel.from_env: expected a CrowdNavEnv, got {type(base).__name__}")
-        return cls(kinematics=cfg.kinematics, v_max=cfg.v_max, omega_max=cfg.omega_max, radius=cfg.robot_radius,
-                   dt=float(base.dt), goal_radius=cfg.goal_radius)
+        return cls(kinematics=robot.kinematics, v_max=robot.v_max, omega_max=robot.omega_max, radius=robot.radius,
+                   dt=float(base.dt), goal_radius=robot.goal_radius)
 
 
 def velocity_to_action(velocity: np.ndarray, heading: float, robot: RobotModel) -> np.ndarray:

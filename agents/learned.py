@@ -186,7 +186,7 @@ def path_frame_env_class():
             super().__init__(env)
             self.robot = RobotModel.from_env(env)
             self.map = MapKnowledge.from_env(env)
-            self.ray_range = env.unwrapped.config.ray_range
+            self.ray_range = env.unwrapped.config.observation.ray_range
             self.observation_space = spaces.Box(-np.inf, np.inf, (feature_size(),), np.float32)
             self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
             self._R = np.eye(2)

@@ -56,7 +56,7 @@ def test_unicycle_mpc_reaches_the_goal_within_its_limits(room):
     assert agent.robot.kinematics == "unicycle"
     info, actions = run(env, agent, options=AROUND_PILLAR)
     assert info["outcome"] == "success"
-    assert (actions[:, 0] >= 0).all() and (np.abs(actions[:, 1]) <= env.config.omega_max + 1e-6).all()
+    assert (actions[:, 0] >= 0).all() and (np.abs(actions[:, 1]) <= env.config.robot.omega_max + 1e-6).all()
 
 
 def _head_on_observation(n_extra: int = 0, k: int = 1, rng=None):

@@ -24,12 +24,21 @@ def test_unknown_key_names_the_source_and_the_known_ones():
 def test_a_nested_table_sets_only_its_keys_on_the_current_value():
     base = CrowdNavConfig.from_overrides(reward={"success": 2.0})
     cfg = CrowdNavConfig.from_overrides(base, reward={"collision": -1.0}, density=1.5)
-    assert cfg.reward.success == 2.0 and cfg.reward.collision == -1.0 and cfg.density == 1.5
-    assert cfg.perception == CrowdNavConfig().perception
+    assert cfg.reward.success == 2.0 and cfg.reward.collision == -1.0 and cfg.task.density == 1.5
+    assert cfg.observation == CrowdNavConfig().observation
+
+
+def test_flat_arguments_set_one_field_of_their_group():
+    cfg = CrowdNavConfig.from_overrides(v_max=1.5, robot_radius=0.4, n_max=8, scene="corridor_bidirectional",
+                                        robot={"goal_radius": 0.5})
+    assert (cfg.robot.v_max, cfg.robot.radius, cfg.robot.goal_radius) == (1.5, 0.4, 0.5)
+    assert cfg.observation.n_max == 8 and cfg.task.scene == "corridor_bidirectional"
+    with pytest.raises(ConfigError, match="v_max given twice"):
+        CrowdNavConfig.from_overrides(v_max=1.5, robot={"v_max": 2.0})
 
 
 def test_a_rejected_value_is_one_config_error_naming_the_source():
-    with pytest.raises(ConfigError, match="CrowdNavEnv: CrowdNavConfig.v_max"):
+    with pytest.raises(ConfigError, match="CrowdNavEnv.robot: RobotConfig.v_max"):
         CrowdNavConfig.from_overrides(v_max=-1.0)
     with pytest.raises(UserError, match="expected a table of settings, got list"):
         config_from_mapping(SimConfig, [1, 2], "x.toml", what="setting")

@@ -72,9 +72,9 @@ class EpisodeRecorder:
         self.writer = None
         self._make = lambda goal: EpisodeWriter(
             base.scene, dt=base.dt, info=info or {},
-            robot=RobotSpec(cfg.robot_radius, goal=(float(goal[0]), float(goal[1])), goal_radius=cfg.goal_radius,
-                            sensor_range=None if not np.isfinite(cfg.perception.sensor_range)
-                            else float(cfg.perception.sensor_range)))
+            robot=RobotSpec(cfg.robot.radius, goal=(float(goal[0]), float(goal[1])), goal_radius=cfg.robot.goal_radius,
+                            sensor_range=None if not np.isfinite(cfg.observation.perception.sensor_range)
+                            else float(cfg.observation.perception.sensor_range)))
         self._pending = None
 
     def __call__(self, env, agent, obs, info) -> None:

@@ -1,8 +1,9 @@
 """The crowd-navigation environment: a robot among the simulated crowd of a scene (Gymnasium API).
 
-:class:`CrowdNavEnv` is the environment (its docstring is its specification), :class:`CrowdNavConfig`
-and :class:`RewardConfig` its settings; the wrapper :class:`~testbed.env.episode_metrics.RecordNavMetrics`
-turns the ``info`` dicts of one episode into :class:`~testbed.metrics.NavEpisodeMetrics`.
+:class:`CrowdNavEnv` is the environment (its docstring is its specification); its settings are in
+:mod:`testbed.env.config` (:class:`CrowdNavConfig` and its groups); the wrapper
+:class:`~testbed.env.episode_metrics.RecordNavMetrics` turns the ``info`` dicts of one episode into
+:class:`~testbed.metrics.NavEpisodeMetrics`.
 """
 
 from __future__ import annotations
@@ -10,98 +11,24 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from testbed import T_OBS, T_PRED
-from testbed.config import config_from_mapping
-from testbed.env.perception import PeopleFrame, Perception, PerceptionConfig, TrackHistory
+from testbed.env.config import FLAT_ARGUMENTS, CrowdNavConfig, ObservationConfig, RewardConfig, RobotConfig, TaskConfig
+from testbed.env.perception import PeopleFrame, Perception, TrackHistory
 from testbed.env.static_map import StaticMap
-from testbed.metrics import DISCOMFORT_DISTANCE
 from testbed.scene import Scene
-from testbed.sim import SimConfig, Simulator
+from testbed.sim import Simulator
 from testbed.sim.robot import KINEMATICS
 
-__all__ = ["CrowdNavConfig", "RewardConfig", "CrowdNavEnv", "KINEMATICS", "OUTCOMES"]
+__all__ = ["CrowdNavConfig", "TaskConfig", "RobotConfig", "ObservationConfig", "RewardConfig", "CrowdNavEnv",
+           "FLAT_ARGUMENTS", "KINEMATICS", "OUTCOMES"]
 
 OUTCOMES = ("running", "success", "collision", "timeout")
 """Values of ``info["outcome"]``."""
-
-
-@dataclass(frozen=True)
-class RewardConfig:
-    """Reward terms (CrowdNav family; see :class:`CrowdNavEnv` "Rewards").
-
-    success: added on the step the goal is reached. collision: added on the step of a collision.
-    discomfort_distance [m] and discomfort_weight [1/(m s)]: while the clearance to the nearest
-    person is d < discomfort_distance (and no collision), add discomfort_weight * (d - discomfort_distance) * dt.
-    progress_weight [1/m]: every step add progress_weight * (phi_before - phi_after), phi the geodesic
-    distance to the goal [m] (potential-based shaping with gamma = 1).
-    """
-
-    success: float = 1.0
-    collision: float = -0.25
-    discomfort_distance: float = DISCOMFORT_DISTANCE
-    discomfort_weight: float = 0.5
-    progress_weight: float = 0.1
-
-
-@dataclass(frozen=True)
-class CrowdNavConfig:
-    """Settings of :class:`CrowdNavEnv` (each documented under "Arguments" there)."""
-
-    scene: str = "plaza_pillars"
-    scene_seed: int = 0
-    density: float = 1.0
-    kinematics: str = "holonomic"
-    v_max: float = 1.0
-    omega_max: float = 2.0
-    robot_radius: float = 0.3
-    robot_visible: bool = True
-    goal_radius: float = 0.3
-    min_goal_distance: float = 6.0
-    max_goal_distance: float = 14.0
-    start_clearance: float = 0.5
-    time_limit: float = 50.0
-    warmup: float = 4.0
-    n_max: int = 16
-    patch_cells: int = 32
-    patch_resolution: float = 0.25
-    n_rays: int = 16
-    ray_range: float = 6.0
-    privileged_future: bool = False
-    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    sim: SimConfig = field(default_factory=SimConfig)
-
-    def __post_init__(self) -> None:
-        def need(ok: bool, name: str, what: str) -> None:
-            if not ok:
-                raise ValueError(f"CrowdNavConfig.{name}: expected {what}, got {getattr(self, name)!r}")
-
-        need(self.kinematics in KINEMATICS, "kinematics", f"one of {KINEMATICS}")
-        for name in ("v_max", "omega_max", "robot_radius", "goal_radius", "time_limit", "patch_resolution",
-                     "ray_range", "density"):
-            need(getattr(self, name) > 0, name, "a value > 0")
-        for name in ("warmup", "start_clearance", "min_goal_distance"):
-            need(getattr(self, name) >= 0, name, "a value >= 0")
-        need(self.max_goal_distance >= self.min_goal_distance, "max_goal_distance", ">= min_goal_distance")
-        for name in ("n_max", "patch_cells", "n_rays"):
-            need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "an integer >= 1")
-        if self.privileged_future and self.robot_visible:
-            raise ValueError("CrowdNavConfig.privileged_future=True needs robot_visible=False: the future of a "
-                             "crowd that reacts to the robot depends on the robot's own future actions "
-                             "(use testbed/CrowdNav-invisible-v0)")
-
-    @classmethod
-    def from_overrides(cls, base: "CrowdNavConfig | None" = None, **overrides) -> "CrowdNavConfig":
-        """``base`` (default config) with fields replaced; ``perception``, ``reward`` and ``sim`` may be
-        dicts of their own fields. An unknown or invalid name is a :class:`~testbed.config.ConfigError`
-        (a ValueError) listing the known ones."""
-        return config_from_mapping(cls, overrides, "CrowdNavEnv", what="argument", base=base or cls())
 
 
 def _scaled_scene(scene: Scene, density: float) -> Scene:
@@ -242,8 +169,10 @@ class CrowdNavEnv(gym.Env):
 
     ## Arguments
 
-    ``gymnasium.make("testbed/CrowdNav-v0", **overrides)`` or ``CrowdNavEnv(config, **overrides)``,
-    overrides naming :class:`CrowdNavConfig` fields (``perception``/``reward``/``sim`` may be dicts):
+    ``gymnasium.make("testbed/CrowdNav-v0", **overrides)`` or ``CrowdNavEnv(config, **overrides)``.
+    The settings come in groups (:class:`CrowdNavConfig`: ``task``, ``robot``, ``observation``,
+    ``reward``, ``sim``; a group may be passed as a dict of its fields), and each field of the first
+    three also by its flat name (:data:`FLAT_ARGUMENTS`):
     scene (spec, default "plaza_pillars"), scene_seed (layout seed of procedural specs; the layout is
     fixed per env), density (multiplies arrival rates and populations), kinematics, v_max [m/s],
     omega_max [rad/s], robot_radius [m], robot_visible, goal_radius [m], min/max_goal_distance [m],
@@ -279,12 +208,12 @@ class CrowdNavEnv(gym.Env):
         self._render_info: dict | None = None
         self._viewer_address = (viewer_host, int(viewer_port))
         self.config = cfg = CrowdNavConfig.from_overrides(config, **overrides)
-        self.scene = _scaled_scene(resolve_scene(cfg.scene, cfg.scene_seed), cfg.density)
+        self.scene = _scaled_scene(resolve_scene(cfg.task.scene, cfg.task.scene_seed), cfg.task.density)
         self.dt = cfg.sim.obs_dt
-        self.max_steps = int(math.ceil(cfg.time_limit / self.dt - 1e-9))
-        self.static_map = StaticMap(self.scene, cfg.robot_radius)
-        self.perception = Perception(self.scene, cfg.perception)
-        self._lead = T_PRED if cfg.privileged_future else 0
+        self.max_steps = int(math.ceil(cfg.task.time_limit / self.dt - 1e-9))
+        self.static_map = StaticMap(self.scene, cfg.robot.radius)
+        self.perception = Perception(self.scene, cfg.observation.perception)
+        self._lead = T_PRED if cfg.observation.privileged_future else 0
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.dt}
         self._build_spaces()
         self.sim: Simulator | None = None
@@ -293,10 +222,10 @@ class CrowdNavEnv(gym.Env):
     # -- spaces ---------------------------------------------------------------------------------
     def _build_spaces(self) -> None:
         cfg, b = self.config, self.scene.bounds
-        margin = 1.0 + 1.5 * cfg.v_max * self.dt + 6.0 * self.perception.noise_std
+        margin = 1.0 + 1.5 * cfg.robot.v_max * self.dt + 6.0 * self.perception.noise_std
         self._lo = np.array([b.xmin - margin, b.ymin - margin], np.float32)
         self._hi = np.array([b.xmax + margin, b.ymax + margin], np.float32)
-        N, T = cfg.n_max, T_OBS
+        N, T = cfg.observation.n_max, T_OBS
 
         def xy(*shape):
             lo, hi = np.broadcast_to(self._lo, (*shape, 2)), np.broadcast_to(self._hi, (*shape, 2))
@@ -307,21 +236,21 @@ class CrowdNavEnv(gym.Env):
 
         self.observation_space = spaces.Dict({
             "robot_position": xy(),
-            "robot_velocity": box(-cfg.v_max, cfg.v_max, (2,)),
+            "robot_velocity": box(-cfg.robot.v_max, cfg.robot.v_max, (2,)),
             "robot_heading": box(-np.pi, np.pi, (1,)),
             "robot_radius": box(0.0, 5.0, (1,)),
             "goal": xy(),
             "ped_past": xy(N, T),
             "ped_mask": box(0.0, 1.0, (N, T)),
             "ped_radius": box(0.0, 1.0, (N,)),
-            "occupancy": box(0.0, 1.0, (cfg.patch_cells, cfg.patch_cells)),
-            "obstacle_rays": box(0.0, cfg.ray_range, (cfg.n_rays,)),
+            "occupancy": box(0.0, 1.0, (cfg.observation.patch_cells, cfg.observation.patch_cells)),
+            "obstacle_rays": box(0.0, cfg.observation.ray_range, (cfg.observation.n_rays,)),
         })
-        if cfg.kinematics == "holonomic":
-            self.action_space = box(-cfg.v_max, cfg.v_max, (2,))
+        if cfg.robot.kinematics == "holonomic":
+            self.action_space = box(-cfg.robot.v_max, cfg.robot.v_max, (2,))
         else:
-            self.action_space = spaces.Box(np.array([0.0, -cfg.omega_max], np.float32),
-                                           np.array([cfg.v_max, cfg.omega_max], np.float32), dtype=np.float32)
+            self.action_space = spaces.Box(np.array([0.0, -cfg.robot.omega_max], np.float32),
+                                           np.array([cfg.robot.v_max, cfg.robot.omega_max], np.float32), dtype=np.float32)
 
     # -- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -334,7 +263,7 @@ class CrowdNavEnv(gym.Env):
         sim_seed = int(rng.integers(2**31 - 1))
         self._perception_rng = np.random.default_rng(int(rng.integers(2**63 - 1)))
         self.sim = sim = Simulator(self.scene, sim_seed, cfg.sim)
-        warm = int(round(cfg.warmup / self.dt))
+        warm = int(round(cfg.task.warmup / self.dt))
         history = [_true_crowd(sim)]
         for _ in range(warm):
             sim.step()
@@ -345,11 +274,11 @@ class CrowdNavEnv(gym.Env):
             self._crowd.append(_true_crowd(sim))
         now = self._crowd[0]
         start, goal = self.static_map.sample_start_goal(
-            rng, now.positions, now.radii, min_distance=cfg.min_goal_distance, max_distance=cfg.max_goal_distance,
-            ped_clearance=cfg.start_clearance)
+            rng, now.positions, now.radii, min_distance=cfg.task.min_goal_distance, max_distance=cfg.task.max_goal_distance,
+            ped_clearance=cfg.task.start_clearance)
         start = self._option_xy(options, "start", start)
         goal = self._option_xy(options, "goal", goal)
-        sim.add_robot(cfg.robot_radius, start, cfg.robot_visible)
+        sim.add_robot(cfg.robot.radius, start, cfg.robot.visible)
         self.goal = goal
         self.robot_position = start.copy()
         self.robot_velocity = np.zeros(2)
@@ -362,8 +291,8 @@ class CrowdNavEnv(gym.Env):
         self.steps = 0
         self._done = False
         obs, slots = self._observation()
-        c_h = swept_clearance(start, start, cfg.robot_radius, now, now)
-        c_o = self.static_map.segment_clearance(start, start) - cfg.robot_radius
+        c_h = swept_clearance(start, start, cfg.robot.radius, now, now)
+        c_o = self.static_map.segment_clearance(start, start) - cfg.robot.radius
         info = self._info("running", "", c_h, c_o, slots, {"progress": 0.0, "discomfort": 0.0, "terminal": 0.0})
         info.update(start=start.copy(), goal=goal.copy(), collision_appeared=False,
                     shortest_path_length=self.static_map.shortest_length(start, self.goal_field))
@@ -395,12 +324,12 @@ class CrowdNavEnv(gym.Env):
         self.steps += 1
         self.tracks.push(self._detect(r1, c1))
 
-        c_both, c_new = _swept_clearance_parts(r0, r1, cfg.robot_radius, c0, c1)
+        c_both, c_new = _swept_clearance_parts(r0, r1, cfg.robot.radius, c0, c1)
         c_h = min(c_both, c_new)
-        c_o = self.static_map.segment_clearance(r0, r1) - cfg.robot_radius
+        c_o = self.static_map.segment_clearance(r0, r1) - cfg.robot.radius
         collided = c_h < 0 or c_o < 0
         kind = ("human" if c_h <= c_o else "obstacle") if collided else ""
-        reached = _segment_point_distance(r0, r1, self.goal) <= cfg.goal_radius
+        reached = _segment_point_distance(r0, r1, self.goal) <= cfg.robot.goal_radius
         terminated = collided or reached
         truncated = not terminated and self.steps >= self.max_steps
         outcome = "collision" if collided else "success" if reached else "timeout" if truncated else "running"
@@ -477,7 +406,7 @@ class CrowdNavEnv(gym.Env):
         return p
 
     def _check_action(self, action) -> np.ndarray:
-        what = "(vx, vy) [m/s]" if self.config.kinematics == "holonomic" else "(v [m/s], omega [rad/s])"
+        what = "(vx, vy) [m/s]" if self.config.robot.kinematics == "holonomic" else "(v [m/s], omega [rad/s])"
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
@@ -491,9 +420,9 @@ class CrowdNavEnv(gym.Env):
     def _velocity(self, a: np.ndarray) -> tuple[np.ndarray, float]:
         """World velocity [m/s] ``(2,)`` held over the step and the heading [rad] after it."""
         cfg = self.config
-        if cfg.kinematics == "holonomic":
+        if cfg.robot.kinematics == "holonomic":
             speed = float(np.hypot(*a))
-            v = a * (cfg.v_max / speed) if speed > cfg.v_max else a
+            v = a * (cfg.robot.v_max / speed) if speed > cfg.robot.v_max else a
             heading = float(np.arctan2(v[1], v[0])) if np.hypot(*v) > 1e-9 else self.heading
             return v, heading
         v, omega = float(a[0]), float(a[1])
@@ -509,19 +438,19 @@ class CrowdNavEnv(gym.Env):
 
     def _observation(self) -> tuple[dict, np.ndarray]:
         cfg, r = self.config, self.robot_position
-        past, mask, radii, ids, _ = self.tracks.nearest(r, cfg.n_max, T_OBS)
+        past, mask, radii, ids, _ = self.tracks.nearest(r, cfg.observation.n_max, T_OBS)
         f32 = np.float32
         obs = {
             "robot_position": np.clip(r, self._lo, self._hi).astype(f32),
-            "robot_velocity": np.clip(self.robot_velocity, -cfg.v_max, cfg.v_max).astype(f32),
+            "robot_velocity": np.clip(self.robot_velocity, -cfg.robot.v_max, cfg.robot.v_max).astype(f32),
             "robot_heading": np.array([self.heading], f32),
-            "robot_radius": np.array([cfg.robot_radius], f32),
+            "robot_radius": np.array([cfg.robot.radius], f32),
             "goal": np.clip(self.goal, self._lo, self._hi).astype(f32),
             "ped_past": np.where(mask[..., None], np.clip(past, self._lo, self._hi), 0.0).astype(f32),
             "ped_mask": mask.astype(f32),
             "ped_radius": np.clip(radii, 0.0, 1.0).astype(f32),
-            "occupancy": self.static_map.patch(r, cfg.patch_cells, cfg.patch_resolution),
-            "obstacle_rays": self.static_map.rays(r, cfg.n_rays, cfg.ray_range).astype(f32),
+            "occupancy": self.static_map.patch(r, cfg.observation.patch_cells, cfg.observation.patch_resolution),
+            "obstacle_rays": self.static_map.rays(r, cfg.observation.n_rays, cfg.observation.ray_range).astype(f32),
         }
         return obs, ids
 

@@ -71,6 +71,6 @@ class RecordNavMetrics(gym.Wrapper):
         outcome = last["outcome"] if last["outcome"] != "running" else "timeout"
         robot, peds, mask, radii = self.arrays()
         return navigation_metrics(NavEpisode(
-            robot, peds, mask, radii, self.goal, robot_radius=base.config.robot_radius,
-            goal_radius=base.config.goal_radius, dt=base.dt, outcome=outcome, collision_kind=last["collision_kind"],
+            robot, peds, mask, radii, self.goal, robot_radius=base.config.robot.radius,
+            goal_radius=base.config.robot.goal_radius, dt=base.dt, outcome=outcome, collision_kind=last["collision_kind"],
             shortest_length=self.shortest, obstacle_clearance=np.array([i["clearance_obstacle"] for i in self.infos])))

@@ -32,7 +32,7 @@ def crowd_fields(base, info: dict) -> dict:
     """The people of a CrowdNavEnv now, as :class:`Frame` keyword arguments (ids, positions,
     velocities, radii, flow, standing, goals). With the privileged future the simulator runs ahead,
     so the present crowd comes from ``info["privileged_crowd"]`` (no velocities or flows)."""
-    if base.config.privileged_future:
+    if base.config.observation.privileged_future:
         crowd = info["privileged_crowd"]
         n = len(crowd.ids)
         return dict(ids=crowd.ids, positions=crowd.positions, velocities=np.zeros((n, 2)), radii=crowd.radii,
@@ -73,9 +73,9 @@ class EnvRenderer:
 
         cfg = self.base.config
         goal = tuple(float(g) for g in self.base.goal)
-        robot = RobotSpec(cfg.robot_radius, goal=goal, goal_radius=cfg.goal_radius,
-                          sensor_range=float(cfg.perception.sensor_range)
-                          if np.isfinite(cfg.perception.sensor_range) else None)
+        robot = RobotSpec(cfg.robot.radius, goal=goal, goal_radius=cfg.robot.goal_radius,
+                          sensor_range=float(cfg.observation.perception.sensor_range)
+                          if np.isfinite(cfg.observation.perception.sensor_range) else None)
         if self.server is None:
             self.server = viser.ViserServer(host=self.host, port=self.port, verbose=False)
         if self.viewer is None:
@@ -136,7 +136,7 @@ class EnvRenderer:
             best = pred.modes[np.arange(len(pred.ids)), np.argmax(like, axis=1)]  # (P, T, 2)
             for path in best:
                 ax.plot(path[:, 0], path[:, 1], color="0.35", lw=0.8, alpha=0.7)
-        robot = self.base.config.robot_radius
+        robot = self.base.config.robot.radius
         if frame.plan is not None and len(frame.plan):
             ax.plot(frame.plan[:, 0], frame.plan[:, 1], color=np.array((230, 30, 160)) / 255, lw=1.5)
         ax.add_patch(mpatches.Circle(frame.robot_position, robot, color="k", lw=0))

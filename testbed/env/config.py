@@ -1,0 +1,161 @@
+"""Settings of the crowd-navigation env, in groups: the task (scene, start, goal, time), the robot,
+what it observes, the reward and the simulator (:class:`CrowdNavConfig`); each field of the first
+three may also be given by its flat name (:data:`FLAT_ARGUMENTS`), as ``gymnasium.make`` keyword
+arguments usually are."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from testbed.config import ConfigError, config_from_mapping
+from testbed.env.perception import PerceptionConfig
+from testbed.metrics import DISCOMFORT_DISTANCE
+from testbed.sim import SimConfig
+from testbed.sim.robot import KINEMATICS
+
+__all__ = ["CrowdNavConfig", "TaskConfig", "RobotConfig", "ObservationConfig", "RewardConfig", "FLAT_ARGUMENTS"]
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms (CrowdNav family; see :class:`CrowdNavEnv` "Rewards").
+
+    success: added on the step the goal is reached. collision: added on the step of a collision.
+    discomfort_distance [m] and discomfort_weight [1/(m s)]: while the clearance to the nearest
+    person is d < discomfort_distance (and no collision), add discomfort_weight * (d - discomfort_distance) * dt.
+    progress_weight [1/m]: every step add progress_weight * (phi_before - phi_after), phi the geodesic
+    distance to the goal [m] (potential-based shaping with gamma = 1).
+    """
+
+    success: float = 1.0
+    collision: float = -0.25
+    discomfort_distance: float = DISCOMFORT_DISTANCE
+    discomfort_weight: float = 0.5
+    progress_weight: float = 0.1
+
+
+def _need(obj, ok: bool, name: str, what: str) -> None:
+    if not ok:
+        raise ValueError(f"{type(obj).__name__}.{name}: expected {what}, got {getattr(obj, name)!r}")
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """The episode: which scene (``scene`` spec, ``scene_seed`` for procedural ones, ``density`` x its
+    arrival rates), where the robot starts and goes (goal ``min_goal_distance`` .. ``max_goal_distance``
+    [m] away, start ``start_clearance`` [m] clear of people), ``time_limit`` [s], ``warmup`` [s] of
+    crowd before the robot enters."""
+
+    scene: str = "plaza_pillars"
+    scene_seed: int = 0
+    density: float = 1.0
+    min_goal_distance: float = 6.0
+    max_goal_distance: float = 14.0
+    start_clearance: float = 0.5
+    time_limit: float = 50.0
+    warmup: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in ("time_limit", "density"):
+            _need(self, getattr(self, name) > 0, name, "a value > 0")
+        for name in ("warmup", "start_clearance", "min_goal_distance"):
+            _need(self, getattr(self, name) >= 0, name, "a value >= 0")
+        _need(self, self.max_goal_distance >= self.min_goal_distance, "max_goal_distance", ">= min_goal_distance")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The robot: ``kinematics`` (:data:`KINEMATICS`), speed limit ``v_max`` [m/s], turn-rate limit
+    ``omega_max`` [rad/s] (unicycle), body ``radius`` [m], whether people see it (``visible``), and
+    the ``goal_radius`` [m] within which the goal counts as reached."""
+
+    kinematics: str = "holonomic"
+    v_max: float = 1.0
+    omega_max: float = 2.0
+    radius: float = 0.3
+    visible: bool = True
+    goal_radius: float = 0.3
+
+    def __post_init__(self) -> None:
+        _need(self, self.kinematics in KINEMATICS, "kinematics", f"one of {KINEMATICS}")
+        for name in ("v_max", "omega_max", "radius", "goal_radius"):
+            _need(self, getattr(self, name) > 0, name, "a value > 0")
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """What the robot observes: the ``n_max`` nearest people (with ``perception``'s range, occlusion,
+    noise and dropouts), an occupancy patch of ``patch_cells`` x ``patch_cells`` cells of
+    ``patch_resolution`` [m], ``n_rays`` obstacle rays of ``ray_range`` [m], and with
+    ``privileged_future`` the people's true futures (for the oracle; needs an invisible robot)."""
+
+    n_max: int = 16
+    patch_cells: int = 32
+    patch_resolution: float = 0.25
+    n_rays: int = 16
+    ray_range: float = 6.0
+    privileged_future: bool = False
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("patch_resolution", "ray_range"):
+            _need(self, getattr(self, name) > 0, name, "a value > 0")
+        for name in ("n_max", "patch_cells", "n_rays"):
+            _need(self, isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "an integer >= 1")
+
+
+FLAT_ARGUMENTS = {
+    **{n: ("task", n) for n in ("scene", "scene_seed", "density", "min_goal_distance", "max_goal_distance",
+                                "start_clearance", "time_limit", "warmup")},
+    **{n: ("robot", n) for n in ("kinematics", "v_max", "omega_max", "goal_radius")},
+    "robot_radius": ("robot", "radius"), "robot_visible": ("robot", "visible"),
+    **{n: ("observation", n) for n in ("n_max", "patch_cells", "patch_resolution", "n_rays", "ray_range",
+                                       "privileged_future", "perception")},
+}
+"""The keyword arguments of :class:`CrowdNavEnv` (and ``gymnasium.make``) that name one field of a
+group: ``v_max=1.5`` is ``robot={"v_max": 1.5}``."""
+
+
+@dataclass(frozen=True)
+class CrowdNavConfig:
+    """Settings of :class:`CrowdNavEnv` by group (each documented under "Arguments" there)."""
+
+    task: TaskConfig = field(default_factory=TaskConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        if self.observation.privileged_future and self.robot.visible:
+            raise ValueError("CrowdNavConfig.privileged_future=True needs robot_visible=False: the future of a "
+                             "crowd that reacts to the robot depends on the robot's own future actions "
+                             "(use testbed/CrowdNav-invisible-v0)")
+
+    @classmethod
+    def from_overrides(cls, base: "CrowdNavConfig | None" = None, **overrides) -> "CrowdNavConfig":
+        """``base`` (default config) with fields replaced: a group (``robot``, ``task``, ``observation``,
+        ``reward``, ``sim``) as a dict of its fields, or one field by its flat name
+        (:data:`FLAT_ARGUMENTS`, e.g. ``v_max``, ``robot_radius``, ``n_max``). An unknown, repeated or
+        invalid name is a :class:`~testbed.config.ConfigError` (a ValueError) listing the known ones."""
+        grouped: dict = {}
+        for key, value in overrides.items():
+            if key in FLAT_ARGUMENTS:
+                group, name = FLAT_ARGUMENTS[key]
+                table = grouped.setdefault(group, {})
+                if name in table:
+                    raise ConfigError(f"CrowdNavEnv: {key} given twice (also in {group}=...)")
+                table[name] = value
+            elif key in grouped and isinstance(value, dict):
+                clash = sorted(set(grouped[key]) & set(value))
+                if clash:
+                    raise ConfigError(f"CrowdNavEnv: {key}.{clash[0]} given twice")
+                grouped[key] = {**grouped[key], **value}
+            else:
+                grouped[key] = value
+        known = sorted({f.name for f in dataclasses.fields(cls)} | set(FLAT_ARGUMENTS))
+        unknown = sorted(k for k in grouped if k not in {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ConfigError(f"CrowdNavEnv: unknown argument {', '.join(map(repr, unknown))}; known: {', '.join(known)}")
+        return config_from_mapping(cls, grouped, "CrowdNavEnv", what="argument", base=base or cls())
