@@ -73,7 +73,7 @@ def load_sim_config(path: Path | None):
 def run(args) -> int:
     from testbed.experiments.calibrate import (
         FD_TOLERANCE,
-        CalibrationSettings,
+        CalibrationConfig,
         json_ready,
         markdown_report,
         run_calibration,
@@ -86,8 +86,8 @@ def run(args) -> int:
     from testbed.scene import PedestrianParams
 
     config, pedestrians = load_sim_config(args.sim_config)
-    settings = CalibrationSettings.tiny() if args.tiny else (
-        CalibrationSettings.quick() if args.quick else CalibrationSettings.full())
+    settings = CalibrationConfig.tiny() if args.tiny else (
+        CalibrationConfig.quick() if args.quick else CalibrationConfig.full())
     if pedestrians:
         settings = dataclasses.replace(settings, pedestrians=PedestrianParams(**pedestrians))
     result = run_calibration(settings, config, seed=args.seed, progress=True)

@@ -17,7 +17,7 @@
 
 Example::
 
-    result = run_calibration(CalibrationSettings.quick(), seed=0)
+    result = run_calibration(CalibrationConfig.quick(), seed=0)
     print(markdown_report(result))
 """
 
@@ -53,7 +53,7 @@ __all__ = [
     "lane_order_series",
     "corridor_scene",
     "door_room_scene",
-    "CalibrationSettings",
+    "CalibrationConfig",
     "FundamentalDiagramResult",
     "DoorFlowResult",
     "LaneResult",
@@ -80,7 +80,7 @@ def corridor_area(length: float = 44.0, width: float = 4.0, area_length: float =
 
 
 @dataclass(frozen=True)
-class CalibrationSettings:
+class CalibrationConfig:
     """What the calibration runs; :meth:`quick` (~1-2 min) and :meth:`full` (~10 min) are presets.
 
     fd_runs: (inflow [ped/s], exit width [m] or None) per corridor run; fd_duration, fd_warmup [s];
@@ -108,13 +108,13 @@ class CalibrationSettings:
     pedestrians: PedestrianParams | None = None
 
     @classmethod
-    def quick(cls) -> "CalibrationSettings":
+    def quick(cls) -> "CalibrationConfig":
         return cls(fd_runs=((2.0, None), (4.0, None), (5.0, 2.0), (5.0, 1.2), (5.0, 0.8)), fd_duration=120.0,
                    fd_warmup=30.0, door_widths=(1.0,), door_duration=90.0, door_warmup=15.0,
                    lane_rate_scales=(1.0,), lane_duration=120.0, lane_warmup=20.0)
 
     @classmethod
-    def full(cls) -> "CalibrationSettings":
+    def full(cls) -> "CalibrationConfig":
         return cls(fd_runs=((1.5, None), (2.5, None), (3.5, None), (4.5, None), (5.0, 2.4), (5.0, 1.8),
                             (5.0, 1.4), (5.0, 1.0), (5.0, 0.7)),
                    fd_duration=240.0, fd_warmup=40.0,
@@ -122,7 +122,7 @@ class CalibrationSettings:
                    lane_rate_scales=(1.0, 2.0), lane_duration=300.0, lane_warmup=30.0, seeds=2)
 
     @classmethod
-    def tiny(cls) -> "CalibrationSettings":
+    def tiny(cls) -> "CalibrationConfig":
         """Seconds-long runs for smoke tests; the numbers mean little."""
         return cls(fd_runs=((3.0, None),), fd_duration=16.0, fd_warmup=4.0,
                    door_widths=(1.0,), door_duration=16.0, door_warmup=4.0,
@@ -203,7 +203,7 @@ class CalibrationResult:
     fundamental_diagram: FundamentalDiagramResult
     door_flow: DoorFlowResult
     lanes: LaneResult
-    settings: CalibrationSettings
+    settings: CalibrationConfig
     config: SimConfig
     seed: int
 
@@ -237,7 +237,7 @@ def _steps(duration: float, config: SimConfig | None) -> int:
     return int(round(duration / (config or SimConfig()).obs_dt))
 
 
-def run_fundamental_diagram(settings: CalibrationSettings, config: SimConfig | None = None, seed: int = 0,
+def run_fundamental_diagram(settings: CalibrationConfig, config: SimConfig | None = None, seed: int = 0,
                             progress: bool = False) -> FundamentalDiagramResult:
     """Corridor runs of ``settings.fd_runs`` x ``settings.seeds``; samples after ``fd_warmup``."""
     area = corridor_area()
@@ -261,7 +261,7 @@ def run_fundamental_diagram(settings: CalibrationSettings, config: SimConfig | N
     return FundamentalDiagramResult(bins, density, speed, np.concatenate(run_idx), runs, area)
 
 
-def run_door_flow(settings: CalibrationSettings, config: SimConfig | None = None, seed: int = 0,
+def run_door_flow(settings: CalibrationConfig, config: SimConfig | None = None, seed: int = 0,
                   progress: bool = False) -> DoorFlowResult:
     """Room-and-door runs for every ``settings.door_widths`` x ``settings.seeds``."""
     window = (settings.door_warmup, settings.door_duration)
@@ -292,7 +292,7 @@ def _flow_directions(scene: Scene, tracks: Tracks, axis=(1.0, 0.0)) -> np.ndarra
     return np.asarray(sense)[tracks.meta["flow"]]
 
 
-def run_lane_formation(settings: CalibrationSettings, config: SimConfig | None = None, seed: int = 0,
+def run_lane_formation(settings: CalibrationConfig, config: SimConfig | None = None, seed: int = 0,
                        progress: bool = False) -> LaneResult:
     """Bidirectional corridor (``settings.lane_scene``) at each rate scale; lane order after the warm-up.
 
@@ -335,7 +335,7 @@ def run_lane_formation(settings: CalibrationSettings, config: SimConfig | None =
     return LaneResult(runs, series, snapshot)
 
 
-def run_calibration(settings: CalibrationSettings, config: SimConfig | None = None, seed: int = 0,
+def run_calibration(settings: CalibrationConfig, config: SimConfig | None = None, seed: int = 0,
                     progress: bool = False) -> CalibrationResult:
     """All three calibration experiments with one simulator ``config`` (default :class:`SimConfig`)."""
     config = config or SimConfig()
