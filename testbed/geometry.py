@@ -110,7 +110,6 @@ def _shared(build):
     def shared(scene, resolution: float = 0.1, inflate: float = 0.0) -> tuple[Grid, np.ndarray]:
         return cached(scene, float(resolution), float(inflate))
 
-    shared.cache_clear = cached.cache_clear
     return shared
 
 

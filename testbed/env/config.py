@@ -139,23 +139,27 @@ class CrowdNavConfig:
         ``reward``, ``sim``) as a dict of its fields, or one field by its flat name
         (:data:`FLAT_ARGUMENTS`, e.g. ``v_max``, ``robot_radius``, ``n_max``). An unknown, repeated or
         invalid name is a :class:`~testbed.config.ConfigError` (a ValueError) listing the known ones."""
+        fields = {f.name for f in dataclasses.fields(cls)}
         grouped: dict = {}
         for key, value in overrides.items():
             if key in FLAT_ARGUMENTS:
-                group, name = FLAT_ARGUMENTS[key]
-                table = grouped.setdefault(group, {})
-                if name in table:
-                    raise ConfigError(f"CrowdNavEnv: {key} given twice (also in {group}=...)")
-                table[name] = value
-            elif key in grouped and isinstance(value, dict):
-                clash = sorted(set(grouped[key]) & set(value))
-                if clash:
-                    raise ConfigError(f"CrowdNavEnv: {key}.{clash[0]} given twice")
-                grouped[key] = {**grouped[key], **value}
-            else:
-                grouped[key] = value
-        known = sorted({f.name for f in dataclasses.fields(cls)} | set(FLAT_ARGUMENTS))
-        unknown = sorted(k for k in grouped if k not in {f.name for f in dataclasses.fields(cls)})
+                group, part = FLAT_ARGUMENTS[key][0], {FLAT_ARGUMENTS[key][1]: value}
+            elif isinstance(value, dict):
+                group, part = key, value
+            else:  # a whole group as its dataclass, or an unknown name
+                group, part = key, None
+            if group in grouped and (part is None or not isinstance(grouped[group], dict)):
+                raise ConfigError(f"CrowdNavEnv: {group} given twice")
+            if part is None:
+                grouped[group] = value
+                continue
+            table = grouped.setdefault(group, {})  # always a dict of our own: the caller's is not changed
+            clash = sorted(set(table) & set(part))
+            if clash:
+                raise ConfigError(f"CrowdNavEnv: {group}.{clash[0]} given twice")
+            table.update(part)
+        unknown = sorted(k for k in grouped if k not in fields)
         if unknown:
-            raise ConfigError(f"CrowdNavEnv: unknown argument {', '.join(map(repr, unknown))}; known: {', '.join(known)}")
+            raise ConfigError(f"CrowdNavEnv: unknown argument {', '.join(map(repr, unknown))}; "
+                              f"known: {', '.join(sorted(fields | set(FLAT_ARGUMENTS)))}")
         return config_from_mapping(cls, grouped, "CrowdNavEnv", what="argument", base=base or cls())

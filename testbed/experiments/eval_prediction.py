@@ -166,13 +166,14 @@ def build_predictor(spec: str, seed: int = 0, pool=None, finetune_steps: int = 2
 
 
 def _finetuned(kwargs: dict, pool, seed: int, steps: int, *, head_only: bool, lr: float) -> Predictor:
+    from testbed.predict.trajicl.checkpoint import load_checkpoint
     from testbed.predict.trajicl.finetune import finetune
-    from testbed.predict.trajicl.predictor import TrajICLPredictor
+    from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT, TrajICLPredictor
 
     if pool is None or len(pool) == 0:
         raise UserError("--predictors: a fine-tuned TrajICL needs the file's pool windows (none given)")
-    base = TrajICLPredictor(**kwargs, selection="none", num_examples=0, seed=seed)
-    model = finetune(base.model, pool, steps=steps, lr=lr, head_only=head_only, seed=seed,
+    model, _ = load_checkpoint(kwargs.get("checkpoint", DEFAULT_CHECKPOINT))
+    model = finetune(model, pool, steps=steps, lr=lr, head_only=head_only, seed=seed,
                      val_frac=FINETUNE_VAL_FRAC)
     return TrajICLPredictor(model=model, selection="none", num_examples=0, seed=seed)
 
