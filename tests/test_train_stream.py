@@ -78,3 +78,46 @@ def test_stream_and_memory_see_the_same_training_windows(dataset, tmp_path):
     assert ms["num_train_windows"] == mm["num_train_windows"] == sum(s.num_windows for s in dataset.shards[:-1])
     # validation uses the same held-out shard either way
     assert streamed.val[1]["minade"] > 0 and loaded.val[1]["minade"] > 0
+
+
+def test_queries_per_shard_draws_a_bounded_seeded_subset_and_keeps_every_window_a_candidate(dataset):
+    cfg = _config()
+    train_shards = np.arange(len(dataset) - 1)
+    q = 40
+
+    def stream():
+        return ShardStream(dataset, train_shards, 2, 16, cfg.seed, cfg.stage2, 2, cfg.model, cfg.example_rule,
+                           prepare=lambda b: b, queries_per_shard=q)
+
+    a, b = stream(), stream()
+    block, _ = a.batch_rows(0)
+    block_b, _ = b.batch_rows(0)
+    np.testing.assert_array_equal(block.rows, block_b.rows)  # seeded
+    sizes = [dataset.shards[m].num_windows for m in a.members[0]]
+    assert len(block.rows) == sum(min(q, n) for n in sizes) < sum(sizes)
+    assert a.starts[1] - a.starts[0] == max(1, -(-len(block.rows) // 16))
+    ex = block.examples
+    others = np.setdiff1d(np.arange(len(block.corpus.traj)), block.rows)
+    assert (ex[others] == -1).all() and (ex[block.rows] >= 0).any()
+    # examples of the drawn queries may be windows that are not queries themselves
+    assert np.isin(ex[block.rows][ex[block.rows] >= 0], others).any()
+    # another epoch draws other queries from the same shards
+    windows = [dataset.read_shard(m) for m in a.members[0]]
+    a.keys.append((a.keys[0][0] + 1, 0))
+    a.members.append(a.members[0])
+    assert not np.array_equal(a._query_rows(windows, len(a.keys) - 1), block.rows)
+
+
+def test_pg_es_examples_training_resumes_bit_for_bit(dataset, tmp_path):
+    stage2 = StageConfig(steps=8, batch_size=8, warmup_steps=3, num_examples=3, pg_es_fraction=0.5,
+                         pg_es_candidates=6)
+    cfg = _config(stage2=stage2, stream_queries_per_shard=60)
+    full = train(cfg, dataset, tmp_path / "full")
+    part = train(cfg, dataset, tmp_path / "part", stop_after=15)  # stops in stage 2
+    assert not part.complete
+    resumed = train(cfg, dataset, tmp_path / "part")
+    a, meta = load_checkpoint(full.checkpoint)
+    b, _ = load_checkpoint(resumed.checkpoint)
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(x, y), name
+    assert meta["train_config"]["stage2"]["pg_es_fraction"] == 0.5

@@ -142,3 +142,62 @@ def test_bad_train_config_file_names_the_field(tmp_path):
     assert cfg.model.d_model == 48 and cfg.stage1.steps == 10 and cfg.seed == 3
     with pytest.raises(UserError, match="WindowSet"):
         train(_config(), [object()], tmp_path / "x")
+
+
+def test_query_rows_restrict_the_choice_and_nothing_else(data):
+    ws = data[0]
+    past, t0, group = ws.primary_past, ws.t0, np.zeros(len(ws), np.int64)
+    every = select_training_examples(past, t0, group, 5, t_obs=9, t_total=21)
+    q = np.arange(0, len(ws), 7)
+    some = select_training_examples(past, t0, group, 5, t_obs=9, t_total=21, query_rows=q)
+    np.testing.assert_array_equal(some[q], every[q])
+    assert (np.delete(some, q, axis=0) == -1).all()
+
+
+def test_pg_es_training_examples_rerank_the_stes_candidates_by_the_guides_prediction(data):
+    from testbed.predict.selection import pg_es_scores
+    from testbed.predict.trajicl.batch import collate_windows
+    from testbed.predict.trajicl.model import TrajICL
+    from testbed.predict.trajicl.train_data import Block, examples_for, gather_corpus, pg_es_training_examples
+
+    mc = preset("tiny")
+    torch.manual_seed(0)
+    guide = TrajICL(mc)
+    corpus = gather_corpus(data, mc.max_agents, mc.t_obs, mc.t_total)
+    m, c = 3, 8
+    block = Block(corpus, np.arange(len(corpus.traj)), examples_for(corpus, m, mc, "no_future_overlap"))
+    stage = StageConfig(steps=1, num_examples=m, pg_es_fraction=1.0, pg_es_candidates=c)
+    chosen = pg_es_training_examples(guide, block, stage, "no_future_overlap", seed=0)
+    cand = examples_for(corpus, c, mc, "no_future_overlap")
+    np.testing.assert_array_equal(cand[:, -m:], block.examples)  # STES top-M = the top of the top-C
+    assert all(set(x[x >= 0]) <= set(k[k >= 0]) for x, k in zip(chosen, cand))  # eligible candidates only
+    assert (chosen != block.examples).any()
+    # brute force for some rows: the guide's prediction in the world frame, scored against every candidate
+    primary = corpus.traj[:, 0]
+    for r in np.linspace(0, len(primary) - 1, 12).astype(int):
+        batch = collate_windows(corpus.traj, corpus.mask, np.array([r]), block.examples[[r]], t_obs=mc.t_obs,
+                                max_agents=mc.max_agents, with_target=False)
+        with torch.no_grad():
+            pred = guide(batch).pred.numpy() + primary[r, mc.t_obs - 1]
+        k = cand[r][cand[r] >= 0]
+        s = pg_es_scores(primary[[r], :mc.t_obs], pred, primary[k][None, :, :mc.t_obs],
+                         primary[k][None, :, mc.t_obs:])[0]
+        expected = k[np.argsort(s, kind="stable")[-m:]]
+        assert set(chosen[r][chosen[r] >= 0]) == set(expected), r
+    # fraction 0.5: the rows left to STES keep their examples; C = M changes nothing but the order
+    half = pg_es_training_examples(guide, block, StageConfig(steps=1, num_examples=m, pg_es_fraction=0.5,
+                                                             pg_es_candidates=c), "no_future_overlap", seed=0)
+    changed = (half != block.examples).any(axis=1)
+    assert 0 < changed.mean() < 0.75
+    same = pg_es_training_examples(guide, block, StageConfig(steps=1, num_examples=m, pg_es_fraction=1.0,
+                                                             pg_es_candidates=m), "no_future_overlap", seed=0)
+    assert all(set(a) == set(b) for a, b in zip(same, block.examples))
+
+
+def test_pg_es_settings_are_checked():
+    with pytest.raises(UserError, match="pg_es_fraction"):
+        StageConfig(steps=1, pg_es_fraction=1.5)
+    with pytest.raises(UserError, match="pg_es_candidates"):
+        StageConfig(steps=1, num_examples=8, pg_es_fraction=0.5, pg_es_candidates=4)
+    with pytest.raises(UserError, match="pg_es_reduce"):
+        StageConfig(steps=1, pg_es_reduce="mean")

@@ -41,6 +41,7 @@ The settings are in :mod:`~testbed.predict.trajicl.train_config`, the batches an
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
@@ -65,7 +66,8 @@ from testbed.config import config_from_mapping
 from testbed.predict.trajicl.config import TrajICLConfig
 from testbed.predict.trajicl.model import TrajICL, count_parameters
 from testbed.predict.trajicl.train_config import EXAMPLE_RULES, StageConfig, TrainConfig, load_train_config, lr_at
-from testbed.predict.trajicl.train_data import Block, Corpus, select_training_examples, training_data
+from testbed.predict.trajicl.train_data import (Block, Corpus, pg_es_training_examples, select_training_examples,
+                                                training_data)
 
 __all__ = ["StageConfig", "TrainConfig", "TrainResult", "train", "load_train_config", "load_run_config",
            "select_training_examples", "lr_at", "EXAMPLE_RULES"]  # configs and data re-exported from their modules
@@ -280,6 +282,12 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
         trainable = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(trainable, lr=stage.lr, weight_decay=config.weight_decay)
     state_path = out_dir / f"state_stage{stage_id}.safetensors"
+    guide = None  # PG-ES examples: the model this stage starts from, frozen, copied before a saved state loads
+    if stage.pg_es_fraction > 0 and stage.num_examples:
+        guide = copy.deepcopy(model).eval()
+        for p in guide.parameters():
+            p.requires_grad_(False)
+
     start = 0
     torch.manual_seed(config.seed * 1000 + stage_id)  # the same at a stage start, resumed or not
     running, n_running = 0.0, 0
@@ -292,6 +300,8 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
         augment = dataclasses.replace(augment, rotate=False)  # cached features cannot be rotated
 
     def prepare(block: Block) -> Block:
+        if guide is not None and block.examples is not None:
+            block.examples = pg_es_training_examples(guide, block, stage, config.example_rule, config.seed)
         if freeze and block.examples is not None:
             used = np.unique(block.examples[block.examples >= 0])
             block.features = _precompute_example_features(model, block.corpus, used)

@@ -35,6 +35,13 @@ class StageConfig:
         queries only; the in-context layers, RCPE and heads still learn from the examples). With
         8 examples a CPU step of the medium preset takes about 1/3 of the time (most of a stage-2
         step is the backward pass through 8 example encodings).
+    pg_es_fraction: share of the training queries whose examples are chosen by PG-ES instead of
+        STES (0: STES only). PG-ES re-ranks the query's STES top-``pg_es_candidates`` by the
+        prediction-guided similarity (``pg_es_reduce``, as :func:`~testbed.predict.selection.pg_es_select`)
+        of a GUIDE's prediction, the guide being the model this stage starts from (frozen, so the
+        examples of a block do not depend on when the block is loaded, and a resumed run reads the same
+        ones). It predicts each query from its STES top-M, as PG-ES does at run time, so warm-start the
+        stage from a checkpoint already trained with examples. The queries are drawn per block, seeded.
     """
 
     steps: int
@@ -45,8 +52,20 @@ class StageConfig:
     num_examples: int = 0
     freeze_encoder: bool = False
     example_gradients: bool = True
+    pg_es_fraction: float = 0.0
+    pg_es_candidates: int = 32
+    pg_es_reduce: str = "min_similarity"
 
     def __post_init__(self) -> None:
+        from testbed.predict.selection import PG_ES_REDUCTIONS
+
+        if not 0.0 <= self.pg_es_fraction <= 1.0:
+            raise UserError(f"StageConfig.pg_es_fraction must be in [0, 1], got {self.pg_es_fraction}")
+        if self.pg_es_fraction > 0 and self.pg_es_candidates < self.num_examples:
+            raise UserError(f"StageConfig.pg_es_candidates={self.pg_es_candidates} must be >= num_examples="
+                            f"{self.num_examples}")
+        if self.pg_es_reduce not in PG_ES_REDUCTIONS:
+            raise UserError(f"StageConfig.pg_es_reduce must be one of {PG_ES_REDUCTIONS}, got {self.pg_es_reduce!r}")
         for name in ("steps", "batch_size"):
             if getattr(self, name) < 1:
                 raise UserError(f"StageConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -73,7 +92,11 @@ class TrainConfig:
     threads: torch CPU threads (None: leave torch's default). device: torch device of the model
         ("cpu", "cuda"); the data, example selection and training state stay on the CPU.
     stream_shards: with a :class:`~testbed.data.dataset.Dataset` as data, hold only this many
-        shards (scenes) in memory at a time (0: load everything). See :class:`_ShardStream`.
+        shards (scenes) in memory at a time (0: load everything). See :class:`~testbed.predict.trajicl.train_data.ShardStream`.
+    stream_queries_per_shard: when streaming, draw at most this many query windows from each shard
+        of a block (a fresh seeded draw every epoch; every window of the shard can still be an
+        example), so a block serves fewer steps and a run visits many more scenes for the same steps
+        (0: every window is a query once per epoch; one block of 16 shards is then about 4,000 steps).
     """
 
     model: TrajICLConfig = PRESETS["cpu"]
@@ -92,6 +115,7 @@ class TrainConfig:
     progress: bool = True
     device: str = "cpu"
     stream_shards: int = 0
+    stream_queries_per_shard: int = 0
 
     def __post_init__(self) -> None:
         if self.example_rule not in EXAMPLE_RULES:
@@ -102,8 +126,9 @@ class TrainConfig:
             raise UserError("TrainConfig.val_groups must be >= 0 and val_queries >= 1")
         if not self.grad_clip > 0 or self.weight_decay < 0:
             raise UserError("TrainConfig.grad_clip must be > 0 and weight_decay >= 0")
-        if self.stream_shards < 0:
-            raise UserError(f"TrainConfig.stream_shards must be >= 0, got {self.stream_shards}")
+        if self.stream_shards < 0 or self.stream_queries_per_shard < 0:
+            raise UserError(f"TrainConfig.stream_shards and stream_queries_per_shard must be >= 0, got "
+                            f"{self.stream_shards}, {self.stream_queries_per_shard}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -15,11 +15,13 @@ import torch
 
 from testbed.data.windows import WindowSet
 from testbed.errors import UserError
-from testbed.predict.selection import stes_scores, top_m
+from testbed.predict.selection import pg_es_select, stes_scores, top_m
+from testbed.predict.trajicl.batch import collate_windows
 from testbed.predict.trajicl.config import TrajICLConfig
 from testbed.predict.trajicl.train_config import EXAMPLE_RULES, StageConfig, TrainConfig
 
-__all__ = ["Corpus", "Block", "gather_corpus", "select_training_examples", "examples_for", "InMemory", "ShardStream",
+__all__ = ["Corpus", "Block", "gather_corpus", "select_training_examples", "examples_for", "pg_es_training_examples",
+           "InMemory", "ShardStream",
            "TrainingData", "training_data"]
 
 
@@ -66,13 +68,14 @@ def gather_corpus(data, n_agents: int, t_obs: int, t_total: int) -> Corpus:
 
 def select_training_examples(primary_past: np.ndarray, t0: np.ndarray, group: np.ndarray, m: int, *,
                              t_obs: int, t_total: int, rule: str = "no_future_overlap",
-                             chunk: int = 256) -> np.ndarray:
+                             chunk: int = 256, query_rows: np.ndarray | None = None) -> np.ndarray:
     """STES examples for every window among the eligible windows of its own scene group.
 
     primary_past: ``(W, T_OBS, 2)`` world [m]; t0: ``(W,)`` first step of each window; group: ``(W,)``.
     Scores are C2's ``stes_scores`` normalised over the whole group; ineligible windows (see the
     module docstring) are then excluded. Returns ``(W, m)`` int64 row indices ordered least..most
-    similar, -1 (at the front) where fewer than m windows are eligible.
+    similar, -1 (at the front) where fewer than m windows are eligible. query_rows: choose only for
+    these rows (the other rows stay -1; every window of a group remains a candidate).
     """
     if rule not in EXAMPLE_RULES:
         raise UserError(f"select_training_examples: rule must be one of {EXAMPLE_RULES}, got {rule!r}")
@@ -81,11 +84,13 @@ def select_training_examples(primary_past: np.ndarray, t0: np.ndarray, group: np
     out = np.full((W, m), -1, np.int64)
     if m == 0:
         return out
+    wanted = None if query_rows is None else np.isin(np.arange(W), query_rows)
     for g in np.unique(group):
         rows = np.nonzero(group == g)[0]
         pool_past, pool_t0 = primary_past[rows], t0[rows]
-        for s in range(0, len(rows), chunk):
-            q = rows[s:s + chunk]
+        queries = rows if wanted is None else rows[wanted[rows]]
+        for s in range(0, len(queries), chunk):
+            q = queries[s:s + chunk]
             scores = stes_scores(primary_past[q], pool_past)  # (q, P)
             dt = pool_t0[None, :] - t0[q][:, None]  # candidate start - query start
             if rule == "causal":
@@ -124,11 +129,46 @@ class Block:
     features: torch.Tensor | None = None  # frozen-encoder example features (W, T, D)
 
 
-def examples_for(corpus: Corpus, m: int, mc: TrajICLConfig, rule: str) -> np.ndarray | None:
+def examples_for(corpus: Corpus, m: int, mc: TrajICLConfig, rule: str,
+                 query_rows: np.ndarray | None = None) -> np.ndarray | None:
     if not m:
         return None
     return select_training_examples(corpus.traj[:, 0, :mc.t_obs], corpus.t0, corpus.group, m,
-                                    t_obs=mc.t_obs, t_total=mc.t_total, rule=rule)
+                                    t_obs=mc.t_obs, t_total=mc.t_total, rule=rule, query_rows=query_rows)
+
+
+def pg_es_training_examples(guide: torch.nn.Module, block: Block, stage: StageConfig, rule: str, seed: int,
+                            chunk: int = 64) -> np.ndarray:
+    """The block's examples with a seeded ``stage.pg_es_fraction`` of its rows re-chosen by PG-ES.
+
+    For each picked row: the STES top-``pg_es_candidates`` of its group (eligible windows only), the
+    guide's prediction from the STES top-M (no augmentation), then :func:`pg_es_select` over those
+    candidates. Returns ``(W, M)`` like ``block.examples`` (the other rows unchanged).
+    """
+    corpus, out = block.corpus, block.examples.copy()
+    m, t_obs = out.shape[1], corpus.t_obs
+    t_total = corpus.traj.shape[2]
+    rng = np.random.default_rng([seed, 13, len(corpus.traj), len(block.rows)])
+    pick = np.unique(block.rows[rng.random(len(block.rows)) < stage.pg_es_fraction])
+    if not len(pick) or not m:
+        return out
+    primary = corpus.traj[:, 0]  # (W, T, 2) world [m]
+    cand = select_training_examples(primary[:, :t_obs], corpus.t0, corpus.group, stage.pg_es_candidates,
+                                    t_obs=t_obs, t_total=t_total, rule=rule, query_rows=pick)[pick]  # (P, C)
+    device = next(guide.parameters()).device
+    was_training = guide.training
+    guide.eval()
+    with torch.inference_mode():
+        for s in range(0, len(pick), chunk):
+            r, c = pick[s:s + chunk], cand[s:s + chunk]
+            batch = collate_windows(corpus.traj, corpus.mask, r, c[:, -m:], t_obs=t_obs,
+                                    max_agents=guide.config.max_agents, with_target=False)
+            pred = guide(batch.to(device)).pred.cpu().numpy()  # (B, K, T_PRED, 2) centred [m]
+            pred = pred + primary[r, t_obs - 1][:, None, None]  # world [m]
+            out[r] = pg_es_select(primary[r, :t_obs], pred, c, primary[:, :t_obs], primary[:, t_obs:], m,
+                                  stage.pg_es_reduce)
+    guide.train(was_training)
+    return out
 
 
 class InMemory:
@@ -154,11 +194,14 @@ class ShardStream:
     """
 
     def __init__(self, dataset, shards: np.ndarray, k: int, batch: int, seed: int, stage: StageConfig,
-                 stage_id: int, mc: TrajICLConfig, rule: str, prepare: Callable[[Block], Block]) -> None:
+                 stage_id: int, mc: TrajICLConfig, rule: str, prepare: Callable[[Block], Block],
+                 queries_per_shard: int = 0) -> None:
         self.dataset, self.shards, self.k, self.batch = dataset, np.asarray(shards), k, batch
         self.seed, self.stage, self.stage_id, self.mc, self.rule = seed, stage, stage_id, mc, rule
-        self.prepare = prepare
+        self.prepare, self.queries_per_shard = prepare, queries_per_shard
         self.counts = np.array([dataset.shards[i].num_windows for i in range(len(dataset))])
+        if queries_per_shard:
+            self.counts = np.minimum(self.counts, queries_per_shard)  # queries a shard serves per epoch
         self.starts: list[int] = [0]  # first step of each scheduled block, plus the end of the last
         self.members: list[tuple[int, ...]] = []
         self.keys: list[tuple[int, int]] = []  # (epoch, block in epoch)
@@ -181,13 +224,29 @@ class ShardStream:
         if self._loaded is None or self._loaded[0] != index:
             windows = [self.dataset.read_shard(i) for i in self.members[index]]
             corpus = gather_corpus(windows, self.mc.max_agents, self.mc.t_obs, self.mc.t_total)
-            block = self.prepare(Block(corpus, np.arange(len(corpus.traj)),
-                                        examples_for(corpus, self.stage.num_examples, self.mc, self.rule)))
+            rows = self._query_rows(windows, index)
+            examples = examples_for(corpus, self.stage.num_examples, self.mc, self.rule,
+                                    rows if self.queries_per_shard else None)
+            block = self.prepare(Block(corpus, rows, examples))
             perm = np.random.default_rng([self.seed, self.stage_id, *self.keys[index], 8]).permutation(len(block.rows))
             self._loaded = (index, block, perm)
         _, block, perm = self._loaded
         offset = (step - self.starts[index]) * self.batch
         return block, block.rows[perm[np.arange(offset, offset + self.batch) % len(perm)]]
+
+    def _query_rows(self, windows: list[WindowSet], index: int) -> np.ndarray:
+        """Corpus rows that are queries in block ``index``: all, or a seeded draw per shard."""
+        sizes = [len(w) for w in windows]  # gather_corpus keeps each shard's windows contiguous, in order
+        if not self.queries_per_shard:
+            return np.arange(sum(sizes))
+        epoch, q = self.keys[index][0], self.queries_per_shard
+        offsets = np.cumsum([0] + sizes)
+        rows = []
+        for j, (shard, n) in enumerate(zip(self.members[index], sizes)):
+            local = np.arange(n) if n <= q else np.sort(
+                np.random.default_rng([self.seed, self.stage_id, epoch, shard, 9]).choice(n, q, replace=False))
+            rows.append(offsets[j] + local)
+        return np.concatenate(rows)
 
 
 @dataclass
@@ -220,7 +279,8 @@ class TrainingData:
             block = Block(self.corpus, self.train_rows, self._stage_examples(self.corpus, stage.num_examples))
             return lambda prepare: InMemory(prepare(block), stage.batch_size, cfg.seed, stage_id)
         return lambda prepare: ShardStream(self.dataset, self.train_shards, cfg.stream_shards, stage.batch_size,
-                                            cfg.seed, stage, stage_id, cfg.model, cfg.example_rule, prepare)
+                                            cfg.seed, stage, stage_id, cfg.model, cfg.example_rule, prepare,
+                                            cfg.stream_queries_per_shard)
 
     def validation(self, stage: StageConfig) -> Block | None:
         corpus = self.val_corpus if self.stream else self.corpus
@@ -234,6 +294,9 @@ def training_data(config: TrainConfig, data) -> TrainingData:
 
     mc = config.model
     stream = isinstance(data, Dataset) and config.stream_shards > 0
+    if config.stream_queries_per_shard and not stream:
+        raise UserError("train: stream_queries_per_shard applies to streamed data only (a dataset with "
+                        "stream_shards > 0)")
     if isinstance(data, Dataset) and not stream:
         data = data.iter_windows
     if not stream:
