@@ -1,0 +1,132 @@
+"""Compare TrajICL checkpoints on the same adaptation layouts, paired per identity.
+
+    python scripts/compare_checkpoints.py shipped=testbed/predict/trajicl/checkpoints/trajicl_cpu.safetensors \
+        v4=/work/train/v4pges/trajicl.safetensors --scenes gate_line,transit_stop --family-layouts 5 \
+        --duration 150 --query-stride 6 --methods zero_shot,stes,pg_es_min,pg_es_max --out runs/cmp
+
+Each layout is simulated once (the ``eval-adapt`` protocol: :mod:`testbed.experiments.adaptation`)
+and every checkpoint scores every method on the same queries, so checkpoint A against checkpoint B
+for one method is a paired difference per identity (95% bootstrap interval over identities), as is
+PG-ES against STES within each checkpoint. Writes ``compare.json`` and ``compare.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from testbed.errors import UserError  # noqa: E402
+from testbed.experiments.adaptation import (AdaptationConfig, EvalScene, _predictors, _simulate_with_tail,  # noqa: E402
+                                            evaluation_scenes)
+from testbed.experiments.eval_prediction import evaluate_tracks, protocol_split, run_record  # noqa: E402
+from testbed.experiments.report import markdown_table  # noqa: E402
+from testbed.experiments.stats import paired_difference, summarise_errors  # noqa: E402
+from testbed.parallel import Backend, Job, run_jobs, torch_threads  # noqa: E402
+
+
+def score_layout(checkpoints: dict[str, str], layout: EvalScene, cfg: AdaptationConfig, methods: tuple[str, ...],
+                 threads: int = 1) -> dict:
+    """Simulate ``layout`` once; per checkpoint label, per method: query ids and per-query errors."""
+    from scenes import resolve_scene
+    from testbed.data.windows import extract_windows
+    from testbed.predict.trajicl.checkpoint import load_checkpoint
+
+    t0 = time.perf_counter()
+    out: dict[str, dict] = {}
+    with torch_threads(threads):
+        scene = resolve_scene(layout.spec)
+        tracks = _simulate_with_tail(scene, cfg, cfg.seed + layout.seed)
+        pool, _ = protocol_split(tracks, extract_windows(tracks, scene=scene.name), 0.8)
+        for label, path in checkpoints.items():
+            model, _ = load_checkpoint(path)
+            for r in evaluate_tracks(tracks, _predictors(model, pool, cfg, methods), file=layout.name,
+                                     query_stride=cfg.query_stride):
+                out[f"{label}:{r.predictor}"] = {"ids": [int(i) for i in r.query_ids],
+                                                 "ade": list(map(float, r.per_query_ade)),
+                                                 "fde": list(map(float, r.per_query_fde))}
+    return {"per_query": out, "seconds": time.perf_counter() - t0}
+
+
+def compare(parts: list[dict], labels: list[str], methods: tuple[str, ...]) -> dict:
+    merged: dict[str, dict] = {}
+    for i, part in enumerate(parts):
+        for key, q in part["per_query"].items():
+            m = merged.setdefault(key, {"ids": [], "ade": [], "fde": []})
+            m["ids"].extend(i * 10_000_000 + x for x in q["ids"])
+            m["ade"].extend(q["ade"])
+            m["fde"].extend(q["fde"])
+    identity = {k: {"min_ade": summarise_errors(v["ade"], v["ids"]), "min_fde": summarise_errors(v["fde"], v["ids"])}
+                for k, v in merged.items()}
+    pairs = [(f"{b}:{m}", f"{labels[0]}:{m}") for b in labels[1:] for m in methods]  # each against the first
+    pairs += [(f"{lab}:{a}", f"{lab}:{b}") for lab in labels for a in ("pg_es_min", "pg_es_max")
+              for b in ("stes", "zero_shot") if a in methods and b in methods]
+    pairs += [(f"{lab}:stes", f"{lab}:zero_shot") for lab in labels if "stes" in methods and "zero_shot" in methods]
+    paired = [{"a": a, "b": b, "metric": "min_fde", **paired_difference(merged[a]["fde"], merged[b]["fde"],
+                                                                        merged[a]["ids"])}
+              for a, b in pairs if a in merged and b in merged]
+    return {"per_identity": identity, "paired": paired}
+
+
+def markdown(payload: dict) -> str:
+    ident = payload["per_identity"]
+    lines = [*markdown_table(["checkpoint:method", "minADE per identity", "minFDE per window",
+                             "minFDE per identity [95% CI]", "identities"],
+                            [[k, f"{v['min_ade']['per_identity']:.3f}", f"{v['min_fde']['per_window']:.3f}",
+                              f"{v['min_fde']['per_identity']:.3f} [{v['min_fde']['ci95'][0]:.3f}, "
+                              f"{v['min_fde']['ci95'][1]:.3f}]", v["min_fde"]["n_identities"]]
+                             for k, v in ident.items()]), ""]
+    lines.extend(markdown_table(["A", "B", "minFDE A - B per identity [95% CI]", "relative", "verdict"],
+                                [[p["a"], p["b"], f"{p['per_identity']:+.3f} [{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}]",
+                                  f"{100 * p['relative']:+.1f}%", p["verdict"]] for p in payload["paired"]]))
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoints", nargs="+", help="LABEL=PATH, the first is the reference")
+    ap.add_argument("--scenes", required=True)
+    ap.add_argument("--family-layouts", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=150.0)
+    ap.add_argument("--query-stride", type=int, default=6)
+    ap.add_argument("--methods", default="zero_shot,stes,pg_es_min,pg_es_max")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    checkpoints = {}
+    for item in args.checkpoints:
+        label, sep, path = item.partition("=")
+        if not sep or not Path(path).is_file():
+            raise UserError(f"compare_checkpoints: {item!r} is not LABEL=PATH to a checkpoint file")
+        checkpoints[label] = path
+    methods = tuple(m.strip() for m in args.methods.split(","))
+    cfg = AdaptationConfig(family_layouts=args.family_layouts, duration_s=args.duration, query_stride=args.query_stride,
+                           curve_layouts=0)
+    layouts = evaluation_scenes(args.scenes.split(","), cfg)
+    jobs = [Job(lay.name, score_layout, (checkpoints, lay, cfg, methods)) for lay in layouts]
+    report = run_jobs(jobs, Backend("local", workers=args.workers), progress="layouts")
+    parts = [report.results[lay.name] for lay in layouts if lay.name in report.results]
+    payload = {"config": {"scenes": args.scenes, "family_layouts": args.family_layouts, "duration_s": args.duration,
+                          "query_stride": args.query_stride, "methods": list(methods), "labels": list(checkpoints)},
+               **run_record(list(checkpoints.values())), "layouts": [lay.name for lay in layouts],
+               **compare(parts, list(checkpoints), methods),
+               "failed_layouts": [f.key for f in report.failures]}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.json").write_text(json.dumps(payload, indent=1))
+    (out / "compare.md").write_text(markdown(payload))
+    print(markdown(payload))
+    return 1 if report.failures else 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except UserError as err:
+        sys.exit(f"error: {err}")
