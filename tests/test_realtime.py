@@ -58,6 +58,7 @@ def test_feature_cache_key_follows_the_weights(model):
     b = TrajICLPredictor(model=same, selection="stes", pool=a.pool)
     assert a._feature_key != b._feature_key
     assert TrajICLPredictor(model=model, quantize="int8")._feature_key != a._feature_key
+    assert TrajICLPredictor(model=model, quantize="bf16")._feature_key != a._feature_key
 
 
 def test_int8_predicts_close_to_float32(model, windows):
@@ -72,6 +73,19 @@ def test_int8_predicts_close_to_float32(model, windows):
     assert isinstance(model.decoder.heads, torch.nn.Linear)  # the caller's model is left as it was
     with pytest.raises(UserError):
         TrajICLPredictor(model=model, quantize="int4")
+
+
+def test_bf16_predicts_close_to_float32_and_caches_float32_features(model, windows):
+    pool = ExamplePool(capacity=500, n_agents=model.config.max_agents)
+    pool.add(windows)
+    past, mask = _crowd()
+    f32 = TrajICLPredictor(model=model, selection="pg_es", pool=pool).predict(past, mask)
+    half = TrajICLPredictor(model=model, selection="pg_es", pool=pool, quantize="bf16")
+    b16 = half.predict(past, mask)
+    assert b16.dtype == np.float64 and b16.shape == f32.shape and np.isfinite(b16).all()
+    assert 0 < np.abs(b16 - f32).max() < 0.5  # rounded arithmetic, same model
+    assert half._pool_features(np.arange(3)).dtype == np.float32
+    assert next(model.parameters()).dtype == torch.float32  # the weights stay float32
 
 
 def test_flop_meter_matches_torch_count_of_the_linear_layers(model, windows):
@@ -162,8 +176,11 @@ def test_bench_predict_fields_and_medium_shape(tmp_path):
         assert row[f"{m}_gflop"] > 0 and 0 <= row[f"{m}_outside_share"] <= 1
         assert row[f"{m}_limit_1t_ms"] > 0 and row[f"{m}_gflops"] > 0
     assert row["pg_es_gflop"] > row["stes_gflop"] > row["zero-shot_gflop"]  # two passes > one > none
-    q = rec["int8"]
-    assert set(q["methods"]) == {"zero-shot", "stes", "pg_es"} and isinstance(q["keep"], bool)
+    for kind in ("int8", "bf16"):
+        q = rec[kind]
+        assert set(q["methods"]) == {"zero-shot", "stes", "pg_es"} and isinstance(q["keep"], bool)
+        assert all(r[f"{kind}_ms"] > 0 and r["scored"] > 0 for r in q["methods"].values())
+    assert "bfloat16 autocast" in rec["markdown"]
     assert (tmp_path / "b.json").exists() and len(rec["models"]) == 1
     with pytest.raises(UserError, match="nope.toml"):
         model_config(config_path=tmp_path / "nope.toml")

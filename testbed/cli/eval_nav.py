@@ -82,8 +82,9 @@ def register(sub) -> None:
     p.add_argument("--bench-steps", type=count(1), default=40, help="steps timed by --bench (default 40)")
     p.add_argument("--bench-people", type=count(1), default=50, help="people observed in --bench (default 50)")
     p.add_argument("--bench-threads", type=count(1, 1024), default=1, help="torch threads in --bench (default 1)")
-    p.add_argument("--bench-quantize", choices=("none", "int8"), default="none",
-                   help="--bench: TrajICL linear layers in float32 (none, default) or dynamic int8")
+    p.add_argument("--bench-quantize", choices=("none", "int8", "bf16"), default="none",
+                   help="--bench: TrajICL in float32 (none, default), with dynamic int8 linear layers, or under "
+                        "bfloat16 autocast (bf16)")
     p.add_argument("--bench-reach-deviation", type=real(ge=0.0), default=1.0,
                    help="--bench fast path: how far [m/s] a person may deviate from constant velocity (default 1)")
     p.add_argument("--bench-reach-margin", type=real(ge=0.0), default=1.5,

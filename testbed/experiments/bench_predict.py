@@ -42,7 +42,8 @@ bench's thread count / call time: 1 = the call runs at the machine's matmul spee
 int8 (``--int8``, default on): the same calls at the largest pool <= 10k with dynamic int8 linear
 layers, and minADE/minFDE (K=20) of float32 and int8 side by side on the pedestrians fully observed
 over past and future at 12 instants of the query run (``int8`` in the record, with the relative
-change and whether it stays within 1 %).
+change and whether it stays within 1 %). bf16 (``--bf16``, default on): likewise with the network
+under bfloat16 autocast (``bf16`` in the record).
 
 Run: ``python -m testbed.experiments.bench_predict [--pool-sizes 1000 10000 100000] [--json PATH]``.
 """
@@ -267,7 +268,7 @@ def machine_info() -> dict:
 def run_bench_predict(pool_sizes=POOL_SIZES, n_peds: int = 50, m: int = 8, repeats: int = 7, checkpoint=None,
                       json_path=None, scene: str = "plaza_crossing", seed: int = 0, threads: int = 2,
                       progress: bool = True, preset_name: str | None = None, config_path=None,
-                      also_presets=(), int8: bool = True) -> dict:
+                      also_presets=(), int8: bool = True, bf16: bool = True) -> dict:
     """Time prediction and retrieval at each pool size (see the module docstring); returns a record
     with ``results`` (one row per pool size and method), ``machine``, notes and the ``markdown`` table;
     writes it as JSON to ``json_path`` when given. ``also_presets``: further randomly initialised
@@ -278,11 +279,12 @@ def run_bench_predict(pool_sizes=POOL_SIZES, n_peds: int = 50, m: int = 8, repea
     torch.set_num_threads(threads)
     try:
         model, model_note = _load_model(checkpoint, preset_name, config_path)
-        record = _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8)
+        record = _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8,
+                              bf16)
         record["models"] = [_model_entry(record)]
         for name in also_presets:
             other, note = _load_model(None, name)
-            rec = _bench_model(other, note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8)
+            rec = _bench_model(other, note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8, bf16)
             record["models"].append(_model_entry(rec))
         record["machine"] = machine_info()
         record["markdown"] = "\n\n".join(e["markdown"] for e in record["models"]) + "\n\n" + _machine_line(record)
@@ -296,11 +298,12 @@ def run_bench_predict(pool_sizes=POOL_SIZES, n_peds: int = 50, m: int = 8, repea
 
 
 def _model_entry(rec: dict) -> dict:
-    keys = ("model", "config", "parameters", "results", "int8", "pool_windows")
+    keys = ("model", "config", "parameters", "results", "int8", "bf16", "pool_windows")
     return {**{k: rec[k] for k in keys if k in rec}, "markdown": format_markdown(rec, machine=False)}
 
 
-def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8) -> dict:
+def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed, threads, progress, int8,
+                 bf16=True) -> dict:
     """One model's record (see :func:`run_bench_predict`; without ``machine`` and ``markdown``)."""
     from testbed.predict.baselines import fill_past
     from testbed.predict.pool import ExamplePool
@@ -351,40 +354,52 @@ def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed,
               "pg_es": "1 iteration, min_similarity, 32 STES candidates", "threads": threads,
               "config": cfg.to_dict(), "parameters": int(sum(p.numel() for p in model.parameters())),
               "results": results, "machine": machine_info()}
-    if int8:
-        fitting = [p for p in pool_sizes if p <= 10000]
-        record["int8"] = _int8_check(model, windows, max(fitting) if fitting else min(pool_sizes), past, mask,
-                                     m, repeats, threads, scene, seed, say)
+    fitting = [p for p in pool_sizes if p <= 10000]
+    for kind, wanted in (("int8", int8), ("bf16", bf16)):
+        if wanted:
+            record[kind] = _reduced_precision_check(kind, model, windows, max(fitting) if fitting else min(pool_sizes),
+                                                    past, mask, m, repeats, threads, scene, seed, say)
     return record
 
 
 def _int8_check(model, windows, size, past, mask, m, repeats, threads, scene, seed, say) -> dict:
-    """int8 against float32 at pool ``size``: call times and minADE/minFDE (see the module docstring)."""
+    """int8 against float32 at pool ``size`` (see :func:`_reduced_precision_check`)."""
+    return _reduced_precision_check("int8", model, windows, size, past, mask, m, repeats, threads, scene, seed, say)
+
+
+def _reduced_precision_check(kind, model, windows, size, past, mask, m, repeats, threads, scene, seed, say) -> dict:
+    """``kind`` ("int8": dynamic int8 linear layers; "bf16": bfloat16 autocast) against float32 at pool
+    ``size``: call times and minADE/minFDE (see the module docstring)."""
     from testbed.predict.pool import ExamplePool
     from testbed.predict.trajicl.predictor import TrajICLPredictor, quantize_int8
 
     cfg = model.config
     pool = ExamplePool(capacity=size, n_agents=cfg.max_agents, t_obs=cfg.t_obs, t_pred=cfg.t_pred)
     pool.add(windows.subset(np.arange(size)) if size < len(windows) else windows)
-    qmodel = quantize_int8(model)
+    variants = (("fp32", model, "none"), ("int8", quantize_int8(model), "none") if kind == "int8"
+                else ("bf16", model, "bf16"))
     queries = accuracy_queries(scene, seed + 1, t_pred=cfg.t_pred)
     out = {"pool_size": size, "tolerance": INT8_TOLERANCE, "methods": {}}
     for method in METHODS:
         selection = "none" if method == "zero-shot" else method
         row = {}
-        for label, net in (("fp32", model), ("int8", qmodel)):
-            pred = TrajICLPredictor(model=net, selection=selection, num_examples=m, pool=pool)
+        for label, net, quantize in variants:
+            pred = TrajICLPredictor(model=net, selection=selection, num_examples=m, pool=pool, quantize=quantize)
             row[f"{label}_ms"], _ = _median_ms(lambda: pred.predict(past, mask), repeats)
             row[f"{label}_min_ade"], row[f"{label}_min_fde"], row["scored"] = _errors(pred, queries)
-        row["speedup"] = row["fp32_ms"] / row["int8_ms"]
-        row["min_ade_change"] = row["int8_min_ade"] / row["fp32_min_ade"] - 1
-        row["min_fde_change"] = row["int8_min_fde"] / row["fp32_min_fde"] - 1
+        row["speedup"] = row["fp32_ms"] / row[f"{kind}_ms"]
+        row["min_ade_change"] = row[f"{kind}_min_ade"] / row["fp32_min_ade"] - 1
+        row["min_fde_change"] = row[f"{kind}_min_fde"] / row["fp32_min_fde"] - 1
         row["within_tolerance"] = bool(max(abs(row["min_ade_change"]), abs(row["min_fde_change"])) <= INT8_TOLERANCE)
         out["methods"][method] = row
-        say(f"  int8 at pool {size}: {method} {row['int8_ms']:.1f} ms vs {row['fp32_ms']:.1f} ms float32, minADE "
+        say(f"  {kind} at pool {size}: {method} {row[f'{kind}_ms']:.1f} ms vs {row['fp32_ms']:.1f} ms float32, minADE "
             f"{100 * row['min_ade_change']:+.2f}%, minFDE {100 * row['min_fde_change']:+.2f}%")
     out["keep"] = all(r["within_tolerance"] for r in out["methods"].values())
     return out
+
+
+REDUCED_PRECISION = {"int8": "int8 dynamic quantisation of the linear layers",
+                     "bf16": "bfloat16 autocast of the network (matmuls and attention)"}
 
 
 def _machine_line(record: dict) -> str:
@@ -413,16 +428,19 @@ def format_markdown(record: dict, machine: bool = True) -> str:
               f"{r[mth + '_limit_1t_ms']:.1f} / {r[mth + '_limit_2t_ms']:.1f}",
               f"{100 * r[mth + '_of_limit']:.0f}%", f"{100 * r[mth + '_outside_share']:.0f}%"]
              for r in record["results"] for mth in METHODS], align="rlrrrrrrr")]
-    if record.get("int8"):
-        q = record["int8"]
-        lines += ["", f"int8 dynamic quantisation of the linear layers, pool {q['pool_size']} "
+    for kind, what in REDUCED_PRECISION.items():
+        if not record.get(kind):
+            continue
+        q = record[kind]
+        lines += ["", f"{what}, pool {q['pool_size']} "
                   f"(kept only if minADE and minFDE change by at most {100 * q['tolerance']:g}%): "
                   f"{'kept' if q['keep'] else 'not kept'}"]
         lines += markdown_table(
-            ["method", "float32 [ms]", "int8 [ms]", "speed-up", "minADE f32 / int8 [m]", "minFDE f32 / int8 [m]",
-             "change ADE / FDE", "scored"],
-            [[mth, f"{r['fp32_ms']:.1f}", f"{r['int8_ms']:.1f}", f"{r['speedup']:.2f}x",
-              f"{r['fp32_min_ade']:.4f} / {r['int8_min_ade']:.4f}", f"{r['fp32_min_fde']:.4f} / {r['int8_min_fde']:.4f}",
+            ["method", "float32 [ms]", f"{kind} [ms]", "speed-up", f"minADE f32 / {kind} [m]",
+             f"minFDE f32 / {kind} [m]", "change ADE / FDE", "scored"],
+            [[mth, f"{r['fp32_ms']:.1f}", f"{r[kind + '_ms']:.1f}", f"{r['speedup']:.2f}x",
+              f"{r['fp32_min_ade']:.4f} / {r[kind + '_min_ade']:.4f}",
+              f"{r['fp32_min_fde']:.4f} / {r[kind + '_min_fde']:.4f}",
               f"{100 * r['min_ade_change']:+.2f}% / {100 * r['min_fde_change']:+.2f}%", r["scored"]]
              for mth, r in q["methods"].items()], align="lrrrrrrr")
     lines += ["",
@@ -453,6 +471,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also time randomly initialised networks of these shapes in the same run (e.g. medium)")
     parser.add_argument("--no-int8", action="store_true",
                         help="skip the int8 dynamic quantisation comparison")
+    parser.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 autocast comparison")
     parser.add_argument("--scene", default="plaza_crossing", help="scene spec for pool and queries (default plaza_crossing)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
@@ -465,7 +484,8 @@ def run_from_args(args: argparse.Namespace) -> int:
     record = run_bench_predict(tuple(args.pool_sizes), args.peds, args.m, args.repeats, args.checkpoint, args.json,
                                scene=args.scene, seed=args.seed, threads=args.threads,
                                progress=not args.quiet, preset_name=args.preset, config_path=args.config,
-                               also_presets=tuple(args.also_preset), int8=not args.no_int8)
+                               also_presets=tuple(args.also_preset), int8=not args.no_int8,
+                               bf16=not args.no_bf16)
     print(record["markdown"])
     for entry in record["models"]:
         by = {r["pool_size"]: r for r in entry["results"]}

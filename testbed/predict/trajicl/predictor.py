@@ -25,14 +25,18 @@ as in a call without ``targets`` (the fast closed loop predicts only the people 
 the planner, see :mod:`testbed.env.relevance`).
 
 ``quantize="int8"``: dynamic int8 quantisation of the linear layers (``torch.ao`` dynamic
-quantisation; weights int8, activations quantised per call). Off by default: ``testbed bench
-predict`` measures its speed and its minADE/minFDE change against float32 side by side.
+quantisation; weights int8, activations quantised per call). ``quantize="bf16"``: the network runs
+under ``torch.autocast`` in bfloat16 (matmuls and attention in bfloat16, outputs and cached features
+back in float32); fast only on CPUs with native bfloat16 (AVX512-BF16 / AMX), emulated and slower
+elsewhere. Both off by default: ``testbed bench predict`` measures their speed and their
+minADE/minFDE change against float32 side by side.
 
 Pedestrians with no observed step get zeros (as the baselines). Output is in the world frame [m].
 """
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
@@ -52,7 +56,7 @@ from testbed.predict.trajicl.model import TrajICL
 __all__ = ["TrajICLPredictor", "SELECTIONS", "QUANTIZE", "DEFAULT_CHECKPOINT", "quantize_int8", "weights_fingerprint"]
 
 SELECTIONS = ("pg_es", "stes", "random", "none")
-QUANTIZE = ("none", "int8")
+QUANTIZE = ("none", "int8", "bf16")
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "trajicl_cpu.safetensors"
 """Packaged checkpoint used when none is given (may be absent in a fresh checkout)."""
 
@@ -69,7 +73,8 @@ class TrajICLPredictor:
     pool: an ExamplePool to share (default: a new one of ``pool_capacity`` entries).
     radius: neighbour radius [m] for the queries. batch_size: queries per network call.
     seed: for ``"random"`` selection (re-seeded by ``reset``).
-    quantize: ``"none"`` (float32) or ``"int8"`` (dynamic int8 linear layers, see the module docstring).
+    quantize: ``"none"`` (float32), ``"int8"`` (dynamic int8 linear layers) or ``"bf16"`` (bfloat16
+        autocast), see the module docstring.
     memo_size: example windows whose features the predictor remembers by content across pool
         resets (default ``pool_capacity``; 0 disables), so a pool refilled with the same windows is
         not encoded again.
@@ -91,7 +96,7 @@ class TrajICLPredictor:
             raise UserError(f"TrajICLPredictor: pg_iterations must be 1, 2 or 3, got {pg_iterations}")
         if quantize not in QUANTIZE:
             raise UserError(f"TrajICLPredictor: quantize must be one of {QUANTIZE}, got {quantize!r}")
-        if quantize != "none" and device != "cpu":
+        if quantize == "int8" and device != "cpu":
             raise UserError(f"TrajICLPredictor: quantize={quantize!r} runs on the CPU only, got device={device!r}")
         if num_examples < 0 or batch_size < 1:
             raise UserError("TrajICLPredictor: num_examples must be >= 0 and batch_size >= 1")
@@ -130,6 +135,12 @@ class TrajICLPredictor:
         self.last_examples: tuple[np.ndarray, np.ndarray] | None = None
         """(query slot rows ``(B,)``, pool indices ``(B, M)`` least..most similar, -1 empty) of the
         latest :meth:`predict`: the in-context examples each query was predicted with."""
+
+    def _precision(self):
+        """The arithmetic the network runs in: bfloat16 autocast for ``quantize="bf16"``."""
+        if self.quantize == "bf16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
 
     # -- protocol --------------------------------------------------------------------------------
     def observe(self, windows: WindowSet) -> None:
@@ -182,7 +193,7 @@ class TrajICLPredictor:
     def _predict_queries(self, query: np.ndarray, query_mask: np.ndarray, origin: np.ndarray,
                          filled: np.ndarray) -> np.ndarray:
         """One chunk of queries -> ``(B, K, T_PRED, 2)`` world [m]."""
-        with torch.inference_mode():
+        with torch.inference_mode(), self._precision():
             q = torch.from_numpy(np.ascontiguousarray(query, np.float32)).to(self.device)
             qm = torch.from_numpy(np.ascontiguousarray(query_mask)).to(self.device)
             q_feat, q_tok_mask = self.model.encode_query(q, qm)
@@ -225,7 +236,7 @@ class TrajICLPredictor:
         pred = self.model.predict_from_features(
             q_feat, q_tok_mask, torch.from_numpy(feat).to(self.device), torch.from_numpy(ex_rel).to(self.device),
             torch.from_numpy(valid).to(self.device))
-        return pred.cpu().numpy().astype(np.float64) + origin[:, None, None, :]
+        return pred.float().cpu().numpy().astype(np.float64) + origin[:, None, None, :]
 
     def encode_pool(self) -> int:
         """Encode every pool entry whose features are not cached yet (e.g. right after the pool was
@@ -259,8 +270,8 @@ class TrajICLPredictor:
             rows = np.asarray(todo[s:s + step])
             traj = torch.from_numpy(ex.ex_traj[rows]).to(self.device)
             emask = torch.from_numpy(ex.ex_mask[rows]).to(self.device)
-            with torch.inference_mode():
-                out = self.model.encode_examples(traj, emask).cpu().numpy()
+            with torch.inference_mode(), self._precision():
+                out = self.model.encode_examples(traj, emask).float().cpu().numpy()
             for r, f in zip(rows, out):
                 feats[r] = f
                 self._remember(digests[r], f)
