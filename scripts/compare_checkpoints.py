@@ -111,17 +111,24 @@ def main(argv: list[str] | None = None) -> int:
     layouts = evaluation_scenes(args.scenes.split(","), cfg)
     jobs = [Job(lay.name, score_layout, (checkpoints, lay, cfg, methods)) for lay in layouts]
     report = run_jobs(jobs, Backend("local", workers=args.workers), progress="layouts")
-    parts = [report.results[lay.name] for lay in layouts if lay.name in report.results]
+    done = [lay for lay in layouts if lay.name in report.results]
+    parts = [report.results[lay.name] for lay in done]
+    groups = list(dict.fromkeys(lay.group for lay in done))
     payload = {"config": {"scenes": args.scenes, "family_layouts": args.family_layouts, "duration_s": args.duration,
                           "query_stride": args.query_stride, "methods": list(methods), "labels": list(checkpoints)},
-               **run_record(list(checkpoints.values())), "layouts": [lay.name for lay in layouts],
+               **run_record(list(checkpoints.values())), "layouts": [[lay.name, lay.group] for lay in done],
                **compare(parts, list(checkpoints), methods),
+               "by_group": {g: compare([p for p, lay in zip(parts, done) if lay.group == g], list(checkpoints), methods)
+                            for g in groups},
+               "per_query": {lay.name: p["per_query"] for lay, p in zip(done, parts)},
                "failed_layouts": [f.key for f in report.failures]}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "compare.json").write_text(json.dumps(payload, indent=1))
-    (out / "compare.md").write_text(markdown(payload))
-    print(markdown(payload))
+    (out / "compare.json").write_text(json.dumps(payload))
+    text = "## all layouts\n\n" + markdown(payload) + "".join(
+        f"\n## {g} ({sum(lay.group == g for lay in done)} layouts)\n\n" + markdown(v) for g, v in payload["by_group"].items())
+    (out / "compare.md").write_text(text)
+    print(text)
     return 1 if report.failures else 0
 
 

@@ -201,3 +201,8 @@ def test_pg_es_settings_are_checked():
         StageConfig(steps=1, num_examples=8, pg_es_fraction=0.5, pg_es_candidates=4)
     with pytest.raises(UserError, match="pg_es_reduce"):
         StageConfig(steps=1, pg_es_reduce="mean")
+
+
+def test_queries_per_shard_needs_a_streamed_dataset(data, tmp_path):
+    with pytest.raises(UserError, match="stream_queries_per_shard"):
+        train(_config(stream_queries_per_shard=10), data, tmp_path)
