@@ -170,6 +170,8 @@ class Spawner:
         """People who arrived while ``max_queue`` arrivals were already waiting (dropped)."""
         self._next_id = 0
         self._next_group = 0
+        self._source = [scene.region(f.source) for f in self.flows]
+        self._radius_guess: dict[int, np.ndarray] = {}
 
     def _reaches(self, source: str, target: str) -> bool:
         """Whether some point of region ``source`` connects to region ``target`` through free space."""
@@ -236,29 +238,42 @@ class Spawner:
         p = self.scene.pedestrians
         radius = self.rng.uniform(p.radius_min, p.radius_max, k)
         tau = np.clip(self.rng.normal(p.reaction_time_mean, p.reaction_time_std, k), 0.2, 2.0)
-        L = self.route_len
-        region = np.full((k, L), -1, np.int64)
-        kind = np.full((k, L), STOP_SINK, np.int64)
-        dwell = np.zeros((k, L))
         legs_done = np.zeros(k, np.int64) if legs_done is None else legs_done
-        # Group members share one itinerary: plan it for the first member, copy to the others.
+        routes = self._routes(flow_idx.tolist(), starts, group.tolist(), legs_done.tolist())
+        return self._table(flow_idx.astype(np.int64), group.astype(np.int64), radius, speed, tau, routes)
+
+    def _routes(self, flow_idx: list, starts: np.ndarray, group: list, legs_done: list | None = None) -> list:
+        """Remaining route (region indices, kinds, dwells) of each new person, padded to ``route_len``.
+        Group members share one itinerary: planned for the first member, copied to the others."""
+        L = self.route_len
         planned: dict[int, tuple] = {}
-        for row in range(k):
-            g = int(group[row])
+        out = []
+        for row, f_i in enumerate(flow_idx):
+            g = group[row]
             if g >= 0 and g in planned:
-                region[row], kind[row], dwell[row] = planned[g]
+                out.append(planned[g])
                 continue
-            regs, kinds, dwells = self._plan(self.flows[flow_idx[row]], starts[row], int(legs_done[row]))
-            region[row, :len(regs)] = regs
-            kind[row, :len(kinds)] = kinds
-            dwell[row, :len(dwells)] = dwells
+            done = legs_done[row] if legs_done is not None else 0
+            regs, kinds, dwells = self._plan(self.flows[f_i], starts[row], done)
+            pad = L - len(regs)
+            route = (regs + [-1] * pad, kinds + [STOP_SINK] * pad, dwells + [0.0] * pad)
+            out.append(route)
             if g >= 0:
-                planned[g] = (region[row].copy(), kind[row].copy(), dwell[row].copy())
+                planned[g] = route
+        return out
+
+    def _table(self, flow: np.ndarray, group: np.ndarray, radius: np.ndarray, speed: np.ndarray,
+               tau: np.ndarray, routes: list) -> AgentTable:
+        """A table of k new people (``(k,)`` arrays and :meth:`_routes`), with the next ids."""
+        k = len(flow)
         ids = np.arange(self._next_id, self._next_id + k, dtype=np.int64)
         self._next_id += k
-        return AgentTable(L, ids, flow_idx.astype(np.int64), group.astype(np.int64), radius, speed, tau,
+        region, kind, dwell = zip(*routes) if routes else ((), (), ())
+        L = self.route_len
+        return AgentTable(L, ids, flow, group, radius, speed, tau,
                           np.zeros(k, np.int64), np.zeros(k, bool), np.zeros(k), np.zeros((k, 2)),
-                          region, kind, dwell)
+                          np.array(region, np.int64).reshape(k, L), np.array(kind, np.int64).reshape(k, L),
+                          np.array(dwell, float).reshape(k, L))
 
     def _plan(self, flow: Flow, start: np.ndarray, legs_done: int):
         """Remaining route of one person of ``flow`` at ``start``: region indices, kinds, dwells."""
@@ -313,69 +328,98 @@ class Spawner:
         occupied ``(m, 2)`` [m] / occupied_r ``(m,)`` [m]: discs already in the scene.
         Returns the new people (or None) and their positions ``(k, 2)`` [m].
         """
-        placed_tables, placed_pos = [], []
+        if not self.can_place(n_present, cap):
+            return None, np.zeros((0, 2))
         others, others_r = occupied.reshape(-1, 2), occupied_r.reshape(-1)
         p = self.scene.pedestrians
         # Only discs near a source can block a spot in it: check candidates against those alone.
         reach = _GROUP_SPREAD + p.radius_max + max(float(others_r.max(initial=0.0)), p.radius_max) + _SPAWN_MARGIN
         nearby: dict[str, list] = {}  # source -> [positions, radii] within reach of it, len(others) seen
-        waiting: deque[Arrival] = deque()
+        waiting: list[Arrival] = []
+        # The new people, in order: flow, group, speed, radius, tau (lists), positions, starts (arrays).
+        flows, groups, speeds, radii, taus, positions = [], [], [], [], [], []
+        routes: list = []
         while self.queue:
             if n_present + self.queue[0].size > cap:
                 break  # FIFO: the rest keeps waiting behind the head of the queue
             arr = self.queue.popleft()
             flow = self.flows[arr.flow]
-            source = self.scene.region(flow.source)
+            source = self._source[arr.flow]
             near = nearby.get(flow.source)
             if near is None or near[2] < len(others):  # (re)select, taking in the people placed since
                 lo, hi = self._region_box[flow.source]
                 start = 0 if near is None else near[2]
-                sel = np.all((others[start:] >= lo - reach) & (others[start:] <= hi + reach), axis=1)
+                new = others[start:]
+                sel = ((new >= lo - reach) & (new <= hi + reach)).all(axis=1)
                 if near is None:
-                    near = nearby[flow.source] = [others[sel], others_r[sel], len(others)]
+                    near = nearby[flow.source] = [new[sel], others_r[start:][sel], len(others)]
                 else:
-                    near[:] = [np.concatenate([near[0], others[start:][sel]]),
+                    near[:] = [np.concatenate([near[0], new[sel]]),
                                np.concatenate([near[1], others_r[start:][sel]]), len(others)]
-            ok_pos = None
-            radius_guess = np.full(arr.size, p.radius_max)
-            for _ in range(_SPAWN_TRIES):
-                centre = source.sample(self.rng, 1)[0]
-                if arr.size == 1:
-                    cand = centre[None]
-                else:
-                    ang = self.rng.uniform(0, 2 * np.pi, arr.size)
-                    rad = self.rng.uniform(0.0, _GROUP_SPREAD, arr.size)
-                    cand = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
-                ok = self._free(cand, radius_guess, near[0], near[1])
-                if arr.size > 1:  # members must not overlap each other either
-                    d = np.linalg.norm(cand[:, None] - cand[None], axis=-1) + np.eye(arr.size) * 1e9
-                    ok &= (d > 2 * p.radius_max + _SPAWN_MARGIN).all(axis=1)
-                if ok.all():
-                    ok_pos = cand
-                    break
+            ok_pos = self._find_spot(source, arr.size, near[0], near[1])
             if ok_pos is None:
                 waiting.append(arr)
                 continue
             if arr.size > 1:
-                group = np.full(arr.size, self._next_group)
+                group = self._next_group
                 self._next_group += 1
             else:
-                group = np.full(1, -1)
-            speed = np.full(arr.size, self._speeds(1)[0] * flow.speed_scale)
-            table = self._new_table(np.full(arr.size, arr.flow), speed, group, ok_pos)
-            placed_tables.append(table)
-            placed_pos.append(ok_pos)
+                group = -1
+            # Draws in the order of the original per-arrival table: speed, radii, taus, itinerary.
+            speed = min(max(float(self.rng.normal(p.speed_mean, p.speed_std)), p.speed_min), p.speed_max)
+            speed = speed * self.scene.domain.speed_scale * flow.speed_scale
+            if arr.size == 1:
+                radius = [float(self.rng.uniform(p.radius_min, p.radius_max))]
+                tau = [min(max(float(self.rng.normal(p.reaction_time_mean, p.reaction_time_std)), 0.2), 2.0)]
+            else:
+                radius = self.rng.uniform(p.radius_min, p.radius_max, arr.size).tolist()
+                tau = np.clip(self.rng.normal(p.reaction_time_mean, p.reaction_time_std, arr.size), 0.2, 2.0).tolist()
+            routes.extend(self._routes([arr.flow] * arr.size, ok_pos, [group] * arr.size))
+            flows += [arr.flow] * arr.size
+            groups += [group] * arr.size
+            speeds += [speed] * arr.size
+            radii += radius
+            taus += tau
+            positions.append(ok_pos)
             others = np.concatenate([others, ok_pos])
-            others_r = np.concatenate([others_r, table.radius])
+            others_r = np.concatenate([others_r, radius])
             n_present += arr.size
-        waiting.extend(self.queue)
-        self.queue = waiting
-        return self._merge(placed_tables, placed_pos)
-
-    def _merge(self, tables, positions):
-        if not tables:
+        if waiting:
+            self.queue.extendleft(reversed(waiting))
+        if not flows:
             return None, np.zeros((0, 2))
-        return AgentTable.concatenate(tables), np.concatenate(positions)
+        table = self._table(np.array(flows, np.int64), np.array(groups, np.int64), np.array(radii),
+                            np.array(speeds), np.array(taus), routes)
+        return table, np.concatenate(positions) if len(positions) > 1 else positions[0]
+
+    def can_place(self, n_present: int, cap: int) -> bool:
+        """Whether :meth:`spawn_queued` might place anyone: someone waits and the head of the queue fits
+        under ``cap`` with ``n_present`` people present."""
+        return bool(self.queue) and n_present + self.queue[0].size <= cap
+
+    def _find_spot(self, source, size: int, others: np.ndarray, others_r: np.ndarray) -> np.ndarray | None:
+        """Up to ``_SPAWN_TRIES`` draws of a free spot ``(size, 2)`` [m] in region ``source`` for an
+        arrival of ``size`` people (a group: within ``_GROUP_SPREAD`` of a uniform centre, not
+        overlapping each other); None if none was free."""
+        p = self.scene.pedestrians
+        radius_guess = self._radius_guess.get(size)
+        if radius_guess is None:
+            radius_guess = self._radius_guess[size] = np.full(size, p.radius_max)
+        for _ in range(_SPAWN_TRIES):
+            centre = source.sample(self.rng, 1)[0]
+            if size == 1:
+                cand = centre[None]
+            else:
+                ang = self.rng.uniform(0, 2 * np.pi, size)
+                rad = self.rng.uniform(0.0, _GROUP_SPREAD, size)
+                cand = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
+            ok = self._free(cand, radius_guess, others, others_r)
+            if size > 1:  # members must not overlap each other either
+                d = np.linalg.norm(cand[:, None] - cand[None], axis=-1) + np.eye(size) * 1e9
+                ok &= (d > 2 * p.radius_max + _SPAWN_MARGIN).all(axis=1)
+            if ok.all():
+                return cand
+        return None
 
     def initial(self, n: int) -> tuple[AgentTable | None, np.ndarray]:
         """``n`` people placed along their flows' routes at t=0 (fewer if no free spot is found)."""

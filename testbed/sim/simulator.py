@@ -609,7 +609,7 @@ class Simulator:
             table.linger_time = duration
 
     def _spawn(self) -> None:
-        if not self.spawner.queue:
+        if not self.spawner.can_place(len(self.agents), self.scene.sim.max_population):
             return
         pos, _ = self.world.read_state() if len(self.agents) else (np.zeros((0, 2)), None)
         radii = self.agents.radius
