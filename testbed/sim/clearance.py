@@ -9,6 +9,8 @@ closer than ``exact_within`` are refined with the exact nearest point on the obs
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import shapely
 
@@ -39,10 +41,14 @@ class ClearanceField:
         self.bounds = b
         self._lo = np.array([b.xmin, b.ymin])
         self._hi = np.array([b.xmax, b.ymax])
+        self._box = (float(b.xmin), float(b.ymin), float(b.xmax), float(b.ymax))
         self.has_obstacles = len(scene.obstacles) > 0
         grid, occupied = occupancy_grid(scene, resolution, 0.0)
         self.grid = grid
         res = grid.resolution
+        ny, nx = grid.shape
+        self._cells = (float(grid.origin[0]), float(grid.origin[1]), 1.0 / grid.resolution, int(nx), int(ny))
+        """Grid origin x, y [m], inverse resolution [1/m] and cells along x, y (for the Python-float path)."""
         if self.has_obstacles and occupied.any():
             signed = signed_clearance(occupied, res)
             gy, gx = np.gradient(signed, res)
@@ -60,13 +66,17 @@ class ClearanceField:
         edge (negative inside), and the unit normal pointing away from it ``(n, 2)``."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
         n = len(p)
+        if n <= _FEW:
+            few = self._clearance_few(p)
+            if few is not None:
+                return few
         # Nearest bounds edge: gaps to the left, right, bottom, top edges (ties in that order).
         gaps = np.empty((n, 4))
         np.subtract(p, self._lo, out=gaps[:, 0::2])
         np.subtract(self._hi, p, out=gaps[:, 1::2])
         edge = gaps.argmin(axis=1)
-        dist = gaps[np.arange(n), edge]
-        normals = _EDGE_NORMALS[edge]
+        dist = gaps.min(axis=1)
+        normals = _EDGE_NORMALS.take(edge, axis=0)
         if self.has_obstacles and n:
             sampled = _nearest_cell(self.grid, self._field_flat, p)
             d_obs = sampled[:, 0]
@@ -83,6 +93,46 @@ class ClearanceField:
                 normals[closer] = n_obs / np.maximum(nn, 1e-12)[:, None]
         return dist, normals
 
+    def _clearance_few(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`clearance` of a few points ``(n, 2)`` with Python floats (the same operations in
+        the same order, so the same results; numpy's per-call cost dominates at this size).
+        None for points far outside the bounds or not finite (the array path handles those)."""
+        lo_x, lo_y, hi_x, hi_y = self._box
+        dists, normals = [], []
+        for x, y in p.tolist():
+            if not (lo_x - _FAR < x < hi_x + _FAR and lo_y - _FAR < y < hi_y + _FAR):
+                return None
+            d, e = x - lo_x, 0  # the nearest bounds edge, first of ties: left, right, bottom, top
+            g = hi_x - x
+            if g < d:
+                d, e = g, 1
+            g = y - lo_y
+            if g < d:
+                d, e = g, 2
+            g = hi_y - y
+            if g < d:
+                d, e = g, 3
+            nx, ny = _EDGE_NORMAL_TUPLES[e]
+            if self.has_obstacles:
+                gx0, gy0, inv, cells_x, cells_y = self._cells
+                ix = min(max(int((x - gx0) * inv), 0), cells_x - 1)
+                iy = min(max(int((y - gy0) * inv), 0), cells_y - 1)
+                d_obs, ox, oy = self._field_flat[iy * cells_x + ix].tolist()
+                if d_obs < self.exact_within:
+                    line = shapely.shortest_line(self._outline, shapely.points(x, y))
+                    (qx, qy), _ = shapely.get_coordinates(line).tolist()
+                    ax, ay = x - qx, y - qy
+                    dd = math.sqrt(ax * ax + ay * ay)
+                    sign = -1.0 if shapely.contains_xy(self._union, x, y) else 1.0
+                    scale = sign / max(dd, 1e-12)
+                    d_obs, ox, oy = sign * dd, ax * scale, ay * scale
+                if d_obs < d:
+                    nn = max(math.sqrt(ox * ox + oy * oy), 1e-12)
+                    d, nx, ny = d_obs, ox / nn, oy / nn
+            dists.append(d)
+            normals.append((nx, ny))
+        return np.array(dists, float), np.array(normals, float).reshape(-1, 2)
+
     def _exact(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Exact signed distance ``(k,)`` and outward normal ``(k, 2)`` to the obstacle outlines."""
         lines = shapely.shortest_line(self._outline, shapely.points(p))
@@ -97,6 +147,9 @@ class ClearanceField:
 
 _EDGE_NORMALS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 """Inward normals of the bounds' left, right, bottom and top edges."""
+_EDGE_NORMAL_TUPLES = tuple(map(tuple, _EDGE_NORMALS.tolist()))
+_FEW = 8  # up to this many points, :meth:`ClearanceField.clearance` works on Python floats
+_FAR = 1e6  # [m]: the Python-float path takes points up to this far outside the bounds
 
 
 def _nearest_cell(grid: Grid, field: np.ndarray, points: np.ndarray) -> np.ndarray:

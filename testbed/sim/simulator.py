@@ -137,7 +137,7 @@ class _StepPlan:
     others: (positions, radii, velocities) of the visible robot or Nones; neighbours: the Verlet
     list; agents: steering inputs (positions and velocities are set per substep); goal_velocity
     ``(N, 2)`` [m/s] = preferred speed times routing direction; inverse_tau ``(N, 2)`` [1/s] (both columns);
-    near ``(k,)`` slots whose wall clearance is updated per substep; wall: (clearance ``(N,)`` [m],
+    near ``(k,)`` slots whose wall clearance is updated per substep (far: the others); wall: (clearance ``(N,)`` [m],
     normal ``(N, 2)``) at the start of the step (inf / 0 for those not near); interaction
     ``(N, 2)`` [m/s^2]: the latest interaction accelerations.
     """
@@ -148,6 +148,7 @@ class _StepPlan:
     goal_velocity: np.ndarray
     inverse_tau: np.ndarray
     near: np.ndarray
+    far: np.ndarray
     wall: tuple[np.ndarray, np.ndarray]
     interaction: np.ndarray | None = None
 
@@ -395,6 +396,7 @@ class Simulator:
             goal_velocity=direction * speed[:, None],
             inverse_tau=np.repeat((1.0 / a.tau)[:, None], 2, axis=1),
             near=(~far).nonzero()[0],
+            far=far.nonzero()[0],
             wall=(d_wall, n_wall),
         )
 
@@ -402,6 +404,11 @@ class Simulator:
                         near: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Clearance [m] ``(N,)`` and outward normal ``(N, 2)`` of the nearest obstacle for the
         people near one (``near`` slots, default ``plan.near``; others: inf and zero)."""
+        if near is None and 2 * plan.near.size > len(pos):  # most are near: everyone, then clear the far
+            d_wall, n_wall = self.clearance_field.clearance(pos)
+            d_wall[plan.far] = np.inf
+            n_wall[plan.far] = 0.0
+            return d_wall, n_wall
         near = plan.near if near is None else near
         d_wall = np.full(len(pos), np.inf)
         n_wall = np.zeros_like(pos)
@@ -497,6 +504,8 @@ class Simulator:
         near = plan.near
         if near.size:
             d_wall, n_wall = wall
+            if 2 * near.size > len(vel):  # most are near: guard everyone (no-op where the clearance is inf)
+                return wall_guard(vel, acc, plan.agents.radii, d_wall, n_wall, dt)
             acc[near] = wall_guard(vel[near], acc[near], plan.agents.radii[near], d_wall[near], n_wall[near], dt)
         return acc
 

@@ -249,13 +249,9 @@ def _row_norm(a: np.ndarray) -> np.ndarray:
 def _headings(v: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """Unit walking heading ``(N, 2)``: the velocity's direction, or the routing direction when
     slower than 0.1 m/s."""
-    speed = _row_norm(v)
-    moving = speed > 0.1
-    if moving.all():
-        speed = speed[:, None]
-        return v / speed
+    speed = _row_norm(v)[:, None]
     heading = direction.copy()
-    heading[moving] = v[moving] / speed[moving, None]
+    np.divide(v, speed, out=heading, where=speed > 0.1)
     return heading
 
 
