@@ -115,8 +115,10 @@ class AgentTable:
                                           for name in cls._FIELDS})
 
     def compact(self, keep: np.ndarray) -> None:
+        """Keep the rows where ``keep`` ``(N,)`` bool is set, in order."""
+        rows = np.flatnonzero(keep)
         for name in self._FIELDS:
-            setattr(self, name, getattr(self, name)[keep])
+            setattr(self, name, getattr(self, name).take(rows, axis=0))
 
     def target_region(self) -> np.ndarray:
         """Region index of each person's current route entry, ``(N,)``."""

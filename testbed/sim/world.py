@@ -171,6 +171,7 @@ class PhysicsWorld:
         self._move_buf = pb.Buffer()
         self._dirty = True
         self._state: np.ndarray | None = None  # (n, 4) x, y, vx, vy of the last read, until it goes stale
+        self._moves_since_read = 0  # move() calls since the read behind _state
         self._ped_filter = pymunk.ShapeFilter(categories=PED_CATEGORY,
                                               mask=pymunk.ShapeFilter.ALL_MASKS() ^ GHOST_CATEGORY)
 
@@ -203,7 +204,13 @@ class PhysicsWorld:
             self._bodies = np.concatenate([self._bodies, added])
             self._ids = np.concatenate([self._ids, np.array([b.id for b in bodies], dtype=np.uintp)])
             self._dirty = True
-            self._state = None
+            if not self._state_is_exact():
+                self._state = None
+            elif self._state is not None:  # the kept read goes on, with the new bodies as set
+                added_state = np.empty((len(bodies), 4))
+                added_state[:, 0:2] = [b.position for b in bodies]
+                added_state[:, 2:4] = [b.velocity for b in bodies]
+                self._state = np.concatenate([self._state, added_state])
 
     def remove(self, slots: np.ndarray) -> np.ndarray:
         """Remove pedestrians by slot; the survivors are compacted in order.
@@ -220,7 +227,10 @@ class PhysicsWorld:
             self._bodies = self._bodies[keep]
             self._ids = self._ids[keep]
             self._dirty = True
-            self._state = None
+            if not self._state_is_exact():
+                self._state = None
+            elif self._state is not None:  # the others did not move: the kept read goes on without these
+                self._state = self._state[keep]
         return keep
 
     def add_body(self, body: pymunk.Body, *shapes: pymunk.Shape) -> None:
@@ -255,16 +265,24 @@ class PhysicsWorld:
     def read_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions ``(n, 2)`` [m] and velocities ``(n, 2)`` [m/s] of all pedestrians, by slot.
 
-        One batch call after each step or membership change; later reads return copies of it.
-        Call :meth:`invalidate` after moving pedestrian bodies by hand."""
+        One batch call after each step; later reads return copies of it (also across adds and
+        removals, which move nobody else). Call :meth:`invalidate` after moving pedestrian bodies
+        by hand."""
         if self._state is None:
             records = self._records = self._read_records()
+            self._moves_since_read = 0
             if self._contiguous_state:  # records are exactly (x, y, vx, vy): gather whole rows
                 self._state = records.take(self._rows, axis=0)
             else:
                 self._state = records[self._rows[:, None], self._state_cols]
         state = self._state
         return state[:, 0:2].copy(), state[:, 2:4].copy()
+
+    def _state_is_exact(self) -> bool:
+        """Whether the kept state read is what the space holds. Each :meth:`move` writes everyone
+        else back as the last read gave them, so after a second move since that read the bodies of
+        the first may be back where they were read, while the kept read shows them moved."""
+        return self._moves_since_read <= 1
 
     def invalidate(self) -> None:
         """Forget the kept state read (for callers that moved bodies outside :meth:`step`)."""
@@ -279,7 +297,8 @@ class PhysicsWorld:
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         if not slots.size:
             return
-        if self._state is None:
+        if self._state is None or self._dirty:  # the row map and records must be current
+            self._state = None
             self.read_state()
         records = self._records
         if len(self._move_records) != len(records):
@@ -292,13 +311,14 @@ class PhysicsWorld:
         out[rows, self._pos_off:self._pos_off + 2] = positions
         out[rows, self._vel_off:self._vel_off + 2] = velocities
         pb.set_space_bodies(self.space, self._fields_move, self._move_buf)
+        self._moves_since_read += 1
         self._state[slots, 0:2] = positions
         self._state[slots, 2:4] = velocities
 
     def write_forces(self, forces: np.ndarray) -> None:
         """Set the force [N] on every pedestrian for the next substep, ``(n, 2)`` by slot."""
         if self._dirty:
-            self._read_records()
+            self._records = self._read_records()  # (a kept state read stays valid: nobody moved)
         if self._force_stride == 2:
             self._force_records[self._rows] = forces
         else:
