@@ -55,8 +55,13 @@ class ClearanceField:
             normal = np.stack([gx, gy], axis=-1)
             norm = np.linalg.norm(normal, axis=-1, keepdims=True)
             normal = np.divide(normal, norm, out=np.zeros_like(normal), where=norm > 1e-12)
+            # Queries renormalise the normals they return; for grid values that is done here, once.
+            nn = np.sqrt(normal[..., 0] * normal[..., 0] + normal[..., 1] * normal[..., 1])
+            normal /= np.maximum(nn, 1e-12)[..., None]
             self._field = np.concatenate([signed[..., None], normal], axis=-1)  # (ny, nx, 3)
+            """Grid clearance [m] and the normal a query returns for it, ``(ny, nx, 3)``."""
             self._field_flat = self._field.reshape(-1, 3)
+            self._cell_index = _CellIndex(grid)
         else:
             self.has_obstacles = False
             self._field = None
@@ -78,19 +83,17 @@ class ClearanceField:
         dist = gaps.min(axis=1)
         normals = _EDGE_NORMALS.take(edge, axis=0)
         if self.has_obstacles and n:
-            sampled = _nearest_cell(self.grid, self._field_flat, p)
+            sampled = self._cell_index.take(self._field_flat, p)
             d_obs = sampled[:, 0]
             near = (d_obs < self.exact_within).nonzero()[0]
             if near.size:
                 d_near, n_near = self._exact(p[near])
+                nn = np.sqrt(n_near[:, 0] * n_near[:, 0] + n_near[:, 1] * n_near[:, 1])
                 d_obs[near] = d_near
-                sampled[near, 1:] = n_near
-            closer = (d_obs < dist).nonzero()[0]
-            if closer.size:
-                n_obs = sampled[closer, 1:]
-                nn = np.sqrt(n_obs[:, 0] * n_obs[:, 0] + n_obs[:, 1] * n_obs[:, 1])
-                dist[closer] = d_obs[closer]
-                normals[closer] = n_obs / np.maximum(nn, 1e-12)[:, None]
+                sampled[near, 1:] = n_near / np.maximum(nn, 1e-12)[:, None]
+            closer = d_obs < dist
+            np.copyto(dist, d_obs, where=closer)
+            np.copyto(normals, sampled[:, 1:], where=closer[:, None])
         return dist, normals
 
     def _clearance_few(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -126,9 +129,10 @@ class ClearanceField:
                     sign = -1.0 if shapely.contains_xy(self._union, x, y) else 1.0
                     scale = sign / max(dd, 1e-12)
                     d_obs, ox, oy = sign * dd, ax * scale, ay * scale
-                if d_obs < d:
                     nn = max(math.sqrt(ox * ox + oy * oy), 1e-12)
-                    d, nx, ny = d_obs, ox / nn, oy / nn
+                    ox, oy = ox / nn, oy / nn
+                if d_obs < d:
+                    d, nx, ny = d_obs, ox, oy
             dists.append(d)
             normals.append((nx, ny))
         return np.array(dists, float), np.array(normals, float).reshape(-1, 2)
@@ -152,15 +156,26 @@ _FEW = 8  # up to this many points, :meth:`ClearanceField.clearance` works on Py
 _FAR = 1e6  # [m]: the Python-float path takes points up to this far outside the bounds
 
 
-def _nearest_cell(grid: Grid, field: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Value of ``field`` ``(ny * nx, C)`` (a flattened ``(ny, nx, C)`` grid) in the cell holding
-    each of ``points`` ``(n, 2)`` [m] (clamped to the grid), a new ``(n, C)`` array. Used only
-    beyond ``exact_within``, where the wall force is weak and half a cell of error does not matter."""
-    ny, nx = grid.shape
-    f = ((points - grid.origin) * (1.0 / grid.resolution)).astype(np.int64)
-    np.maximum(f, 0, out=f)
-    np.minimum(f, (nx - 1, ny - 1), out=f)
-    return field.take(f[:, 1] * nx + f[:, 0], axis=0)
+class _CellIndex:
+    """Cell lookup on a grid: for ``points`` ``(n, 2)`` [m] (clamped into the grid), the rows of a
+    flattened ``(ny * nx, C)`` field. Used only beyond ``exact_within``, where the wall force is weak
+    and half a cell of error does not matter."""
+
+    def __init__(self, grid: Grid) -> None:
+        ny, nx = grid.shape
+        self.origin = np.asarray(grid.origin, float)
+        self.inverse = 1.0 / grid.resolution
+        self.last = np.array([nx - 1, ny - 1], np.int64)
+        self.stride = np.array([1, nx], np.int64)
+
+    def take(self, field: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """``field``'s rows at ``points``, a new ``(n, C)`` array."""
+        f = points - self.origin
+        f *= self.inverse
+        cell = f.astype(np.int64)
+        np.maximum(cell, 0, out=cell)
+        np.minimum(cell, self.last, out=cell)
+        return field.take(cell @ self.stride, axis=0)
 
 
 def exact_clearance(scene: Scene, points: np.ndarray) -> np.ndarray:
