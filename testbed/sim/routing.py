@@ -16,6 +16,7 @@ gradient there points out of the obstacle and back towards the route.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -238,24 +239,43 @@ def sample_directions(grid: Grid, stack: np.ndarray, which: np.ndarray, points: 
     stack ``(R, ny, nx, 2)`` direction fields on ``grid``; which ``(n,)`` field index per point;
     points ``(n, 2)`` [m]. Bilinear interpolation, renormalised; ``(n, 2)`` (zero where undefined).
     """
+    # Rows (x, y) over the points, not (n, 2) columns: numpy loops over long rows much faster.
     ny, nx = grid.shape
-    flat = stack.reshape(-1, 2)  # (R * ny * nx, 2), a view
-    f = (points - grid.origin) * (1.0 / grid.resolution) - 0.5  # (n, 2) fractional cell (x, y)
+    origin, inverse, last_f, last_i, stride, corner_offsets = _lookup_constants(grid)
+    f = points.T - origin  # (2, n) fractional cell (x, y)
+    f *= inverse
+    f -= 0.5
     np.maximum(f, 0.0, out=f)
-    np.minimum(f, (nx - 1.0, ny - 1.0), out=f)
-    c0 = np.minimum(f.astype(np.int64), (max(nx - 2, 0), max(ny - 2, 0)))
+    np.minimum(f, last_f, out=f)
+    c0 = f.astype(np.int64)
+    np.minimum(c0, last_i, out=c0)
     f -= c0  # (tx, ty)
-    i00 = c0[:, 1] * nx + c0[:, 0]
+    i00 = stride @ c0
     i00 += np.asarray(which, np.int64) * (ny * nx)
-    step_x = 1 if nx > 1 else 0
-    step_y = nx if ny > 1 else 0
-    tx, ty = f[:, 0:1], f[:, 1:2]
-    low = flat.take(i00, axis=0) * (1 - tx)
-    low += flat.take(i00 + step_x, axis=0) * tx
-    high = flat.take(i00 + step_y, axis=0) * (1 - tx)
-    high += flat.take(i00 + (step_y + step_x), axis=0) * tx
+    # The four corners c00, c10, c01, c11 at once, as (x/y, corner, n) rows (exact in float64).
+    corners = stack.reshape(-1, 2).take(corner_offsets + i00, axis=0)
+    corners = np.ascontiguousarray(corners.transpose(2, 0, 1), dtype=np.float64)
+    tx, ty = f
+    one_minus_tx = 1 - tx
+    low = corners[:, 0] * one_minus_tx
+    low += corners[:, 1] * tx
+    high = corners[:, 2] * one_minus_tx
+    high += corners[:, 3] * tx
     low *= 1 - ty
     high *= ty
     low += high
-    norm = np.sqrt(low[:, 0] * low[:, 0] + low[:, 1] * low[:, 1])[:, None]
-    return np.divide(low, norm, out=np.zeros_like(low), where=norm > 1e-9)
+    norm = np.sqrt(low[0] * low[0] + low[1] * low[1])
+    out = np.divide(low, norm, out=np.zeros_like(low), where=norm > 1e-9)
+    return out.T.copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _lookup_constants(grid: Grid) -> tuple:
+    """Arrays :func:`sample_directions` needs for ``grid``: origin, inverse resolution, the last
+    fractional and the last lower-corner cell (columns x, y), index strides, the corners' offsets."""
+    ny, nx = grid.shape
+    step_x = 1 if nx > 1 else 0
+    step_y = nx if ny > 1 else 0
+    return (np.asarray(grid.origin, float)[:, None], 1.0 / grid.resolution, np.array([[nx - 1.0], [ny - 1.0]]),
+            np.array([[max(nx - 2, 0)], [max(ny - 2, 0)]], np.int64), np.array([1, nx], np.int64),
+            np.array([[0], [step_x], [step_y], [step_x + step_y]], np.int64))

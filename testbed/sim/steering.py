@@ -413,15 +413,21 @@ def interaction_force(
 
     # People do not let others' repulsion or their own evasion push them into a wall: within
     # ``wall_range`` of one, the part of the interaction pointing into it is dropped.
-    touching = (wall_distance - r < p.wall_range).nonzero()[0]
-    if touching.size:
-        nw = wall_normal[touching]
-        into = _row_dot(acc[touching], nw)
-        acc[touching] -= np.minimum(into, 0.0)[:, None] * nw
-    near = (wall_distance < p.wall_cutoff).nonzero()[0]
-    if near.size:
-        mag_w = p.wall_strength * np.exp(np.minimum(r[near] - wall_distance[near], 0.0) * (1.0 / p.wall_range))
-        acc[near] += mag_w[:, None] * wall_normal[near]
+    # (Masked updates over everyone: the same values for those concerned, the others untouched.)
+    gap = wall_distance - r
+    touching = gap < p.wall_range
+    if touching.any():
+        into = _row_dot(acc, wall_normal)
+        np.minimum(into, 0.0, out=into)
+        np.subtract(acc, into[:, None] * wall_normal, out=acc, where=touching[:, None])
+    near = wall_distance < p.wall_cutoff
+    if near.any():
+        np.negative(gap, out=gap)  # r - d
+        np.minimum(gap, 0.0, out=gap)
+        gap *= 1.0 / p.wall_range
+        mag_w = np.exp(gap, out=gap)
+        mag_w = p.wall_strength * mag_w
+        np.add(acc, mag_w[:, None] * wall_normal, out=acc, where=near[:, None])
 
     if p.wall_preference != 0.0:
         acc += _wall_preference(p.wall_preference, r, wall_distance, wall_normal)
