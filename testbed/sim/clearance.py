@@ -80,17 +80,23 @@ class ClearanceField:
         np.subtract(p, self._lo, out=gaps[:, 0::2])
         np.subtract(self._hi, p, out=gaps[:, 1::2])
         edge = gaps.argmin(axis=1)
-        dist = gaps.min(axis=1)
+        dist = gaps[np.arange(n), edge]
         normals = _EDGE_NORMALS.take(edge, axis=0)
         if self.has_obstacles and n:
             sampled = self._cell_index.take(self._field_flat, p)
             d_obs = sampled[:, 0]
             near = (d_obs < self.exact_within).nonzero()[0]
-            if near.size:
+            if near.size > _FEW:
                 d_near, n_near = self._exact(p[near])
                 nn = np.sqrt(n_near[:, 0] * n_near[:, 0] + n_near[:, 1] * n_near[:, 1])
                 d_obs[near] = d_near
                 sampled[near, 1:] = n_near / np.maximum(nn, 1e-12)[:, None]
+            elif near.size:  # the usual few: the same arithmetic in Python floats
+                q = p[near]
+                nearest = shapely.get_coordinates(shapely.shortest_line(self._outline, shapely.points(q)))
+                inside = shapely.contains_xy(self._union, q[:, 0], q[:, 1]).tolist()
+                sampled[near] = [_exact_floats(x, y, qx, qy, k_in) for (x, y), (qx, qy), k_in
+                                 in zip(q.tolist(), nearest[0::2].tolist(), inside)]
             closer = d_obs < dist
             np.copyto(dist, d_obs, where=closer)
             np.copyto(normals, sampled[:, 1:], where=closer[:, None])
@@ -124,13 +130,7 @@ class ClearanceField:
                 if d_obs < self.exact_within:
                     line = shapely.shortest_line(self._outline, shapely.points(x, y))
                     (qx, qy), _ = shapely.get_coordinates(line).tolist()
-                    ax, ay = x - qx, y - qy
-                    dd = math.sqrt(ax * ax + ay * ay)
-                    sign = -1.0 if shapely.contains_xy(self._union, x, y) else 1.0
-                    scale = sign / max(dd, 1e-12)
-                    d_obs, ox, oy = sign * dd, ax * scale, ay * scale
-                    nn = max(math.sqrt(ox * ox + oy * oy), 1e-12)
-                    ox, oy = ox / nn, oy / nn
+                    d_obs, ox, oy = _exact_floats(x, y, qx, qy, bool(shapely.contains_xy(self._union, x, y)))
                 if d_obs < d:
                     d, nx, ny = d_obs, ox, oy
             dists.append(d)
@@ -154,6 +154,19 @@ _EDGE_NORMALS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 _EDGE_NORMAL_TUPLES = tuple(map(tuple, _EDGE_NORMALS.tolist()))
 _FEW = 8  # up to this many points, :meth:`ClearanceField.clearance` works on Python floats
 _FAR = 1e6  # [m]: the Python-float path takes points up to this far outside the bounds
+
+
+def _exact_floats(x: float, y: float, qx: float, qy: float, inside: bool) -> tuple[float, float, float]:
+    """Signed distance [m] and the renormalised outward normal of point (x, y) whose nearest
+    outline point is (qx, qy): :meth:`ClearanceField._exact` and the renormalisation in
+    :meth:`ClearanceField.clearance`, the same operations in Python floats."""
+    ax, ay = x - qx, y - qy
+    d = math.sqrt(ax * ax + ay * ay)
+    sign = -1.0 if inside else 1.0
+    scale = sign / max(d, 1e-12)
+    ox, oy = ax * scale, ay * scale
+    nn = max(math.sqrt(ox * ox + oy * oy), 1e-12)
+    return sign * d, ox / nn, oy / nn
 
 
 class _CellIndex:
