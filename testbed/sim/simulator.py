@@ -464,7 +464,11 @@ class Simulator:
             if k:  # only pairs with a side that just moved can overlap now (the others did not before)
                 keep = (moved[i] | moved[j]).nonzero()[0]
                 i, j, radius_sum = i[keep], j[keep], radius_sum[keep]
-            d = pos[i] - pos[j]
+            if k:
+                d = pos[i] - pos[j]
+            else:  # all pairs: one gather of both sides as (x/y, pair) rows, which numpy loops over faster
+                sides = np.ascontiguousarray(pos.T).take(nl.pair_index, axis=1)
+                d = (sides[:, :len(i)] - sides[:, len(i):]).T
             dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
             excess = radius_sum - _OVERLAP_TOL - dist
             hit = (excess > 0).nonzero()[0]
