@@ -267,10 +267,10 @@ class TrainingData:
     val_corpus: Corpus | None = None
     _examples: dict = field(default_factory=dict)
 
-    def _stage_examples(self, corpus: Corpus, m: int) -> np.ndarray | None:
-        key = (id(corpus), m)
+    def _stage_examples(self, corpus: Corpus, m: int, query_rows: np.ndarray | None = None) -> np.ndarray | None:
+        key = (id(corpus), m, query_rows is None)
         if key not in self._examples:
-            self._examples[key] = examples_for(corpus, m, self.config.model, self.config.example_rule)
+            self._examples[key] = examples_for(corpus, m, self.config.model, self.config.example_rule, query_rows)
         return self._examples[key]
 
     def factory(self, stage_id: int, stage: StageConfig) -> Callable:
@@ -286,7 +286,9 @@ class TrainingData:
         corpus = self.val_corpus if self.stream else self.corpus
         if corpus is None or not len(self.val_rows):
             return None
-        return Block(corpus, self.val_rows, self._stage_examples(corpus, stage.num_examples))
+        # streamed: the validation corpus serves only its capped rows as queries
+        return Block(corpus, self.val_rows,
+                     self._stage_examples(corpus, stage.num_examples, self.val_rows if self.stream else None))
 
 
 def training_data(config: TrainConfig, data) -> TrainingData:
