@@ -69,16 +69,22 @@ def test_kept_state_read_survives_adds_and_removals():
             np.testing.assert_array_equal(_bits(a), _bits(b))
 
 
-def test_two_moves_since_the_read_drop_the_kept_state_at_a_removal():
-    """Each move writes everyone else back as last read, so a second move undoes the first in the
-    space; a removal must then re-read what the space holds rather than trust the kept read."""
+def test_every_move_since_the_read_reaches_the_physics():
+    """A move writes every body back as last read: the bodies of an earlier move since that read
+    must keep their new positions (once they were put back, undoing a separation pass whenever a
+    push-out followed it in the same substep)."""
     world = PhysicsWorld(door_scene())
     world.add(np.array([[2.0, 2.0], [3.0, 3.0], [4.0, 4.0]]), np.zeros((3, 2)), np.full(3, 0.2))
     world.read_state()
-    world.move(np.array([0]), np.array([[2.5, 2.0]]), np.zeros((1, 2)))
-    world.move(np.array([1]), np.array([[3.5, 3.0]]), np.zeros((1, 2)))
-    world.remove(np.array([2]))
+    world.move(np.array([0]), np.array([[2.5, 2.0]]), np.array([[0.1, 0.0]]))
+    world.move(np.array([1]), np.array([[3.5, 3.0]]), np.array([[0.0, 0.2]]))
+    kept, kept_v = world.read_state()
+    world.invalidate()
+    fresh, fresh_v = world.read_state()
+    np.testing.assert_array_equal(fresh, [[2.5, 2.0], [3.5, 3.0], [4.0, 4.0]])
+    np.testing.assert_array_equal(fresh_v, [[0.1, 0.0], [0.0, 0.2], [0.0, 0.0]])
+    np.testing.assert_array_equal(kept, fresh)
+    world.remove(np.array([2]))  # the kept read goes on across a removal
     pos, _ = world.read_state()
     world.invalidate()
-    fresh, _ = world.read_state()
-    np.testing.assert_array_equal(pos, fresh)
+    np.testing.assert_array_equal(pos, world.read_state()[0])

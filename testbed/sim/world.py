@@ -171,7 +171,6 @@ class PhysicsWorld:
         self._move_buf = pb.Buffer()
         self._dirty = True
         self._state: np.ndarray | None = None  # (n, 4) x, y, vx, vy of the last read, until it goes stale
-        self._moves_since_read = 0  # move() calls since the read behind _state
         self._ped_filter = pymunk.ShapeFilter(categories=PED_CATEGORY,
                                               mask=pymunk.ShapeFilter.ALL_MASKS() ^ GHOST_CATEGORY)
 
@@ -204,9 +203,7 @@ class PhysicsWorld:
             self._bodies = np.concatenate([self._bodies, added])
             self._ids = np.concatenate([self._ids, np.array([b.id for b in bodies], dtype=np.uintp)])
             self._dirty = True
-            if not self._state_is_exact():
-                self._state = None
-            elif self._state is not None:  # the kept read goes on, with the new bodies as set
+            if self._state is not None:  # the kept read goes on, with the new bodies as set
                 added_state = np.empty((len(bodies), 4))
                 added_state[:, 0:2] = [b.position for b in bodies]
                 added_state[:, 2:4] = [b.velocity for b in bodies]
@@ -227,9 +224,7 @@ class PhysicsWorld:
             self._bodies = self._bodies[keep]
             self._ids = self._ids[keep]
             self._dirty = True
-            if not self._state_is_exact():
-                self._state = None
-            elif self._state is not None:  # the others did not move: the kept read goes on without these
+            if self._state is not None:  # the others did not move: the kept read goes on without these
                 self._state = self._state[keep]
         return keep
 
@@ -270,19 +265,12 @@ class PhysicsWorld:
         by hand."""
         if self._state is None:
             records = self._records = self._read_records()
-            self._moves_since_read = 0
             if self._contiguous_state:  # records are exactly (x, y, vx, vy): gather whole rows
                 self._state = records.take(self._rows, axis=0)
             else:
                 self._state = records[self._rows[:, None], self._state_cols]
         state = self._state
         return state[:, 0:2].copy(), state[:, 2:4].copy()
-
-    def _state_is_exact(self) -> bool:
-        """Whether the kept state read is what the space holds. Each :meth:`move` writes everyone
-        else back as the last read gave them, so after a second move since that read the bodies of
-        the first may be back where they were read, while the kept read shows them moved."""
-        return self._moves_since_read <= 1
 
     def invalidate(self) -> None:
         """Forget the kept state read (for callers that moved bodies outside :meth:`step`)."""
@@ -293,7 +281,8 @@ class PhysicsWorld:
         in ``slots`` ``(k,)`` (between two steps; the kept state read follows).
 
         One batch write of every body's position and velocity: the others get back what the last
-        read gave them (the static body and the robot included), so nothing else moves."""
+        read gave them, updated by the moves since (the static body and the robot included), so
+        nothing else moves."""
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         if not slots.size:
             return
@@ -311,7 +300,9 @@ class PhysicsWorld:
         out[rows, self._pos_off:self._pos_off + 2] = positions
         out[rows, self._vel_off:self._vel_off + 2] = velocities
         pb.set_space_bodies(self.space, self._fields_move, self._move_buf)
-        self._moves_since_read += 1
+        # the read's records follow, so that a later move does not write these bodies back
+        records[rows, self._pos_off:self._pos_off + 2] = positions
+        records[rows, self._vel_off:self._vel_off + 2] = velocities
         self._state[slots, 0:2] = positions
         self._state[slots, 2:4] = velocities
 
