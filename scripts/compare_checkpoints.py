@@ -31,11 +31,55 @@ from testbed.experiments.stats import paired_difference, summarise_errors  # noq
 from testbed.parallel import Backend, Job, run_jobs, torch_threads  # noqa: E402
 
 
+ORACLE = "oracle_es"
+"""Diagnostic method: PG-ES guided by each query's TRUE future instead of the model's prediction (the
+STES top-32 re-ranked by similarity to the answer, then the model predicts with those examples): how
+much re-ranking the candidates could buy if the guide were perfect. Not a predictor one could run."""
+
+
+def _future_lookup(tracks, t_pred: int) -> dict:
+    """Each person's next ``t_pred`` positions ``(t_pred, 2)`` keyed by their position at a step (to
+    the micrometre), for every step from which the person stays observed that long."""
+    key = lambda p: (int(round(p[0] * 1e6)), int(round(p[1] * 1e6)))  # noqa: E731
+    pos, mask = tracks.positions, tracks.mask
+    out = {}
+    for t in range(len(pos) - t_pred):
+        ok = mask[t] & mask[t + 1: t + 1 + t_pred].all(axis=0)
+        for j in np.nonzero(ok)[0]:
+            out[key(pos[t, j])] = pos[t + 1: t + 1 + t_pred, j].astype(np.float64)
+    return out
+
+
+def _oracle_predictor(model, futures: dict, m: int):
+    from testbed.predict.trajicl.predictor import TrajICLPredictor
+
+    class OracleGuided(TrajICLPredictor):
+        def _predict_queries(self, query, query_mask, origin, filled):
+            self._first_pass = True
+            return super()._predict_queries(query, query_mask, origin, filled)
+
+        def _run(self, q_feat, q_tok_mask, index, origin):
+            pred = super()._run(q_feat, q_tok_mask, index, origin)
+            if self._first_pass:  # the STES pass: hand PG-ES the answer as its guide
+                self._first_pass = False
+                for i, o in enumerate(origin):
+                    gt = futures.get((int(round(o[0] * 1e6)), int(round(o[1] * 1e6))))
+                    if gt is not None:
+                        pred[i] = gt[None]
+                        self.guided += 1
+            return pred
+
+    p = OracleGuided(model=model, selection="pg_es", num_examples=m, pg_candidates=max(32, 2 * m))
+    p.guided = 0
+    return p
+
+
 def score_layout(checkpoints: dict[str, str], layout: EvalScene, cfg: AdaptationConfig, methods: tuple[str, ...],
                  threads: int = 1) -> dict:
     """Simulate ``layout`` once; per checkpoint label, per method: query ids and per-query errors."""
     from scenes import resolve_scene
     from testbed.data.windows import extract_windows
+    from testbed import T_PRED
     from testbed.predict.trajicl.checkpoint import load_checkpoint
 
     t0 = time.perf_counter()
@@ -44,13 +88,18 @@ def score_layout(checkpoints: dict[str, str], layout: EvalScene, cfg: Adaptation
         scene = resolve_scene(layout.spec)
         tracks = _simulate_with_tail(scene, cfg, cfg.seed + layout.seed)
         pool, _ = protocol_split(tracks, extract_windows(tracks, scene=scene.name), 0.8)
+        futures = _future_lookup(tracks, T_PRED) if ORACLE in methods else None
         for label, path in checkpoints.items():
             model, _ = load_checkpoint(path)
-            for r in evaluate_tracks(tracks, _predictors(model, pool, cfg, methods), file=layout.name,
-                                     query_stride=cfg.query_stride):
+            predictors = _predictors(model, pool, cfg, [m for m in methods if m != ORACLE])
+            if futures is not None:
+                predictors[ORACLE] = _oracle_predictor(model, futures, cfg.num_examples)
+            for r in evaluate_tracks(tracks, predictors, file=layout.name, query_stride=cfg.query_stride):
                 out[f"{label}:{r.predictor}"] = {"ids": [int(i) for i in r.query_ids],
                                                  "ade": list(map(float, r.per_query_ade)),
                                                  "fde": list(map(float, r.per_query_fde))}
+            if futures is not None:  # how many predicted rows got the answer as their guide
+                out[f"{label}:{ORACLE}"]["guided_rows"] = predictors[ORACLE].guided
     return {"per_query": out, "seconds": time.perf_counter() - t0}
 
 
@@ -68,6 +117,8 @@ def compare(parts: list[dict], labels: list[str], methods: tuple[str, ...]) -> d
     pairs += [(f"{lab}:{a}", f"{lab}:{b}") for lab in labels for a in ("pg_es_min", "pg_es_max")
               for b in ("stes", "zero_shot") if a in methods and b in methods]
     pairs += [(f"{lab}:stes", f"{lab}:zero_shot") for lab in labels if "stes" in methods and "zero_shot" in methods]
+    pairs += [(f"{lab}:{ORACLE}", f"{lab}:{b}") for lab in labels for b in ("stes", "pg_es_min")
+              if ORACLE in methods and b in methods]
     paired = [{"a": a, "b": b, "metric": "min_fde", **paired_difference(merged[a]["fde"], merged[b]["fde"],
                                                                         merged[a]["ids"])}
               for a, b in pairs if a in merged and b in merged]
