@@ -180,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
         f"\n## {g} ({sum(lay.group == g for lay in done)} layouts)\n\n" + markdown(v) for g, v in payload["by_group"].items())
     (out / "compare.md").write_text(text)
     print(text)
+    for f in report.failures:
+        print(f"failed layout {f.key} after {f.attempts} attempt(s): {f.error}", file=sys.stderr)
     return 1 if report.failures else 0
 
 
