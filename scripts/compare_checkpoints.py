@@ -37,10 +37,15 @@ STES top-32 re-ranked by similarity to the answer, then the model predicts with 
 much re-ranking the candidates could buy if the guide were perfect. Not a predictor one could run."""
 
 
+def _position_key(p) -> tuple[int, int]:
+    """A position [m] to the micrometre, as a dictionary key."""
+    return int(round(p[0] * 1e6)), int(round(p[1] * 1e6))
+
+
 def _future_lookup(tracks, t_pred: int) -> dict:
-    """Each person's next ``t_pred`` positions ``(t_pred, 2)`` keyed by their position at a step (to
-    the micrometre), for every step from which the person stays observed that long."""
-    key = lambda p: (int(round(p[0] * 1e6)), int(round(p[1] * 1e6)))  # noqa: E731
+    """Each person's next ``t_pred`` positions ``(t_pred, 2)`` keyed by :func:`_position_key` of
+    their position at a step, for every step from which the person stays observed that long."""
+    key = _position_key
     pos, mask = tracks.positions, tracks.mask
     out = {}
     for t in range(len(pos) - t_pred):
@@ -63,7 +68,7 @@ def _oracle_predictor(model, futures: dict, m: int):
             if self._first_pass:  # the STES pass: hand PG-ES the answer as its guide
                 self._first_pass = False
                 for i, o in enumerate(origin):
-                    gt = futures.get((int(round(o[0] * 1e6)), int(round(o[1] * 1e6))))
+                    gt = futures.get(_position_key(o))
                     if gt is not None:
                         pred[i] = gt[None]
                         self.guided += 1

@@ -61,13 +61,19 @@ def test_feature_cache_key_follows_the_weights(model):
     assert TrajICLPredictor(model=model, quantize="bf16")._feature_key != a._feature_key
 
 
-def test_int8_predicts_close_to_float32(model, windows):
+def _float32_and(model, windows, selection: str, quantize: str):
+    """Predictions of the same crowd in float32 and with ``quantize``, on one shared pool, and the
+    reduced-precision predictor."""
     pool = ExamplePool(capacity=500, n_agents=model.config.max_agents)
     pool.add(windows)
     past, mask = _crowd()
-    f32 = TrajICLPredictor(model=model, selection="stes", pool=pool).predict(past, mask)
-    q = TrajICLPredictor(model=model, selection="stes", pool=pool, quantize="int8")
-    i8 = q.predict(past, mask)
+    f32 = TrajICLPredictor(model=model, selection=selection, pool=pool).predict(past, mask)
+    other = TrajICLPredictor(model=model, selection=selection, pool=pool, quantize=quantize)
+    return f32, other.predict(past, mask), other
+
+
+def test_int8_predicts_close_to_float32(model, windows):
+    f32, i8, _ = _float32_and(model, windows, "stes", "int8")
     assert i8.shape == f32.shape and np.isfinite(i8).all()
     assert np.abs(i8 - f32).max() < 0.5  # same model, rounded weights: metres apart would be a bug
     assert isinstance(model.decoder.heads, torch.nn.Linear)  # the caller's model is left as it was
@@ -76,12 +82,7 @@ def test_int8_predicts_close_to_float32(model, windows):
 
 
 def test_bf16_predicts_close_to_float32_and_caches_float32_features(model, windows):
-    pool = ExamplePool(capacity=500, n_agents=model.config.max_agents)
-    pool.add(windows)
-    past, mask = _crowd()
-    f32 = TrajICLPredictor(model=model, selection="pg_es", pool=pool).predict(past, mask)
-    half = TrajICLPredictor(model=model, selection="pg_es", pool=pool, quantize="bf16")
-    b16 = half.predict(past, mask)
+    f32, b16, half = _float32_and(model, windows, "pg_es", "bf16")
     assert b16.dtype == np.float64 and b16.shape == f32.shape and np.isfinite(b16).all()
     assert 0 < np.abs(b16 - f32).max() < 0.5  # rounded arithmetic, same model
     assert half._pool_features(np.arange(3)).dtype == np.float32

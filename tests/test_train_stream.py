@@ -55,10 +55,10 @@ def test_stream_blocks_hold_at_most_k_shards_and_cover_each_epoch(dataset):
         assert stream.starts[i + 1] - stream.starts[i] == max(1, -(-n // 16))
 
 
-def test_streamed_training_resumes_bit_for_bit(dataset, tmp_path):
-    cfg = _config()
+def _assert_resume_is_bit_for_bit(cfg: TrainConfig, dataset, tmp_path) -> tuple:
+    """Train ``cfg`` in one go and stopped in stage 2 then resumed: the same weights. Returns the
+    uninterrupted run's result and checkpoint meta."""
     full = train(cfg, dataset, tmp_path / "full")
-    assert full.complete and full.val[2]["minfde"] > 0
     part = train(cfg, dataset, tmp_path / "part", stop_after=15)  # stops in stage 2
     assert not part.complete
     resumed = train(cfg, dataset, tmp_path / "part")
@@ -66,6 +66,12 @@ def test_streamed_training_resumes_bit_for_bit(dataset, tmp_path):
     b, _ = load_checkpoint(resumed.checkpoint)
     for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
         assert torch.equal(x, y), name
+    return full, meta
+
+
+def test_streamed_training_resumes_bit_for_bit(dataset, tmp_path):
+    full, meta = _assert_resume_is_bit_for_bit(_config(), dataset, tmp_path)
+    assert full.complete and full.val[2]["minfde"] > 0
     assert meta["train_config"]["stream_shards"] == 2
 
 
@@ -111,13 +117,5 @@ def test_queries_per_shard_draws_a_bounded_seeded_subset_and_keeps_every_window_
 def test_pg_es_examples_training_resumes_bit_for_bit(dataset, tmp_path):
     stage2 = StageConfig(steps=8, batch_size=8, warmup_steps=3, num_examples=3, pg_es_fraction=0.5,
                          pg_es_candidates=6)
-    cfg = _config(stage2=stage2, stream_queries_per_shard=60)
-    full = train(cfg, dataset, tmp_path / "full")
-    part = train(cfg, dataset, tmp_path / "part", stop_after=15)  # stops in stage 2
-    assert not part.complete
-    resumed = train(cfg, dataset, tmp_path / "part")
-    a, meta = load_checkpoint(full.checkpoint)
-    b, _ = load_checkpoint(resumed.checkpoint)
-    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items()):
-        assert torch.equal(x, y), name
+    _, meta = _assert_resume_is_bit_for_bit(_config(stage2=stage2, stream_queries_per_shard=60), dataset, tmp_path)
     assert meta["train_config"]["stage2"]["pg_es_fraction"] == 0.5

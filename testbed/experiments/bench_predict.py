@@ -69,8 +69,8 @@ POOL_SIZES = (1000, 10000, 100000)
 MEDIUM_FIELDS = dict(d_model=96, n_heads=4, d_ffn=384, n_temporal_layers=3, n_social_layers=2, n_icl_layers=4,
                      norm_first=True, dropout=0.0, rcpe_hidden=32, max_agents=16, coord_scale_m=4.0)
 """The planned ``medium`` TrajICL shape (used when the preset table has none)."""
-INT8_TOLERANCE = 0.01
-"""Largest relative change of minADE / minFDE for which int8 would be kept."""
+PRECISION_TOLERANCE = 0.01
+"""Largest relative change of minADE / minFDE for which int8 or bf16 would be kept."""
 METHODS = ("zero-shot", "stes", "pg_es")
 SHIFT_M, JITTER_M = 2.0, 0.02
 SIM_SECONDS_MAX = 900.0
@@ -362,11 +362,6 @@ def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed,
     return record
 
 
-def _int8_check(model, windows, size, past, mask, m, repeats, threads, scene, seed, say) -> dict:
-    """int8 against float32 at pool ``size`` (see :func:`_reduced_precision_check`)."""
-    return _reduced_precision_check("int8", model, windows, size, past, mask, m, repeats, threads, scene, seed, say)
-
-
 def _reduced_precision_check(kind, model, windows, size, past, mask, m, repeats, threads, scene, seed, say) -> dict:
     """``kind`` ("int8": dynamic int8 linear layers; "bf16": bfloat16 autocast) against float32 at pool
     ``size``: call times and minADE/minFDE (see the module docstring)."""
@@ -379,7 +374,7 @@ def _reduced_precision_check(kind, model, windows, size, past, mask, m, repeats,
     variants = (("fp32", model, "none"), ("int8", quantize_int8(model), "none") if kind == "int8"
                 else ("bf16", model, "bf16"))
     queries = accuracy_queries(scene, seed + 1, t_pred=cfg.t_pred)
-    out = {"pool_size": size, "tolerance": INT8_TOLERANCE, "methods": {}}
+    out = {"pool_size": size, "tolerance": PRECISION_TOLERANCE, "methods": {}}
     for method in METHODS:
         selection = "none" if method == "zero-shot" else method
         row = {}
@@ -390,7 +385,7 @@ def _reduced_precision_check(kind, model, windows, size, past, mask, m, repeats,
         row["speedup"] = row["fp32_ms"] / row[f"{kind}_ms"]
         row["min_ade_change"] = row[f"{kind}_min_ade"] / row["fp32_min_ade"] - 1
         row["min_fde_change"] = row[f"{kind}_min_fde"] / row["fp32_min_fde"] - 1
-        row["within_tolerance"] = bool(max(abs(row["min_ade_change"]), abs(row["min_fde_change"])) <= INT8_TOLERANCE)
+        row["within_tolerance"] = bool(max(abs(row["min_ade_change"]), abs(row["min_fde_change"])) <= PRECISION_TOLERANCE)
         out["methods"][method] = row
         say(f"  {kind} at pool {size}: {method} {row[f'{kind}_ms']:.1f} ms vs {row['fp32_ms']:.1f} ms float32, minADE "
             f"{100 * row['min_ade_change']:+.2f}%, minFDE {100 * row['min_fde_change']:+.2f}%")

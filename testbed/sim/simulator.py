@@ -464,7 +464,6 @@ class Simulator:
             if k:  # only pairs with a side that just moved can overlap now (the others did not before)
                 keep = (moved[i] | moved[j]).nonzero()[0]
                 i, j, radius_sum = i[keep], j[keep], radius_sum[keep]
-            if k:
                 d = pos[i] - pos[j]
             else:  # all pairs: one gather of both sides as (x/y, pair) rows, which numpy loops over faster
                 sides = np.ascontiguousarray(pos.T).take(nl.pair_index, axis=1)
