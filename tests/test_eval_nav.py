@@ -129,3 +129,29 @@ def test_trajicl_planner_runs_closed_loop_with_a_tiny_model(corridor):
                       predictor=predictor)
     assert rec["outcome"] in ("success", "collision", "timeout") and rec["steps"] >= 1
     assert len(predictor.pool) >= rec["pool_prefill"] > 0
+
+
+def test_fast_path_reaches_the_wrapper_and_the_records(corridor):
+    from testbed.experiments.eval_nav import episode_jobs, make_episode_env
+
+    env, _ = make_episode_env(corridor, 1.0, "mpc_cv", visible=True, fast_path=True)
+    assert env.fast is True
+    env, _ = make_episode_env(corridor, 1.0, "mpc_cv", visible=True)
+    assert env.fast is False
+    rec = run_episode(corridor, 1.0, 0, "mpc_cv", visible=True, time_limit=4.0, fast_path=True)
+    assert rec["fast_path"] is True
+    cfg = EvalNavConfig(layouts=(corridor,), densities=(1.0,), seeds=1, agents=("mpc_cv",), fast_path=True)
+    assert all(job.args[1]["fast_path"] for job in episode_jobs(cfg))
+
+
+def test_planner_variants_parse_fields_and_name_bad_ones():
+    from agents import MPCConfig
+    from testbed.experiments.planner_ab import variant_config
+
+    assert variant_config("new") == MPCConfig()
+    assert variant_config("near_steps=12,discount=0.95") == MPCConfig(near_steps=12, discount=0.95)
+    assert variant_config("old").w_near == 0.0
+    with pytest.raises(ValueError, match="nearsteps"):
+        variant_config("nearsteps=3")
+    with pytest.raises(ValueError, match="'x' is not a number"):
+        variant_config("near_steps=x")

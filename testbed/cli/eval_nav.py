@@ -66,6 +66,12 @@ def register(sub) -> None:
                    help="seconds of the scene's history prefilled into the example pool (default 60; 0: empty)")
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
     p.add_argument("--time-limit", type=duration, default=None, help="episode time limit [s] (default 50)")
+    p.add_argument("--fast-path", action=argparse.BooleanOptionalAction, default=None,
+                   help="predict with TrajICL (or the agent's predictor) only the people who pass the planner's "
+                        "reach test, constant velocity for the rest (testbed.env.relevance; default: off, "
+                        "on in --preset standard)")
+    p.add_argument("--n-max", type=count(1), default=None,
+                   help="people the robot observes, the nearest within sensor range (default 16; 64 in --preset standard)")
     p.add_argument("--out", default="runs/eval_nav", help="output folder (default runs/eval_nav)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--pool-study", action="store_true",
@@ -153,7 +159,9 @@ def sweep_config(args):
                                   seeds=pick(args.seeds, base.seeds), agents=tuple(pick(args.agents, base.agents)),
                                   visibility=pick(args.visibility, base.visibility),
                                   pool_warmup_s=pick(args.pool_warmup, base.pool_warmup_s),
-                                  checkpoint=args.checkpoint, time_limit=pick(args.time_limit, base.time_limit))
+                                  checkpoint=args.checkpoint, time_limit=pick(args.time_limit, base.time_limit),
+                                  fast_path=pick(args.fast_path, base.fast_path), n_max=pick(args.n_max, base.n_max),
+                                  env=dict(base.env))
 
 
 def _check_checkpoint(cfg) -> None:

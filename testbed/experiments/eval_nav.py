@@ -77,6 +77,8 @@ class EvalNavConfig:
     agents: names in :data:`agents.AGENTS`; visibility: one of :data:`VISIBILITY`;
     pool_warmup_s: seconds of prefilled pool history [s] (0: the pool starts empty);
     checkpoint: TrajICL checkpoint (None: the shipped one); time_limit [s]; n_max: people observed;
+    fast_path: predict with the agent's predictor only the people who pass the planner's reach test
+    (:mod:`testbed.env.relevance`), the rest by constant velocity (the closed loop's fast path);
     workers: default worker count of :func:`run_episodes` (None: the CPUs; an execution setting,
     it does not change any result); env: other CrowdNavEnv overrides.
     """
@@ -90,6 +92,7 @@ class EvalNavConfig:
     checkpoint: str | None = None
     time_limit: float = 50.0
     n_max: int = 16
+    fast_path: bool = False
     workers: int | None = None
     env: dict = field(default_factory=dict)
 
@@ -182,10 +185,11 @@ def pool_windows(layout: str, density: float, duration_s: float):
 
 def make_episode_env(layout: str, density: float, agent: str, *, visible: bool, time_limit: float = 50.0,
                      n_max: int = 16, pool_warmup_s: float = 0.0, checkpoint: str | None = None,
-                     predictor=None, env_overrides: dict | None = None):
+                     predictor=None, env_overrides: dict | None = None, fast_path: bool = False):
     """The env (wrapped with the agent's predictor when it has one) and the agent for one episode.
 
     predictor: use this predictor instead of the agent's registered one (e.g. a test model).
+    fast_path: the wrapper's fast path (see :class:`EvalNavConfig`).
     Returns ``(env, agent)``; ``env.predictor`` (when wrapped) is a :class:`PrefilledPredictor`.
     """
     from agents import AGENTS, make_agent, make_agent_predictor
@@ -201,13 +205,14 @@ def make_episode_env(layout: str, density: float, agent: str, *, visible: bool, 
             extra = {"checkpoint": checkpoint} if spec.predictor == "trajicl" and checkpoint else {}
             predictor = make_agent_predictor(agent, **extra)
         windows = pool_windows(layout, float(density), float(pool_warmup_s)) if pool_warmup_s > 0 else None
-        env = PredictionWrapper(env, PrefilledPredictor(predictor, windows), reset_pool_per_episode=True)
+        env = PredictionWrapper(env, PrefilledPredictor(predictor, windows), reset_pool_per_episode=True,
+                                fast=fast_path)
     return env, make_agent(agent, env=env)
 
 
 def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: bool, time_limit: float = 50.0,
                 n_max: int = 16, pool_warmup_s: float = 0.0, checkpoint: str | None = None, predictor=None,
-                env_overrides: dict | None = None, on_step=None) -> dict:
+                env_overrides: dict | None = None, on_step=None, fast_path: bool = False) -> dict:
     """Run one seeded episode; returns its record (metrics, outcome, timing, online errors).
 
     on_step(env, agent, obs, info): called after reset and after every step (for recordings).
@@ -220,7 +225,7 @@ def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: 
     t0 = time.perf_counter()
     env, ag = make_episode_env(layout, density, agent, visible=visible, time_limit=time_limit, n_max=n_max,
                                pool_warmup_s=pool_warmup_s, checkpoint=checkpoint, predictor=predictor,
-                               env_overrides=env_overrides)
+                               env_overrides=env_overrides, fast_path=fast_path)
     recorder = RecordNavMetrics(env)
     obs, info = recorder.reset(seed=seed)
     ag.reset(seed)
@@ -242,7 +247,9 @@ def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: 
     errors = [[p + prefill, a, f] for p, a, f in getattr(env, "error_history", [])]
     return {"layout": layout, "density": float(density), "seed": int(seed), "agent": agent, "visible": bool(visible),
             **m.to_dict(), "collision_appeared": appeared, "act_ms_mean": 1e3 * float(np.mean(act_times)), "act_ms_max": 1e3 * float(np.max(act_times)),
-            "wall_s": time.perf_counter() - t0, "pool_prefill": int(prefill), "errors": errors}
+            "wall_s": time.perf_counter() - t0, "pool_prefill": int(prefill), "fast_path": bool(fast_path), "n_max": int(n_max),
+            "env_overrides": dict(env_overrides or {}),
+            "errors": errors}
 
 
 def _episode_key(job: dict) -> str:
@@ -267,7 +274,7 @@ def _episode_job(job: dict, common: dict) -> dict:
 def episode_jobs(cfg: EvalNavConfig) -> list[Job]:
     """The sweep's episodes as jobs, in :meth:`EvalNavConfig.jobs` order (key: agent@visibility/layout/density/seed)."""
     common = {"time_limit": cfg.time_limit, "n_max": cfg.n_max, "pool_warmup_s": cfg.pool_warmup_s,
-              "checkpoint": cfg.checkpoint, "env_overrides": dict(cfg.env)}
+              "checkpoint": cfg.checkpoint, "env_overrides": dict(cfg.env), "fast_path": cfg.fast_path}
     return [Job(_episode_key(j), _episode_job, (j, common)) for j in cfg.jobs()]
 
 
@@ -435,7 +442,9 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
           f"layouts: {', '.join(cfg.layouts)}; densities: {', '.join(f'{d:g}' for d in cfg.densities)}; "
           f"{cfg.seeds} seeds per cell; visibility: {cfg.visibility} (robot "
           f"{'/'.join(sorted({'visible' if r['visible'] else 'invisible' for r in records}))}); "
-          f"pool warm-up {cfg.pool_warmup_s:g} s. Rates: % [Wilson 95 % interval].", "",
+          f"pool warm-up {cfg.pool_warmup_s:g} s; the {cfg.n_max} nearest people observed"
+          f"{'; fast path (TrajICL for the people in reach, constant velocity for the rest)' if cfg.fast_path else ''}. "
+          "Rates: % [Wilson 95 % interval].", "",
           "## Per agent and density (all layouts)", "", markdown_table(summary["by_density"]), "",
           f"## Targets at density {target_density(cfg):g}", ""] + [f"- {t}" for t in summary["targets"]] + [
           "", "## Paired comparisons (same layouts, densities and seeds)", "",
@@ -480,7 +489,9 @@ def merge_records(folders: list[str | Path]) -> tuple[list[dict], EvalNavConfig]
                         seeds=max(r["seed"] for r in records) + 1,
                         agents=tuple(dict.fromkeys(r["agent"] for r in records)),
                         visibility="both" if len(vis) > 1 else "auto",
-                        pool_warmup_s=float(records[0].get("pool_warmup_s", 60.0)))
+                        pool_warmup_s=float(records[0].get("pool_warmup_s", 60.0)),
+                        fast_path=all(r.get("fast_path", False) for r in records),
+                        n_max=int(records[0].get("n_max", 16)), env=dict(records[0].get("env_overrides", {})))
     return records, cfg
 
 

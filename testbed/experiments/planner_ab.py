@@ -1,52 +1,92 @@
-"""The MPC before and after issue 13's planner changes, on the same episodes (robot invisible).
+"""An MPC planner variant against another on the same episodes (robot invisible).
 
-``python -m testbed.experiments.planner_ab AGENT LAYOUT[,LAYOUT] DENSITY SEEDS old|new`` prints the
-collision / spawned-onto-robot / success counts and one JSON line of (layout, seed, outcome,
-appeared) per episode. ``old`` is :class:`agents.MPCConfig` as it was (2 sampled instants per step,
-16 headings, no near-term tier, no evasive samples); ``new`` the current defaults.
+``python -m testbed.experiments.planner_ab AGENT LAYOUT[,LAYOUT] DENSITY SEEDS VARIANT`` prints the
+collision / spawned-onto-robot / success / timeout counts, the mean time to goal, and one JSON line
+of (layout, seed, outcome, appeared, time_to_goal) per episode. VARIANT: ``old`` is
+:class:`agents.MPCConfig` as it was before issue 13 (2 sampled instants per step, 16 headings, no
+near-term tier, no evasive samples); ``new`` the current defaults; ``field=value[,field=value]``
+the current defaults with those fields changed (e.g. ``near_steps=12,discount=0.95``). The robot
+observes the ``PLANNER_AB_N_MAX`` (default 16) nearest people.
+Tune planner settings on training layouts (``procedural:<family>?seed=<i>``, i below
+``scenes.splits.HELD_OUT_SEED_BASE``), never on the layouts the standard sweep reports.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 
 OLD = dict(substeps=2, headings=16, w_near=0.0, evade_people=0)
 
 
-def run(agent: str, layouts: list[str], density: float, seeds: int, which: str) -> list[tuple]:
+def variant_config(which: str):
+    """The :class:`agents.MPCConfig` of a VARIANT (see the module docstring)."""
+    import dataclasses
+
     from agents import MPCConfig
+
+    if which == "old":
+        return MPCConfig(**OLD)
+    if which == "new":
+        return MPCConfig()
+    fields = {f.name: f.type for f in dataclasses.fields(MPCConfig)}
+    changes = {}
+    for item in which.split(","):
+        name, sep, value = item.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"planner_ab: variant item {item!r}: expected field=value with a field of "
+                             f"MPCConfig ({', '.join(fields)})")
+        try:
+            changes[name] = float(value) if fields[name] in (float, "float") else int(value)
+        except ValueError:
+            raise ValueError(f"planner_ab: variant item {item!r}: {value!r} is not a number") from None
+    return MPCConfig(**changes)
+
+
+def run(agent: str, layouts: list[str], density: float, seeds: int, which: str, n_max: int = 16) -> list[tuple]:
     from testbed.experiments.eval_nav import make_episode_env
 
+    config = variant_config(which)
     out = []
     for layout in layouts:
         for seed in range(seeds):
-            env, ag = make_episode_env(layout, density, agent, visible=False)
-            if which == "old":
-                ag.config = MPCConfig(**OLD)
+            env, ag = make_episode_env(layout, density, agent, visible=False, n_max=n_max)
+            ag.config = config
             obs, info = env.reset(seed=seed)
             ag.reset(seed)
+            steps = 0
             while True:
                 obs, _, term, trunc, info = env.step(ag.act(obs))
+                steps += 1
                 if term or trunc:
                     break
-            out.append((layout, seed, info["outcome"], bool(info.get("collision_appeared", False))))
+            ttg = steps * env.unwrapped.dt if info["outcome"] == "success" else None
+            out.append((layout, seed, info["outcome"], bool(info.get("collision_appeared", False)), ttg))
     return out
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 5 or argv[4] not in ("old", "new"):
+    if len(argv) != 5:
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2
     agent, layouts, density, seeds, which = argv[0], argv[1].split(","), float(argv[2]), int(argv[3]), argv[4]
+    n_max = int(os.environ.get("PLANNER_AB_N_MAX", "16"))
+    try:
+        variant_config(which)
+    except (ValueError, TypeError) as e:
+        print(e, file=sys.stderr)
+        return 2
     t0 = time.time()
-    res = run(agent, layouts, density, seeds, which)
+    res = run(agent, layouts, density, seeds, which, n_max)
     col = sum(r[2] == "collision" for r in res)
-    print(agent, which, density, "n", len(res), "collisions", col, "appeared",
+    ttg = [r[4] for r in res if r[4] is not None]
+    print(agent, which, density, "n_max", n_max, "n", len(res), "collisions", col, "appeared",
           sum(r[2] == "collision" and r[3] for r in res), "success", sum(r[2] == "success" for r in res),
-          "wall", round(time.time() - t0))
+          "timeouts", sum(r[2] == "timeout" for r in res),
+          "time_to_goal", round(sum(ttg) / max(len(ttg), 1), 2), "wall", round(time.time() - t0))
     print(json.dumps(res))
     return 0
 
