@@ -10,6 +10,11 @@ Every decision step (:meth:`PredictiveMPC.act`):
    evasive samples (holonomic): for the ``evade_people`` people predicted closest over the next
    ``near_steps`` steps, moving straight away from them and perpendicular to their motion on either
    side, at full and half speed, for ``switch_steps`` steps then following the goal field, or held.
+   When even the best of these expects a collision within the horizon (dense crowds), a **beam
+   search** (holonomic, ``search_beam``) adds sequences that change velocity at every step: depth by
+   depth it extends the kept sequences by standing still or one of 3 speeds x ``search_headings``
+   directions and keeps those with the fewest expected collisions so far (then nearest the goal).
+   It can weave, wait and go on where every held control collides; the cost below chooses among all.
 2. **Rolls them out** to positions ``X (S, H+1, 2)`` [m] (unicycle: the env's chord-of-arc motion).
 3. **Scores** them, vectorised over samples x pedestrians x modes per horizon step:
 
@@ -73,6 +78,11 @@ class MPCConfig:
     discount: weight decay per step of the people costs (later predictions are less certain).
     near_steps / w_near: the safety tier (expected collisions in the first steps, see the module
     docstring). evade_people: people whose threat generates evasive samples (0: none).
+    search_beam / search_steps / search_headings: the beam search (holonomic; 0: none), run when the
+    best of the other samples expects a collision within the horizon: the ``search_beam`` best
+    velocity sequences over the first ``search_steps`` steps (at most H), each step choosing among standing
+    still and 3 speeds x ``search_headings`` directions, join the samples; the search counts
+    collisions with the first ``search_modes`` modes of each person (the cost then scores all).
     max_modes: modes used per person (the first ones). patch_resolution: cell [m] of the
     observation's occupancy patch (for the observation-only field). substeps: instants per step at
     which clearance to people is checked (0: exact closest approach along the step).
@@ -100,6 +110,10 @@ class MPCConfig:
     near_steps: int = 3
     w_near: float = 300.0
     evade_people: int = 3
+    search_beam: int = 16
+    search_steps: int = 12
+    search_headings: int = 8
+    search_modes: int = 4
     max_modes: int = 20
     substeps: int = 0
     patch_resolution: float = 0.25
@@ -113,6 +127,10 @@ class MPCConfig:
         if not 0 <= self.switch_steps <= self.horizon or self.perturbed < 0:
             raise ValueError(f"MPCConfig: need 0 <= switch_steps <= horizon and perturbed >= 0, got "
                              f"{self.switch_steps}, {self.perturbed}")
+        if self.search_beam < 0 or min(self.search_steps, self.search_headings, self.search_modes) < 1:
+            raise ValueError(f"MPCConfig: need search_beam >= 0 and search_steps, search_headings, search_modes "
+                             f">= 1, got {self.search_beam}, {self.search_steps}, {self.search_headings}, "
+                             f"{self.search_modes}")
         if self.substeps < 0 or self.near_steps < 0 or self.evade_people < 0:
             raise ValueError(f"MPCConfig: substeps, near_steps and evade_people must be >= 0, got "
                              f"{self.substeps}, {self.near_steps}, {self.evade_people}")
@@ -157,6 +175,16 @@ class PredictiveMPC(Agent):
         terms = self._costs(X, V, vel, goal, field, people, radii)
         total = sum(terms.values())
         best = int(np.argmin(total))
+        if (self.config.search_beam and robot.kinematics == "holonomic" and len(people)
+                and terms["collision"][best] + terms["near"][best] > 0):
+            # the best sample expects a collision somewhere in the horizon: search for a way round
+            more, more_track = self._search_samples(pos, people, radii, field)
+            X2, V2, U2 = self._rollout(more, more_track, pos, heading, goal, field)
+            terms2 = self._costs(X2, V2, vel, goal, field, people, radii)
+            X, V, U = np.concatenate([X, X2]), np.concatenate([V, V2]), np.concatenate([U, U2])
+            terms = {name: np.concatenate([t, terms2[name]]) for name, t in terms.items()}
+            total = sum(terms.values())
+            best = int(np.argmin(total))
         self.last_cost = {name: float(t[best]) for name, t in terms.items()}
         self.plan = X[best].copy()
         self._warm = np.concatenate([U[best, 1:], U[best, -1:]], axis=0)
@@ -225,6 +253,66 @@ class PredictiveMPC(Agent):
             warm = np.concatenate([self._warm[None], self._warm[None] + noise])
             parts.append(warm), flags.append(np.zeros((len(warm), H), bool))
         return np.concatenate(parts), np.concatenate(flags)
+
+    def _search_samples(self, pos: np.ndarray, people: np.ndarray, radii: np.ndarray,
+                        field: NavigationField) -> tuple[np.ndarray, np.ndarray]:
+        """Controls ``(B, H, 2)`` and follow-the-field flags from a beam search (holonomic).
+
+        Depth by depth over the first ``search_steps`` steps, every kept sequence is extended by each
+        action (standing still, 3 speeds x ``search_headings`` directions); an extension that comes
+        within ``obstacle_margin`` of an obstacle is dropped; the rest are ranked by their expected
+        collisions so far (each step's fraction of modes closer than ``ped_margin``, the
+        ``_people_costs`` test), then by the goal distance of their end, and the best
+        ``search_beam``, at most one per 0.1 m cell, are kept. The survivors follow the goal field for
+        the rest of the horizon and join the other samples (the cost then chooses among all).
+        Unlike the lattice, whose samples hold one control, the search can weave: side-step, wait,
+        go on."""
+        cfg, robot = self.config, self.robot
+        H, dt = cfg.horizon, robot.dt
+        D = min(cfg.search_steps, H)
+        ang = 2 * np.pi * (np.arange(cfg.search_headings) + 0.5) / cfg.search_headings
+        dirs = np.stack([np.cos(ang), np.sin(ang)], -1)
+        speeds = robot.v_max * np.array([1 / 3, 2 / 3, 1.0])
+        acts = np.concatenate([np.zeros((1, 2)), (speeds[:, None, None] * dirs[None]).reshape(-1, 2)])  # (A, 2)
+        A = len(acts)
+        people = people[:, :cfg.search_modes]
+        n, K = people.shape[:2]
+        P = people.reshape(n * K, people.shape[2], 2)
+        rr = np.repeat(radii + robot.radius, K)
+        dist0 = np.linalg.norm(P - pos, axis=-1) - rr[:, None]  # (M, H+1) from the robot's start
+        stride = np.linalg.norm(np.diff(P, axis=1), axis=-1)  # (M, H)
+        x = pos[None].astype(np.float64)  # (b, 2) ends of the kept sequences
+        seq = np.zeros((1, 0, 2))
+        hits = np.zeros(1)
+        for h in range(1, D + 1):
+            x0 = np.repeat(x, A, axis=0)
+            x1 = x0 + np.tile(acts, (len(x), 1)) * dt
+            h_new = np.repeat(hits, A)
+            # only (person, mode) pairs that can come within ped_margin of where the robot can be
+            cols = np.flatnonzero(np.minimum(dist0[:, h - 1], dist0[:, h]) - 0.5 * stride[:, h - 1]
+                                  < robot.v_max * dt * h + cfg.ped_margin)
+            if len(cols):
+                c = _closest_approach(x0, x1, P[cols, h - 1], P[cols, h]) - rr[cols][None]
+                h_new = h_new + (c < cfg.ped_margin).sum(axis=1) / K
+            mid = 0.5 * (x0 + x1)
+            ok = np.minimum(field.clearance(x1), field.clearance(mid)) - robot.radius >= cfg.obstacle_margin
+            if not ok.any():
+                break
+            idx = np.flatnonzero(ok)
+            togo = field.goal_distance(x1[idx])
+            order = idx[np.lexsort((togo, h_new[idx]))]  # fewest collisions, then nearest the goal
+            _, first = np.unique(np.floor(x1[order] / 0.1).astype(np.int64), axis=0, return_index=True)
+            keep = order[np.sort(first)][:cfg.search_beam]
+            parent = keep // A
+            seq = np.concatenate([seq[parent], acts[keep % A][:, None]], axis=1)
+            x, hits = x1[keep], h_new[keep]
+        d = seq.shape[1]
+        controls = np.zeros((len(seq), H, 2))
+        controls[:, :d] = seq
+        controls[:, d:, 0] = robot.v_max
+        track = np.zeros((len(seq), H), bool)
+        track[:, d:] = True
+        return controls, track
 
     def _evasive_directions(self, pos: np.ndarray, people: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """Unit directions ``(E, 2)``: away from, and perpendicular to the motion of, each of the
@@ -343,14 +431,7 @@ class PredictiveMPC(Agent):
                 continue
             p0, p1, r = P[cols, h - 1], P[cols, h], rr[cols]
             if cfg.substeps == 0:
-                # relative position rel = x0 - p0 and its change d = dx - dp over the step, as (S, m)
-                # dot products from matrix products (S, 2) x (2, m); closest approach at t in [0, 1]
-                x0, dx, dp = X[:, h - 1], X[:, h] - X[:, h - 1], p1 - p0
-                rr_ = (x0 * x0).sum(1)[:, None] + (p0 * p0).sum(1)[None] - 2.0 * (x0 @ p0.T)
-                rd = ((x0 * dx).sum(1)[:, None] - x0 @ dp.T - (dx @ p0.T) + (p0 * dp).sum(1)[None])
-                dd = (dx * dx).sum(1)[:, None] + (dp * dp).sum(1)[None] - 2.0 * (dx @ dp.T)
-                t = np.clip(-rd / np.maximum(dd, 1e-12), 0.0, 1.0)
-                c = np.sqrt(np.maximum(rr_ + t * (2.0 * rd + t * dd), 0.0)) - r  # (S, m) clearance [m]
+                c = _closest_approach(X[:, h - 1], X[:, h], p0, p1) - r  # (S, m) clearance [m]
             else:
                 dmin = None
                 for a in subs:
@@ -399,6 +480,19 @@ class PredictiveMPC(Agent):
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
         return {"goal": goal_cost, "obstacle": obstacle_cost, "collision": cfg.w_collision * collision,
                 "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near}
+
+
+def _closest_approach(x0: np.ndarray, x1: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Smallest centre distance ``(S, m)`` [m] between robots moving x0 -> x1 ``(S, 2)`` and people
+    moving p0 -> p1 ``(m, 2)``, both linearly over the same interval (exact closest approach)."""
+    # relative position rel = x0 - p0 and its change d = dx - dp over the step, as (S, m) dot
+    # products from matrix products (S, 2) x (2, m); closest approach at t in [0, 1]
+    dx, dp = x1 - x0, p1 - p0
+    rr_ = (x0 * x0).sum(1)[:, None] + (p0 * p0).sum(1)[None] - 2.0 * (x0 @ p0.T)
+    rd = ((x0 * dx).sum(1)[:, None] - x0 @ dp.T - (dx @ p0.T) + (p0 * dp).sum(1)[None])
+    dd = (dx * dx).sum(1)[:, None] + (dp * dp).sum(1)[None] - 2.0 * (dx @ dp.T)
+    t = np.clip(-rd / np.maximum(dd, 1e-12), 0.0, 1.0)
+    return np.sqrt(np.maximum(rr_ + t * (2.0 * rd + t * dd), 0.0))
 
 
 def _descent_direction(field: NavigationField, points: np.ndarray, goal: np.ndarray, h: float = 0.1) -> np.ndarray:

@@ -139,6 +139,41 @@ def test_people_cost_matches_a_brute_force_loop(substeps):
     np.testing.assert_allclose(near, ref_n, atol=1e-9)
 
 
+def test_search_finds_the_fewest_collisions_of_a_brute_force_enumeration(room):
+    """With a beam as wide as every distinct end cell, a 2-step search over 13 actions keeps a
+    sequence with the fewest expected collisions of all 169, counted by the brute-force loop."""
+    rng = np.random.default_rng(5)
+    cfg = MPCConfig(horizon=4, search_beam=400, search_steps=2, search_headings=4)
+    env = CrowdNavEnv(scene=room)
+    env.reset(seed=0)
+    mpc = PredictiveMPC(RobotModel(), cfg, map_knowledge=MapKnowledge.from_env(env))
+    pos, goal = np.array([3.0, 3.0]), np.array([7.0, 3.0])
+    field = mpc.map.field(goal)
+    n, K = 6, 3
+    people = pos + rng.uniform(-1.2, 1.2, (n, 1, 1, 2)) + np.cumsum(rng.normal(0, 0.25, (n, K, cfg.horizon + 1, 2)), axis=2)
+    radii = np.full(n, 0.25)
+    controls, track = mpc._search_samples(pos, people, radii, field)
+    assert controls.shape[1:] == (cfg.horizon, 2) and not track[:, :2].any() and track[:, 2:].all()
+    assert (np.linalg.norm(controls[:, :2], axis=-1) <= mpc.robot.v_max + 1e-9).all()
+
+    def hits(seq):  # expected collisions of a 2-step velocity sequence, brute force
+        x, total = pos.copy(), 0.0
+        for h, u in enumerate(seq, start=1):
+            x1 = x + u * mpc.robot.dt
+            for i in range(n):
+                for k in range(K):
+                    d = _closest_approach(x, x1, people[i, k, h - 1], people[i, k, h])
+                    total += (d - radii[i] - mpc.robot.radius < cfg.ped_margin) / K
+            x = x1
+        return total
+
+    ang = 2 * np.pi * (np.arange(4) + 0.5) / 4
+    acts = [np.zeros(2)] + [v * np.array([np.cos(a), np.sin(a)]) for v in (1 / 3, 2 / 3, 1.0) for a in ang]
+    best = min(hits((a, b)) for a in acts for b in acts)
+    found = min(hits(tuple(c[:2])) for c in controls)
+    assert found == pytest.approx(best, abs=1e-9)
+
+
 def test_mpc_steps_aside_when_a_person_walks_into_a_standing_robot():
     """A person 1.4 m ahead walks straight at the robot (which is invisible to them) at 1.3 m/s:
     standing still collides in the second step; the plan must keep clear along every step's motion."""
