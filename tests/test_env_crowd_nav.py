@@ -275,3 +275,21 @@ def test_density_scales_the_crowd(corridor):
     dense = CrowdNavEnv(scene=corridor, density=2.0)
     assert dense.scene.flows[0].rate == pytest.approx(4 * sparse.scene.flows[0].rate)
     assert dense.scene.sim.initial_population > sparse.scene.sim.initial_population
+
+
+def test_avoid_sources_keeps_start_and_goal_off_the_spawn_regions(corridor):
+    """The corridor spawns people in x < 1.4 (west) and x > 12.6 (east); a robot of radius 0.3 m
+    started or sent there would be spawned onto. With avoid_sources no start or goal disc touches them."""
+    def ends(**kw):
+        env = CrowdNavEnv(scene=corridor, min_goal_distance=2.0, max_goal_distance=12.0, warmup=0.0, **kw)
+        out = []
+        for seed in range(60):
+            _, info = env.reset(seed=seed)
+            out += [info["start"][0], info["goal"][0]]
+        return np.array(out)
+
+    r = 0.3  # the robot's default radius
+    x = ends()
+    assert ((x < 1.4 + r) | (x > 12.6 - r)).any()  # the default draws some inside: the test can fail
+    x = ends(avoid_sources=True)
+    assert ((x >= 1.4 + r) & (x <= 12.6 - r)).all(), x.min()

@@ -83,6 +83,8 @@ def test_cli_slice_of_the_preset_then_merge(tmp_path, capsys):
         assert {"agent", "density", "episodes", "success", "collision", "collision_lo", "collision_hi",
                 "time_to_goal", "collision_appeared"} <= set(row)
         assert row["episodes"] == 2
+    assert res["config"]["n_max"] == STANDARD.n_max and res["config"]["fast_path"] is STANDARD.fast_path
+    assert res["config"]["env"] == STANDARD.env == {"avoid_sources": True}
     assert main(["eval-nav", "--merge", str(tmp_path / "nope"), "--out", str(tmp_path / "m")]) == 2
     assert "episodes.jsonl" in capsys.readouterr().err
 

@@ -44,8 +44,9 @@ def _need(obj, ok: bool, name: str, what: str) -> None:
 class TaskConfig:
     """The episode: which scene (``scene`` spec, ``scene_seed`` for procedural ones, ``density`` x its
     arrival rates), where the robot starts and goes (goal ``min_goal_distance`` .. ``max_goal_distance``
-    [m] away, start ``start_clearance`` [m] clear of people), ``time_limit`` [s], ``warmup`` [s] of
-    crowd before the robot enters."""
+    [m] away, start ``start_clearance`` [m] clear of people; with ``avoid_sources`` both start and
+    goal lie outside every flow's source region, so nobody is spawned onto a robot waiting at either),
+    ``time_limit`` [s], ``warmup`` [s] of crowd before the robot enters."""
 
     scene: str = "plaza_pillars"
     scene_seed: int = 0
@@ -53,6 +54,7 @@ class TaskConfig:
     min_goal_distance: float = 6.0
     max_goal_distance: float = 14.0
     start_clearance: float = 0.5
+    avoid_sources: bool = False
     time_limit: float = 50.0
     warmup: float = 4.0
 
@@ -107,7 +109,7 @@ class ObservationConfig:
 
 FLAT_ARGUMENTS = {
     **{n: ("task", n) for n in ("scene", "scene_seed", "density", "min_goal_distance", "max_goal_distance",
-                                "start_clearance", "time_limit", "warmup")},
+                                "start_clearance", "avoid_sources", "time_limit", "warmup")},
     **{n: ("robot", n) for n in ("kinematics", "v_max", "omega_max", "goal_radius")},
     "robot_radius": ("robot", "radius"), "robot_visible": ("robot", "visible"),
     **{n: ("observation", n) for n in ("n_max", "patch_cells", "patch_resolution", "n_rays", "ray_range",

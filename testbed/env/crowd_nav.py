@@ -143,7 +143,8 @@ class CrowdNavEnv(gym.Env):
     perceived pasts are those seen from the start position). Start: uniform over the robot's free space
     (0.1 m beyond its radius from obstacles and walls), at least ``start_clearance`` [m] from everyone;
     goal: uniform over the free space of the start's connected component at a straight distance in
-    [``min_goal_distance``, ``max_goal_distance``] [m]. ``reset(options={"start": xy, "goal": xy})``
+    [``min_goal_distance``, ``max_goal_distance``] [m]; with ``avoid_sources=True`` neither lies in (or
+    within the robot's radius of) a region where a flow spawns people. ``reset(options={"start": xy, "goal": xy})``
     fixes either. Everything random comes from ``reset(seed=...)``.
 
     ## Episode End
@@ -176,7 +177,7 @@ class CrowdNavEnv(gym.Env):
     scene (spec, default "plaza_pillars"), scene_seed (layout seed of procedural specs; the layout is
     fixed per env), density (multiplies arrival rates and populations), kinematics, v_max [m/s],
     omega_max [rad/s], robot_radius [m], robot_visible, goal_radius [m], min/max_goal_distance [m],
-    start_clearance [m], time_limit [s], warmup [s], n_max, patch_cells, patch_resolution [m], n_rays,
+    start_clearance [m], avoid_sources, time_limit [s], warmup [s], n_max, patch_cells, patch_resolution [m], n_rays,
     ray_range [m], privileged_future, perception (:class:`~testbed.env.perception.PerceptionConfig`:
     sensor_range 10 m, occlusion on, noise_std 0 m, drop_probability 0), reward, sim.
 
@@ -275,7 +276,7 @@ class CrowdNavEnv(gym.Env):
         now = self._crowd[0]
         start, goal = self.static_map.sample_start_goal(
             rng, now.positions, now.radii, min_distance=cfg.task.min_goal_distance, max_distance=cfg.task.max_goal_distance,
-            ped_clearance=cfg.task.start_clearance)
+            ped_clearance=cfg.task.start_clearance, avoid_sources=cfg.task.avoid_sources)
         start = self._option_xy(options, "start", start)
         goal = self._option_xy(options, "goal", goal)
         sim.add_robot(cfg.robot.radius, start, cfg.robot.visible)

@@ -168,14 +168,17 @@ class StaticMap:
 
     def sample_start_goal(self, rng: np.random.Generator, ped_positions: np.ndarray, ped_radii: np.ndarray, *,
                           min_distance: float, max_distance: float, wall_margin: float = 0.1,
-                          ped_clearance: float = 0.5, tries: int = 200) -> tuple[np.ndarray, np.ndarray]:
+                          ped_clearance: float = 0.5, tries: int = 200,
+                          avoid_sources: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """A start and a goal [m] ``(2,)`` each, in one connected component of the robot's free space.
 
         Start: uniform over free cells at least ``wall_margin`` [m] beyond the robot radius from
         obstacles and walls, jittered uniformly within its cell, and at least ``ped_clearance`` [m]
         (surface to surface) from every pedestrian ``(n, 2)``, ``(n,)`` [m]. Goal: uniform over the
         same kind of cells of the start's component whose straight distance from the start lies in
-        [``min_distance``, ``max_distance``] [m], jittered. RuntimeError after ``tries`` failed starts.
+        [``min_distance``, ``max_distance``] [m], jittered. ``avoid_sources``: neither lies on a cell
+        whose robot-sized disc (plus the jitter) touches a flow's source region. RuntimeError after
+        ``tries`` failed starts.
         """
         if len(self._cells) == 0:
             raise RuntimeError(f"StaticMap: scene {self.scene.name!r} has no free space for a robot of "
@@ -183,9 +186,12 @@ class StaticMap:
         res = self.grid.resolution
         centers = self.cell_centers(np.arange(len(self._cells)))
         safe = self.clearance(centers) >= self.robot_radius + wall_margin + res / np.sqrt(2)
+        if avoid_sources:
+            safe &= ~self._near_sources(centers, self.robot_radius + res / np.sqrt(2))
         nodes = np.flatnonzero(safe)
         if len(nodes) == 0:
-            raise RuntimeError(f"StaticMap: scene {self.scene.name!r}: no cell {wall_margin} m clear of the walls")
+            raise RuntimeError(f"StaticMap: scene {self.scene.name!r}: no cell {wall_margin} m clear of the walls"
+                               + (" and outside the source regions" if avoid_sources else ""))
         ped_positions = np.asarray(ped_positions, dtype=float).reshape(-1, 2)
         ped_radii = np.asarray(ped_radii, dtype=float)
         for _ in range(tries):
@@ -204,6 +210,14 @@ class StaticMap:
             return start, goal
         raise RuntimeError(f"StaticMap: scene {self.scene.name!r}: no start/goal pair found in {tries} tries "
                            f"(distance {min_distance}-{max_distance} m, {ped_clearance} m from people)")
+
+    def _near_sources(self, points: np.ndarray, margin: float) -> np.ndarray:
+        """``(n,)`` bool: within ``margin`` [m] of a region some flow spawns people in."""
+        names = {f.source for f in self.scene.flows}
+        zones = [r.to_shapely().buffer(margin) for r in self.scene.regions if r.name in names]
+        if not zones:
+            return np.zeros(len(points), bool)
+        return shapely.contains_xy(shapely.union_all(zones), points[:, 0], points[:, 1])
 
     def goal_field(self, goal: np.ndarray, near: float = 1.0) -> GoalField:
         """Geodesic distance field to ``goal`` ``(2,)`` [m]: Dijkstra from the free cells within

@@ -20,7 +20,7 @@ edit :data:`STANDARD_LAYOUTS` to change it).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -52,7 +52,7 @@ STANDARD_PAIRS = (("mpc_trajicl", "mpc_cv"), ("mpc_trajicl", "mpc_oracle"), ("mp
 @dataclass(frozen=True)
 class Preset:
     """A named sweep: layouts, densities, seeds per cell, agents, visibility, pool warm-up [s],
-    time limit [s]."""
+    time limit [s], people observed (n_max), the predictors' fast path, other CrowdNavEnv settings."""
 
     layouts: tuple[str, ...]
     densities: tuple[float, ...]
@@ -61,9 +61,19 @@ class Preset:
     visibility: str = "both"
     pool_warmup_s: float = 60.0
     time_limit: float = 40.0
+    n_max: int = 16
+    fast_path: bool = False
+    env: dict = field(default_factory=dict)
 
 
-STANDARD = Preset(STANDARD_LAYOUTS, STANDARD_DENSITIES, 100, STANDARD_AGENTS)
+STANDARD_N_MAX = 64
+"""People the robot observes in the standard preset (the nearest, within the 10 m sensor range): at
+densities 2-3 more than 16 people are within a few metres, and with 16 the oracle planner collides
+with people it was not shown (docs/navigation.md)."""
+STANDARD = Preset(STANDARD_LAYOUTS, STANDARD_DENSITIES, 100, STANDARD_AGENTS, n_max=STANDARD_N_MAX, fast_path=True,
+                  env={"avoid_sources": True})
+"""Starts and goals lie outside the regions people spawn in (``avoid_sources``): a robot waiting
+there, invisible to the simulator, would be spawned onto, which no planner can foresee."""
 PRESETS = {"standard": STANDARD}
 
 
