@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from testbed.scene import Flow, Scene, SceneError
+from testbed.scene import Flow, Rectangle, Scene, SceneError
 from testbed.sim.clearance import ClearanceField
 from testbed.sim.routing import RouteMap
 
@@ -137,6 +137,14 @@ class Arrival:
     size: int
 
 
+def _axis_box(region) -> tuple[float, float, float, float] | None:
+    """(centre x, centre y, width, height) [m] of an upright rectangular region, else None."""
+    shape = region.shape
+    if isinstance(shape, Rectangle) and shape.angle == 0:
+        return (float(shape.center[0]), float(shape.center[1]), float(shape.size[0]), float(shape.size[1]))
+    return None
+
+
 class Spawner:
     """Arrivals, placement and itineraries of new people for one scene."""
 
@@ -173,6 +181,9 @@ class Spawner:
         self._next_id = 0
         self._next_group = 0
         self._source = [scene.region(f.source) for f in self.flows]
+        self._source_box = [_axis_box(r) for r in self._source]
+        """(centre x, centre y, width, height) [m] of each flow's source region if it is an upright
+        rectangle (sampled with Python floats, the same arithmetic as :meth:`Region.sample`), else None."""
         self._radius_guess: dict[int, np.ndarray] = {}
 
     def _reaches(self, source: str, target: str) -> bool:
@@ -346,7 +357,6 @@ class Spawner:
                 break  # FIFO: the rest keeps waiting behind the head of the queue
             arr = self.queue.popleft()
             flow = self.flows[arr.flow]
-            source = self._source[arr.flow]
             near = nearby.get(flow.source)
             if near is None or near[2] < len(others):  # (re)select, taking in the people placed since
                 lo, hi = self._region_box[flow.source]
@@ -358,7 +368,7 @@ class Spawner:
                 else:
                     near[:] = [np.concatenate([near[0], new[sel]]),
                                np.concatenate([near[1], others_r[start:][sel]]), len(others)]
-            ok_pos = self._find_spot(source, arr.size, near[0], near[1])
+            ok_pos = self._find_spot(arr.flow, arr.size, near[0], near[1])
             if ok_pos is None:
                 waiting.append(arr)
                 continue
@@ -399,16 +409,21 @@ class Spawner:
         under ``cap`` with ``n_present`` people present."""
         return bool(self.queue) and n_present + self.queue[0].size <= cap
 
-    def _find_spot(self, source, size: int, others: np.ndarray, others_r: np.ndarray) -> np.ndarray | None:
-        """Up to ``_SPAWN_TRIES`` draws of a free spot ``(size, 2)`` [m] in region ``source`` for an
-        arrival of ``size`` people (a group: within ``_GROUP_SPREAD`` of a uniform centre, not
-        overlapping each other); None if none was free."""
+    def _find_spot(self, flow_idx: int, size: int, others: np.ndarray, others_r: np.ndarray) -> np.ndarray | None:
+        """Up to ``_SPAWN_TRIES`` draws of a free spot ``(size, 2)`` [m] in the source region of flow
+        ``flow_idx`` for an arrival of ``size`` people (a group: within ``_GROUP_SPREAD`` of a uniform
+        centre, not overlapping each other); None if none was free."""
         p = self.scene.pedestrians
         radius_guess = self._radius_guess.get(size)
         if radius_guess is None:
             radius_guess = self._radius_guess[size] = np.full(size, p.radius_max)
+        source, box = self._source[flow_idx], self._source_box[flow_idx]
         for _ in range(_SPAWN_TRIES):
-            centre = source.sample(self.rng, 1)[0]
+            if box is None:
+                centre = source.sample(self.rng, 1)[0]
+            else:  # Region.sample of one point: centre + (U(0, 1) - 0.5) * size, rotation by 0 is exact
+                u, v = self.rng.random(2).tolist()
+                centre = np.array([box[0] + (u - 0.5) * box[2], box[1] + (v - 0.5) * box[3]])
             if size == 1:
                 cand = centre[None]
             else:

@@ -17,6 +17,7 @@ gradient there points out of the obstacle and back towards the route.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -239,9 +240,13 @@ def sample_directions(grid: Grid, stack: np.ndarray, which: np.ndarray, points: 
     stack ``(R, ny, nx, 2)`` direction fields on ``grid``; which ``(n,)`` field index per point;
     points ``(n, 2)`` [m]. Bilinear interpolation, renormalised; ``(n, 2)`` (zero where undefined).
     """
-    # Rows (x, y) over the points, not (n, 2) columns: numpy loops over long rows much faster.
     ny, nx = grid.shape
     origin, inverse, last_f, last_i, stride, corner_offsets = _lookup_constants(grid)
+    if 0 < len(points) <= _FEW_POINTS:
+        few = _sample_directions_few(stack, which, points, grid)
+        if few is not None:
+            return few
+    # Rows (x, y) over the points, not (n, 2) columns: numpy loops over long rows much faster.
     f = points.T - origin  # (2, n) fractional cell (x, y)
     f *= inverse
     f -= 0.5
@@ -267,6 +272,46 @@ def sample_directions(grid: Grid, stack: np.ndarray, which: np.ndarray, points: 
     norm = np.sqrt(low[0] * low[0] + low[1] * low[1])
     out = np.divide(low, norm, out=np.zeros_like(low), where=norm > 1e-9)
     return out.T.copy()
+
+
+_FEW_POINTS = 8  # up to this many points, sample_directions works on Python floats
+
+
+def _sample_directions_few(stack: np.ndarray, which: np.ndarray, points: np.ndarray, grid: Grid) -> np.ndarray | None:
+    """:func:`sample_directions` of a few points with Python floats: the same operations in the same
+    order, so the same results (numpy's per-call cost dominates at this size). None for points
+    that are not finite (the array path handles those)."""
+    ny, nx = grid.shape
+    ox, oy, inverse, fx_max, fy_max, ix_max, iy_max, offsets = _few_constants(grid)
+    rows, fractions = [], []
+    for (x, y), w in zip(np.asarray(points, float).reshape(-1, 2).tolist(), np.asarray(which).reshape(-1).tolist()):
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return None
+        fx = min(max((x - ox) * inverse - 0.5, 0.0), fx_max)
+        fy = min(max((y - oy) * inverse - 0.5, 0.0), fy_max)
+        cx, cy = min(int(fx), ix_max), min(int(fy), iy_max)
+        i00 = cx + cy * nx + int(w) * (ny * nx)
+        rows.extend(i00 + o for o in offsets)
+        fractions.append((fx - cx, fy - cy))
+    corners = stack.reshape(-1, 2).take(rows, axis=0).tolist()
+    out = []
+    for k, (tx, ty) in enumerate(fractions):
+        (x00, y00), (x10, y10), (x01, y01), (x11, y11) = corners[4 * k:4 * k + 4]
+        one_minus_tx, one_minus_ty = 1 - tx, 1 - ty
+        lx = (x00 * one_minus_tx + x10 * tx) * one_minus_ty + (x01 * one_minus_tx + x11 * tx) * ty
+        ly = (y00 * one_minus_tx + y10 * tx) * one_minus_ty + (y01 * one_minus_tx + y11 * tx) * ty
+        norm = math.sqrt(lx * lx + ly * ly)
+        out.append((lx / norm, ly / norm) if norm > 1e-9 else (0.0, 0.0))
+    return np.array(out, float).reshape(-1, 2)
+
+
+@functools.lru_cache(maxsize=16)
+def _few_constants(grid: Grid) -> tuple:
+    """:func:`_lookup_constants` as Python numbers: origin x, y, inverse resolution, the last
+    fractional cell x, y, the last lower-corner cell x, y and the four corners' offsets."""
+    origin, inverse, last_f, last_i, _, corner_offsets = _lookup_constants(grid)
+    return (*origin[:, 0].tolist(), float(inverse), *last_f[:, 0].tolist(), *last_i[:, 0].tolist(),
+            tuple(corner_offsets[:, 0].tolist()))
 
 
 @functools.lru_cache(maxsize=16)

@@ -184,9 +184,10 @@ class PhysicsWorld:
         """Append pedestrians as new slots. positions, velocities ``(k, 2)`` [m], [m/s]; radii ``(k,)`` [m]."""
         mass = self.params.mass
         friction = self.params.friction
+        positions = np.asarray(positions, float).reshape(-1, 2)
+        velocities = np.asarray(velocities, float).reshape(-1, 2)
         new, bodies = [], []
-        for p, v, r in zip(np.asarray(positions, float).tolist(), np.asarray(velocities, float).tolist(),
-                           np.asarray(radii, float).reshape(-1).tolist()):
+        for p, v, r in zip(positions.tolist(), velocities.tolist(), np.asarray(radii, float).reshape(-1).tolist()):
             body = pymunk.Body(mass, float("inf"))
             body.position = (p[0], p[1])
             body.velocity = (v[0], v[1])
@@ -198,16 +199,16 @@ class PhysicsWorld:
             bodies.append(body)
         if new:
             self.space.add(*new)
-            added = np.empty(len(bodies), dtype=object)
-            added[:] = bodies
-            self._bodies = np.concatenate([self._bodies, added])
+            grown = np.empty(len(self._bodies) + len(bodies), dtype=object)
+            grown[:len(self._bodies)] = self._bodies
+            for k, body in enumerate(bodies, len(self._bodies)):  # one by one: a list assignment costs
+                grown[k] = body  # numpy a sequence probe of every body
+            self._bodies = grown
             self._ids = np.concatenate([self._ids, np.array([b.id for b in bodies], dtype=np.uintp)])
             self._dirty = True
-            if self._state is not None:  # the kept read goes on, with the new bodies as set
-                added_state = np.empty((len(bodies), 4))
-                added_state[:, 0:2] = [b.position for b in bodies]
-                added_state[:, 2:4] = [b.velocity for b in bodies]
-                self._state = np.concatenate([self._state, added_state])
+            if self._state is not None:  # the kept read goes on, with the new bodies as set (the
+                # doubles given are what pymunk stores and returns)
+                self._state = np.concatenate([self._state, np.concatenate([positions, velocities], axis=1)])
 
     def remove(self, slots: np.ndarray) -> np.ndarray:
         """Remove pedestrians by slot; the survivors are compacted in order.
