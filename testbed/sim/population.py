@@ -362,7 +362,8 @@ class Spawner:
                 lo, hi = self._region_box[flow.source]
                 start = 0 if near is None else near[2]
                 new = others[start:]
-                sel = ((new >= lo - reach) & (new <= hi + reach)).all(axis=1)
+                inside = (new >= lo - reach) & (new <= hi + reach)
+                sel = inside[:, 0] & inside[:, 1]  # (an all over two columns, without the reduction's cost)
                 if near is None:
                     near = nearby[flow.source] = [new[sel], others_r[start:][sel], len(others)]
                 else:
@@ -414,27 +415,53 @@ class Spawner:
         ``flow_idx`` for an arrival of ``size`` people (a group: within ``_GROUP_SPREAD`` of a uniform
         centre, not overlapping each other); None if none was free."""
         p = self.scene.pedestrians
+        if size == 1:
+            return self._find_one_spot(flow_idx, others, others_r)
         radius_guess = self._radius_guess.get(size)
         if radius_guess is None:
             radius_guess = self._radius_guess[size] = np.full(size, p.radius_max)
-        source, box = self._source[flow_idx], self._source_box[flow_idx]
         for _ in range(_SPAWN_TRIES):
-            if box is None:
-                centre = source.sample(self.rng, 1)[0]
-            else:  # Region.sample of one point: centre + (U(0, 1) - 0.5) * size, rotation by 0 is exact
-                u, v = self.rng.random(2).tolist()
-                centre = np.array([box[0] + (u - 0.5) * box[2], box[1] + (v - 0.5) * box[3]])
-            if size == 1:
-                cand = centre[None]
-            else:
-                ang = self.rng.uniform(0, 2 * np.pi, size)
-                rad = self.rng.uniform(0.0, _GROUP_SPREAD, size)
-                cand = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
+            centre = self._sample_source(flow_idx)
+            ang = self.rng.uniform(0, 2 * np.pi, size)
+            rad = self.rng.uniform(0.0, _GROUP_SPREAD, size)
+            cand = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
             ok = self._free(cand, radius_guess, others, others_r)
-            if size > 1:  # members must not overlap each other either
-                d = np.linalg.norm(cand[:, None] - cand[None], axis=-1) + np.eye(size) * 1e9
-                ok &= (d > 2 * p.radius_max + _SPAWN_MARGIN).all(axis=1)
+            # members must not overlap each other either
+            d = np.linalg.norm(cand[:, None] - cand[None], axis=-1) + np.eye(size) * 1e9
+            ok &= (d > 2 * p.radius_max + _SPAWN_MARGIN).all(axis=1)
             if ok.all():
+                return cand
+        return None
+
+    def _sample_source(self, flow_idx: int) -> np.ndarray:
+        """One uniform point ``(2,)`` [m] in the source region of flow ``flow_idx`` (:meth:`Region.sample`)."""
+        box = self._source_box[flow_idx]
+        if box is None:
+            return self._source[flow_idx].sample(self.rng, 1)[0]
+        # centre + (U(0, 1) - 0.5) * size: the same draws and arithmetic (a rotation by 0 is exact)
+        u, v = self.rng.random(2).tolist()
+        return np.array([box[0] + (u - 0.5) * box[2], box[1] + (v - 0.5) * box[3]])
+
+    def _find_one_spot(self, flow_idx: int, others: np.ndarray, others_r: np.ndarray) -> np.ndarray | None:
+        """:meth:`_find_spot` for one person, ``(1, 2)`` or None: the same draws and tests as
+        :meth:`_free` (the gaps to the others computed once, the candidate as two floats)."""
+        need = float(self.scene.pedestrians.radius_max) + _SPAWN_MARGIN  # radius guess + margin
+        if len(others):
+            ox, oy = np.array(others.T, float)  # rows: contiguous
+            gap = np.float64(self.scene.pedestrians.radius_max) + others_r + _SPAWN_MARGIN
+            gap *= gap
+        for _ in range(_SPAWN_TRIES):
+            x, y = self._sample_source(flow_idx).tolist()
+            if len(others):
+                dx, dy = ox - x, oy - y
+                dx *= dx
+                dy *= dy
+                dx += dy
+                if not (dx > gap).all():
+                    continue
+            cand = np.array([[x, y]])
+            clear, _ = self.clearance_field.clearance(cand)
+            if clear[0] > need:
                 return cand
         return None
 

@@ -520,22 +520,27 @@ class Simulator:
         region = a.target_region()
         kind = a.target_kind()
         inside = self._region_shapes.contains(region, pos)
-        rows = np.arange(len(a))
-        # Standing people count down; done -> next leg.
-        a.dwell_left[a.standing] -= self.config.obs_dt
-        done = a.standing & (a.dwell_left <= 0)
-        a.standing[done] = False
-        a.leg[done] += 1
-        # Arriving at an attractor: start standing.
-        start = inside & (kind == STOP_DWELL) & ~a.standing & ~done
-        a.standing[start] = True
-        a.dwell_left[start] = self._dwell_until_release(region[start], a.route_dwell[rows[start], a.leg[start]])
-        for i in np.flatnonzero(start):  # a spot in the region, uniform (few start per step)
-            a.stand_point[i] = self.scene.regions[region[i]].sample(self._rng_stand, 1)[0]
-            a.anchor[i] = a.stand_point[i]
-        a.pause_left[start] = 0.0
+        # Arriving at an attractor: start standing (those standing and done do not start again).
+        start = inside & (kind == STOP_DWELL)
+        # (Each update below is skipped when it concerns nobody, as it mostly does.)
+        if a.standing.any():  # Standing people count down; done -> next leg.
+            a.dwell_left[a.standing] -= self.config.obs_dt
+            done = a.standing & (a.dwell_left <= 0)
+            a.standing[done] = False
+            a.leg[done] += 1
+            start &= ~a.standing & ~done
+        if start.any():
+            rows = np.arange(len(a))
+            a.standing[start] = True
+            a.dwell_left[start] = self._dwell_until_release(region[start], a.route_dwell[rows[start], a.leg[start]])
+            for i in np.flatnonzero(start):  # a spot in the region, uniform (few start per step)
+                a.stand_point[i] = self.scene.regions[region[i]].sample(self._rng_stand, 1)[0]
+                a.anchor[i] = a.stand_point[i]
+            a.pause_left[start] = 0.0
         # Passing a waypoint.
-        a.leg[inside & (kind == STOP_PASS)] += 1
+        passing = inside & (kind == STOP_PASS)
+        if passing.any():
+            a.leg[passing] += 1
         self._advance_behaviour(pos)
         # Leaving at the sink.
         gone = (inside & (kind == STOP_SINK)).nonzero()[0]
@@ -571,7 +576,8 @@ class Simulator:
         beh, a, dt = self.behaviour, self.agents, self.config.obs_dt
         rng = self._rng_behaviour
         paused = a.pause_left > 0  # at the start of this step (a stop that just ended walks on next step)
-        a.pause_left[paused] = np.maximum(a.pause_left[paused] - dt, 0.0)
+        if paused.any():
+            a.pause_left[paused] = np.maximum(a.pause_left[paused] - dt, 0.0)
         walking = ~a.standing & ~paused
         stop = walking & (a.linger_at <= self.time)
         if stop.any():
