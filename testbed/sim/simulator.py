@@ -473,15 +473,19 @@ class Simulator:
             hit = (excess > 0).nonzero()[0]
             if not hit.size:
                 break
-            push = (0.5 * excess[hit] / np.maximum(dist[hit], 1e-9))[:, None] * d[hit]
-            push[dist[hit] < 1e-9] = (0.5 * excess[hit][dist[hit] < 1e-9])[:, None] * np.array([1.0, 0.0])
-            shift = np.stack([np.bincount(i[hit], push[:, 0], minlength=n) - np.bincount(j[hit], push[:, 0], minlength=n),
-                              np.bincount(i[hit], push[:, 1], minlength=n) - np.bincount(j[hit], push[:, 1], minlength=n)],
-                             axis=1)
-            pos += shift
+            i_hit, j_hit, dist_hit, excess_hit = i[hit], j[hit], dist[hit], excess[hit]
+            push = (0.5 * excess_hit / np.maximum(dist_hit, 1e-9))[:, None] * d[hit]
+            tiny = dist_hit < 1e-9
+            if tiny.any():
+                push[tiny] = (0.5 * excess_hit[tiny])[:, None] * np.array([1.0, 0.0])
+            # per side, x sums in bins 0..n-1 and y sums in n..2n-1 of one bincount (each bin adds in pair order)
+            push = push.T.ravel()
+            shift = np.bincount(np.concatenate([i_hit, i_hit + n]), push, minlength=2 * n)
+            shift -= np.bincount(np.concatenate([j_hit, j_hit + n]), push, minlength=2 * n)
+            pos += shift.reshape(2, n).T
             moved[:] = False
-            moved[i[hit]] = True
-            moved[j[hit]] = True
+            moved[i_hit] = True
+            moved[j_hit] = True
             ever_moved = moved.copy() if k == 0 else ever_moved | moved
         if k == 0 and not hit.size:
             return
