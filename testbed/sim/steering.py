@@ -35,6 +35,7 @@ to ``max_accel``, so the explicit 0.1 s substeps stay stable.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +43,7 @@ from scipy.spatial import cKDTree
 
 
 __all__ = ["SocialForceParams", "WALL_DRIFT", "WALL_GAP", "WALL_PREFERENCE_RANGE", "FORMATION_SPACING", "Agents", "social_force", "interaction_force", "goal_force", "clip_norm",
-           "neighbour_pairs", "NeighbourList", "wall_guard"]
+           "neighbour_pairs", "NeighbourList", "pedestrian_pair_forces", "wall_guard"]
 
 
 WALL_DRIFT = 0.6
@@ -156,15 +157,19 @@ class _Workspace:
     def __init__(self) -> None:
         self.capacity = 0
         self._floats = np.zeros(0)
+        self._views: tuple[int, np.ndarray, np.ndarray] | None = None  # the last k and its views
 
     def views(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Gathered pair sides ``(C, 2, k)`` and float rows ``(R, k)``."""
+        if self._views is not None and self._views[0] == k:  # the substeps of a step reuse theirs
+            return self._views[1], self._views[2]
         if k > self.capacity:
             self.capacity = max(k, int(self.capacity * 1.5), 64)
             self._floats = np.empty((2 * _COLUMNS + _ROWS) * self.capacity)
         f = self._floats
         gathered = f[:2 * _COLUMNS * k].reshape(_COLUMNS, 2, k)
         rows = f[2 * _COLUMNS * k:(2 * _COLUMNS + _ROWS) * k].reshape(_ROWS, k)
+        self._views = (k, gathered, rows)
         return gathered, rows
 
 
@@ -197,15 +202,16 @@ class NeighbourList:
         if pairs is None:
             pairs = neighbour_pairs(positions, radius)
         pairs = np.asarray(pairs).reshape(-1, 2)
-        i, j = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
         if self.m:
+            i, j = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
             ped = j < self.n
             self.ped_i, self.ped_j = i[ped], j[ped]
             self.other_i, self.other_j = i[~ped], j[~ped] - self.n
-        else:
-            self.ped_i, self.ped_j = i, j
+            self.pair_index = np.concatenate([self.ped_i, self.ped_j])
+        else:  # one copy: the i column, then the j column; the sides are views of it
+            self.pair_index = np.ascontiguousarray(pairs.T, dtype=np.intp).reshape(-1)
+            self.ped_i, self.ped_j = self.pair_index[:len(pairs)], self.pair_index[len(pairs):]
             self.other_i = self.other_j = np.zeros(0, np.intp)
-        self.pair_index = np.concatenate([self.ped_i, self.ped_j])
         """``(2P,)``: ped_i then ped_j, for summing per-pair values over both sides at once."""
         self.radius_sum = radii[self.ped_i] + radii[self.ped_j]
         self.sides = None if sides is None else np.asarray(sides, float).reshape(-1)
@@ -255,13 +261,42 @@ def _headings(v: np.ndarray, direction: np.ndarray) -> np.ndarray:
     return heading
 
 
-def _pedestrian_pairs(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: np.ndarray,
-                      p: SocialForceParams) -> np.ndarray:
-    """Repulsion and evasion between the pedestrian pairs of ``nl``, summed per pedestrian, ``(n, 2)``.
+def pedestrian_pair_forces(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: np.ndarray,
+                           p: SocialForceParams, compiled: bool | None = None) -> np.ndarray:
+    """Repulsion and evasion between the pedestrian pairs of ``nl``, summed per pedestrian, ``(n, 2)``
+    [m/s^2]; x, v ``(n, 2)`` positions and velocities, heading ``(n, 2)`` unit walking headings.
 
-    The innermost loop of the simulator: written in place on reused scratch rows, one numpy call
-    per arithmetic step over all pairs and both sides at once (rows, not ``(K, 2)`` columns,
-    which numpy loops over slowly).
+    The innermost loop of the simulator: compiled (:mod:`testbed.sim.pair_kernel`) when numba is
+    installed, else in numpy; the same bytes either way. compiled: None picks (the compiled kernel
+    if available), False the numpy kernel, True the compiled one (ImportError without numba).
+    """
+    if compiled is None:
+        if not _COMPILED:  # decided at the first use
+            from testbed.sim.pair_kernel import available, pedestrian_pairs
+
+            _COMPILED.append(pedestrian_pairs if available() else None)
+        kernel = _COMPILED[0]
+    elif compiled:
+        from testbed.sim.pair_kernel import numba, pedestrian_pairs
+
+        if numba is None:
+            raise ImportError("pedestrian_pair_forces(compiled=True) needs numba (pip install numba)")
+        kernel = pedestrian_pairs
+    else:
+        kernel = None
+    if kernel is not None:
+        return kernel(nl, x, v, heading, p)
+    return _pedestrian_pairs_numpy(nl, x, v, heading, p)
+
+
+_COMPILED: list = []  # [the compiled pair kernel, or None for the numpy one]
+
+
+def _pedestrian_pairs_numpy(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: np.ndarray,
+                            p: SocialForceParams) -> np.ndarray:
+    """:func:`pedestrian_pair_forces` in numpy (the reference): written in place on reused scratch
+    rows, one numpy call per arithmetic step over all pairs and both sides at once (rows, not
+    ``(K, 2)`` columns, which numpy loops over slowly).
     """
     n, k = nl.n, len(nl.ped_i)
     g, w = nl.workspace.views(k)  # g[c, 0] is column c of side i, g[c, 1] of side j
@@ -298,11 +333,9 @@ def _pedestrian_pairs(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: 
     along = np.multiply(g[4:6], unit[:, None, :], out=w[2:6].reshape(2, 2, k))  # heading . unit, per side
     cos = np.add(along[0], along[1], out=w[6:8])
     np.negative(cos[0], out=cos[0])  # rows: cos_i (j ahead of i: > 0), cos_j (i ahead of j: > 0)
-    lam = p.anisotropy
-    half = 0.5 * (1 - lam) * p.ped_strength
-    base = (lam + 0.5 * (1 - lam)) * p.ped_strength
-    weight = np.multiply(cos, _SIDE_SIGN * half, out=w[2:4])  # force on i, minus the force on j
-    weight += _SIDE_SIGN * base
+    signed_half, signed_base = _signed_weights(p.anisotropy, p.ped_strength)
+    weight = np.multiply(cos, signed_half, out=w[2:4])  # force on i, minus the force on j
+    weight += signed_base
     weight *= mag
     force = np.multiply(unit[:, None, :], weight, out=w[11:15].reshape(2, 2, k))  # (x/y, side, pair)
     if p.evasion > 0:
@@ -327,6 +360,16 @@ def _pedestrian_pairs(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: 
 
 
 _SIDE_SIGN = np.array([[1.0], [-1.0]])  # side i gets the force, side j its opposite (summed with +)
+
+
+@functools.lru_cache(maxsize=8)
+def _signed_weights(anisotropy: float, strength: float) -> tuple[np.ndarray, np.ndarray]:
+    """``_SIDE_SIGN`` times the anisotropic weight's slope and offset ``(2, 1)`` (read-only)."""
+    lam = anisotropy
+    half = _SIDE_SIGN * (0.5 * (1 - lam) * strength)
+    base = _SIDE_SIGN * ((lam + 0.5 * (1 - lam)) * strength)
+    half.flags.writeable = base.flags.writeable = False
+    return half, base
 
 
 def _other_pairs(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: np.ndarray, r: np.ndarray,
@@ -405,7 +448,7 @@ def interaction_force(
 
     heading = _headings(v, agents.direction)
     if len(nl.ped_i):
-        acc = _pedestrian_pairs(nl, x, v, heading, p)
+        acc = pedestrian_pair_forces(nl, x, v, heading, p)
     else:
         acc = np.zeros((n, 2))
     if len(nl.other_i):

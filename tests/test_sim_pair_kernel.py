@@ -1,0 +1,65 @@
+"""The compiled pair kernel (numba) gives the numpy kernel's bytes, kernel by kernel and for a whole run."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from testbed.sim.steering import NeighbourList, SocialForceParams, pedestrian_pair_forces
+
+pytest.importorskip("numba")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _crowd(rng: np.random.Generator, n: int, side: float):
+    x = rng.uniform(0.0, side, (n, 2))
+    v = rng.normal(0.0, 0.8, (n, 2))
+    v[rng.random(n) < 0.1] = 0.0  # some standing
+    heading = rng.normal(size=(n, 2))
+    heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+    x[1] = x[0]  # coincident centres
+    heading[2] = 0.0  # no heading (zero products: signed zeros through the minimums)
+    return x, v, heading, rng.uniform(0.2, 0.3, n)
+
+
+@pytest.mark.parametrize("params", [
+    SocialForceParams(),
+    SocialForceParams(anticipation=0.0),
+    SocialForceParams(evasion=0.0, anisotropy=1.0),
+    SocialForceParams(ped_strength=5.0, ped_range=0.3, cutoff=1.2, anisotropy=0.0, evasion=0.7),
+])
+@pytest.mark.parametrize("sided", [False, True])
+def test_compiled_pairs_are_the_numpy_bytes(params, sided):
+    rng = np.random.default_rng(7)
+    for trial in range(20):
+        n = int(rng.integers(2, 120))
+        x, v, heading, r = _crowd(rng, n, side=float(rng.uniform(2.0, 12.0)))
+        sides = np.where(rng.random(n) < 0.5, 1.0, -1.0) if sided else None
+        nl = NeighbourList(x, r, n, params.cutoff + 0.5, sides=sides)
+        numpy_acc = pedestrian_pair_forces(nl, x, v, heading, params, compiled=False)
+        compiled_acc = pedestrian_pair_forces(nl, x, v, heading, params, compiled=True)
+        assert compiled_acc.shape == (n, 2)
+        assert compiled_acc.tobytes() == numpy_acc.tobytes(), f"trial {trial}: max diff {np.abs(compiled_acc - numpy_acc).max()}"
+
+
+_RUN = """
+import numpy as np, sys
+from testbed.experiments.bench_sim import bench_scene
+from testbed.sim import SimConfig, Simulator
+sim = Simulator(bench_scene(50), seed=3, config=SimConfig(record=False))
+out = [np.concatenate([s.positions, s.velocities], 1).ravel() for s in (sim.step() for _ in range(40))]
+sys.stdout.buffer.write(np.concatenate(out).tobytes())
+"""
+
+
+def test_a_run_is_the_same_with_and_without_the_compiled_kernel():
+    runs = []
+    for flag in ("1", "0"):
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "TESTBED_SIM_NUMBA": flag}
+        runs.append(subprocess.run([sys.executable, "-c", _RUN], env=env, cwd=ROOT, check=True,
+                                   capture_output=True).stdout)
+    assert len(runs[0]) > 0 and runs[0] == runs[1]
