@@ -66,15 +66,29 @@ class ClearanceField:
             self.has_obstacles = False
             self._field = None
 
-    def clearance(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def clearance(self, points: np.ndarray, compiled: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance [m] ``(n,)`` from ``points`` ``(n, 2)`` to the nearest obstacle or bounds
-        edge (negative inside), and the unit normal pointing away from it ``(n, 2)``."""
+        edge (negative inside), and the unit normal pointing away from it ``(n, 2)``.
+
+        compiled: None uses :mod:`testbed.sim.compiled` for the bounds and grid part of many points
+        when numba is available, False never (the same bytes either way)."""
         p = np.asarray(points, dtype=float).reshape(-1, 2)
         n = len(p)
         if n <= _FEW:
             few = self._clearance_few(p)
             if few is not None:
                 return few
+        if self.has_obstacles and n and compiled is not False and _grid_kernel() is not None:
+            out = _grid_kernel()(np.ascontiguousarray(p), self._box, self._cells, self._field_flat, self.exact_within)
+            if out is not None:
+                dist, normals, sampled, near = out
+                if near.size:  # refined, then the nearer of them and the bounds edge, as below
+                    self._refine(p, near, sampled)
+                    d_near = sampled[near, 0]
+                    closer = near[d_near < dist[near]]
+                    dist[closer] = sampled[closer, 0]
+                    normals[closer] = sampled[closer, 1:]
+                return dist, normals
         # Nearest bounds edge: gaps to the left, right, bottom, top edges (ties in that order).
         gaps = np.empty((n, 4))
         np.subtract(p, self._lo, out=gaps[:, 0::2])
@@ -86,21 +100,27 @@ class ClearanceField:
             sampled = self._cell_index.take(self._field_flat, p)
             d_obs = sampled[:, 0]
             near = (d_obs < self.exact_within).nonzero()[0]
-            if near.size > _FEW:
-                d_near, n_near = self._exact(p[near])
-                nn = np.sqrt(n_near[:, 0] * n_near[:, 0] + n_near[:, 1] * n_near[:, 1])
-                d_obs[near] = d_near
-                sampled[near, 1:] = n_near / np.maximum(nn, 1e-12)[:, None]
-            elif near.size:  # the usual few: the same arithmetic in Python floats
-                q = p[near]
-                nearest = shapely.get_coordinates(shapely.shortest_line(self._outline, shapely.points(q)))
-                inside = shapely.contains_xy(self._union, q[:, 0], q[:, 1]).tolist()
-                sampled[near] = [_exact_floats(x, y, qx, qy, k_in) for (x, y), (qx, qy), k_in
-                                 in zip(q.tolist(), nearest[0::2].tolist(), inside)]
+            if near.size:
+                self._refine(p, near, sampled)
             closer = d_obs < dist
             np.copyto(dist, d_obs, where=closer)
             np.copyto(normals, sampled[:, 1:], where=closer[:, None])
         return dist, normals
+
+    def _refine(self, p: np.ndarray, near: np.ndarray, sampled: np.ndarray) -> None:
+        """Exact clearance and renormalised normal into ``sampled[near]`` (rows: clearance, normal)
+        for the points ``p[near]`` that the grid puts within ``exact_within`` of an obstacle."""
+        if near.size > _FEW:
+            d_near, n_near = self._exact(p[near])
+            nn = np.sqrt(n_near[:, 0] * n_near[:, 0] + n_near[:, 1] * n_near[:, 1])
+            sampled[near, 0] = d_near
+            sampled[near, 1:] = n_near / np.maximum(nn, 1e-12)[:, None]
+        else:  # the usual few: the same arithmetic in Python floats
+            q = p[near]
+            nearest = shapely.get_coordinates(shapely.shortest_line(self._outline, shapely.points(q)))
+            inside = shapely.contains_xy(self._union, q[:, 0], q[:, 1]).tolist()
+            sampled[near] = [_exact_floats(x, y, qx, qy, k_in) for (x, y), (qx, qy), k_in
+                             in zip(q.tolist(), nearest[0::2].tolist(), inside)]
 
     def _clearance_few(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """:meth:`clearance` of a few points ``(n, 2)`` with Python floats (the same operations in
@@ -147,6 +167,18 @@ class ClearanceField:
         sign = np.where(inside, -1.0, 1.0)
         normal = away * (sign / np.maximum(d, 1e-12))[:, None]
         return sign * d, normal
+
+
+_GRID_KERNEL: list = []  # [the compiled bounds-and-grid kernel, or None], decided at the first use
+
+
+def _grid_kernel():
+    """:func:`testbed.sim.compiled.clearance_grid` when numba is available, else None."""
+    if not _GRID_KERNEL:
+        from testbed.sim.compiled import available, clearance_grid
+
+        _GRID_KERNEL.append(clearance_grid if available() else None)
+    return _GRID_KERNEL[0]
 
 
 _EDGE_NORMALS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])

@@ -266,18 +266,18 @@ def pedestrian_pair_forces(nl: NeighbourList, x: np.ndarray, v: np.ndarray, head
     """Repulsion and evasion between the pedestrian pairs of ``nl``, summed per pedestrian, ``(n, 2)``
     [m/s^2]; x, v ``(n, 2)`` positions and velocities, heading ``(n, 2)`` unit walking headings.
 
-    The innermost loop of the simulator: compiled (:mod:`testbed.sim.pair_kernel`) when numba is
+    The innermost loop of the simulator: compiled (:mod:`testbed.sim.compiled`) when numba is
     installed, else in numpy; the same bytes either way. compiled: None picks (the compiled kernel
     if available), False the numpy kernel, True the compiled one (ImportError without numba).
     """
     if compiled is None:
         if not _COMPILED:  # decided at the first use
-            from testbed.sim.pair_kernel import available, pedestrian_pairs
+            from testbed.sim.compiled import available, pedestrian_pairs
 
             _COMPILED.append(pedestrian_pairs if available() else None)
         kernel = _COMPILED[0]
     elif compiled:
-        from testbed.sim.pair_kernel import numba, pedestrian_pairs
+        from testbed.sim.compiled import numba, pedestrian_pairs
 
         if numba is None:
             raise ImportError("pedestrian_pair_forces(compiled=True) needs numba (pip install numba)")

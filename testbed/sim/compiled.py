@@ -1,19 +1,24 @@
-"""Compiled pedestrian pair kernel (optional, with numba): the same result as the numpy one.
+"""Compiled kernels of the simulator (optional, with numba): the same results as the numpy code.
 
-:func:`testbed.sim.steering.pedestrian_pair_forces` is the simulator's innermost loop; in numpy it costs
-about 45 array calls per substep, most of their time call overhead at a few thousand pairs. When
-numba is installed (``pip install numba``, the ``fast`` extra) the same arithmetic runs as two
-compiled loops: every operation is the one numpy performs, in the same order, on the same
-doubles (IEEE adds, multiplies, divides and square roots are exactly rounded, and numba contracts
-nothing into fused multiply-adds unless asked to), ``np.minimum`` / ``np.maximum`` keep numpy's
-answers (the second operand on a tie, NaN passed on), the exponential in between stays numpy's
-own (a compiled ``exp`` may round differently), and the per-pedestrian sums add the pairs' terms in
-``np.bincount``'s order. So the forces are identical bytes, which ``tests/test_sim_pair_kernel.py``
-checks against the numpy kernel.
+At a few hundred people the simulator's numpy code spends most of its time in the overhead of
+small array calls. When numba is installed (``pip install numba``, the ``fast`` extra) its two
+hottest parts run as compiled loops instead:
 
-Off with the environment variable ``TESTBED_SIM_NUMBA=0`` (or without numba): then the numpy
-kernel runs. Compiled code is cached next to this module (``__pycache__``), so only the first run
-compiles (about a second).
+- :func:`pedestrian_pairs`, the pair forces of :func:`testbed.sim.steering.pedestrian_pair_forces`
+  (about 45 array calls per substep in numpy);
+- :func:`clearance_grid`, the bounds and grid part of :meth:`testbed.sim.clearance.ClearanceField.clearance`.
+
+Every operation is the one numpy performs, in the same order, on the same doubles: IEEE adds,
+multiplies, divides and square roots are exactly rounded, and numba contracts nothing into fused
+multiply-adds unless asked to; ``np.minimum`` / ``np.maximum`` keep numpy's answers (the second
+operand on a tie, NaN passed on), ``argmin`` its first minimum, float to int conversion its
+truncation; the exponential stays numpy's own (a compiled ``exp`` may round differently), and
+per-pedestrian sums add the pairs' terms in ``np.bincount``'s order. So the results are identical
+bytes, which ``tests/test_sim_compiled.py`` checks against the numpy code.
+
+Off with the environment variable ``TESTBED_SIM_NUMBA=0`` (or without numba): then the numpy code
+runs. Compiled code is cached next to this module (``__pycache__``), so only the first run
+compiles (about two seconds).
 """
 
 from __future__ import annotations
@@ -27,11 +32,11 @@ try:
 except ImportError:  # the numpy kernel runs
     numba = None
 
-__all__ = ["available", "pedestrian_pairs"]
+__all__ = ["available", "pedestrian_pairs", "clearance_grid"]
 
 
 def available() -> bool:
-    """Whether the compiled kernel is used (numba importable and ``TESTBED_SIM_NUMBA`` not ``0``)."""
+    """Whether the compiled kernels are used (numba importable and ``TESTBED_SIM_NUMBA`` not ``0``)."""
     return numba is not None and os.environ.get("TESTBED_SIM_NUMBA", "1").strip() != "0"
 
 
@@ -59,6 +64,26 @@ def pedestrian_pairs(nl, x: np.ndarray, v: np.ndarray, heading: np.ndarray, p) -
 
 
 _NO_SIDES = np.ones((2, 0))
+
+
+def clearance_grid(points: np.ndarray, box: tuple, cells: tuple, field: np.ndarray, exact_within: float):
+    """The bounds and grid part of :meth:`~testbed.sim.clearance.ClearanceField.clearance` (call
+    only when :func:`available`) for ``points`` ``(n, 2)`` (C-contiguous float64): box = (xmin, ymin,
+    xmax, ymax) [m], cells = (origin x, y [m], inverse resolution [1/m], cells along x, y), field
+    ``(ny * nx, 3)`` grid clearance and normal. Returns (distance ``(n,)``, normal ``(n, 2)``,
+    grid rows ``(n, 3)``, near ``(k,)``: the points whose grid clearance is below ``exact_within``,
+    left at their bounds values for the caller to refine and merge), or None when some point is
+    not finite or beyond 1e15 m (the numpy path handles those)."""
+    n = len(points)
+    dist = np.empty(n)
+    normals = np.empty((n, 2))
+    sampled = np.empty((n, 3))
+    near = np.empty(n, np.intp)
+    k = _clearance_grid(points, box[0], box[1], box[2], box[3], cells[0], cells[1], cells[2], cells[3],
+                        cells[4], field, exact_within, dist, normals, sampled, near)
+    if k < 0:
+        return None
+    return dist, normals, sampled, near[:k]
 
 if numba is not None:
     _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
@@ -150,3 +175,45 @@ if numba is not None:
             acc[j, 0] += scratch[0, e]
             acc[j, 1] += scratch[1, e]
 
+
+    @_jit
+    def _clearance_grid(p, lo_x, lo_y, hi_x, hi_y, gx0, gy0, inv, cells_x, cells_y, field, exact_within,
+                        dist, normals, sampled, near):
+        """Bounds edge (gaps left, right, bottom, top; the first of equal ones) and grid cell per
+        point; the grid value where it is closer, except for the near ones (listed in ``near``).
+        Returns how many are near, or -1 for points the numpy path must take."""
+        k = 0
+        for a in range(p.shape[0]):
+            x = p[a, 0]
+            y = p[a, 1]
+            if not (abs(x) < 1e15 and abs(y) < 1e15):  # NaN too
+                return -1
+            d = x - lo_x
+            nx, ny = 1.0, 0.0
+            g = hi_x - x
+            if g < d:
+                d, nx, ny = g, -1.0, 0.0
+            g = y - lo_y
+            if g < d:
+                d, nx, ny = g, 0.0, 1.0
+            g = hi_y - y
+            if g < d:
+                d, nx, ny = g, 0.0, -1.0
+            ix = int((x - gx0) * inv)  # numpy's astype(int64): truncation
+            iy = int((y - gy0) * inv)
+            ix = min(max(ix, 0), cells_x - 1)
+            iy = min(max(iy, 0), cells_y - 1)
+            row = iy * cells_x + ix
+            d_obs = field[row, 0]
+            sampled[a, 0] = d_obs
+            sampled[a, 1] = field[row, 1]
+            sampled[a, 2] = field[row, 2]
+            if d_obs < exact_within:
+                near[k] = a
+                k += 1
+            elif d_obs < d:
+                d, nx, ny = d_obs, field[row, 1], field[row, 2]
+            dist[a] = d
+            normals[a, 0] = nx
+            normals[a, 1] = ny
+        return k

@@ -63,3 +63,26 @@ def test_a_run_is_the_same_with_and_without_the_compiled_kernel():
         runs.append(subprocess.run([sys.executable, "-c", _RUN], env=env, cwd=ROOT, check=True,
                                    capture_output=True).stdout)
     assert len(runs[0]) > 0 and runs[0] == runs[1]
+
+
+def test_compiled_clearance_is_the_numpy_bytes():
+    from testbed.scene import Bounds, Circle, Rectangle, Scene
+    from testbed.sim.clearance import ClearanceField
+
+    scene = Scene("clearance", Bounds(0.0, 0.0, 12.0, 8.0),
+                  (Circle((3.0, 4.0), 0.5), Rectangle((8.0, 3.0), (2.0, 0.4), 30.0), Circle((8.3, 3.2), 0.3),
+                   Circle((0.7, 6.0), 0.4)))  # the last near the left edge: refined points that edge is nearer to
+    field = ClearanceField(scene, 0.05)
+    rng = np.random.default_rng(3)
+    for trial in range(30):
+        n = int(rng.integers(9, 300))  # above the few-point path
+        pts = rng.uniform([-1.0, -1.0], [13.0, 9.0], (n, 2))
+        pts[: n // 3] = rng.normal([3.0, 4.0], 0.6, (n // 3, 2))  # many within exact reach of an obstacle
+        pts[n // 3: n // 2] = rng.normal([0.7, 6.0], 0.5, (n // 2 - n // 3, 2))
+        if trial % 3 == 0:
+            pts[0] = (8.3, 3.2)  # inside
+            pts[1] = (np.nan, 1.0)  # the numpy path takes these
+        with np.errstate(invalid="ignore"):  # (the NaN point's cell)
+            a = field.clearance(pts)
+            b = field.clearance(pts, compiled=False)
+        assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes(), f"trial {trial}"
