@@ -86,3 +86,28 @@ def test_compiled_clearance_is_the_numpy_bytes():
             a = field.clearance(pts)
             b = field.clearance(pts, compiled=False)
         assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes(), f"trial {trial}"
+
+
+def test_compiled_steering_is_the_numpy_bytes():
+    from testbed.sim.compiled import steering_acceleration
+    from testbed.sim.steering import WALL_GUARD_MARGIN, clip_norm, wall_guard
+
+    rng = np.random.default_rng(5)
+    for trial in range(30):
+        n = int(rng.integers(1, 200))
+        goal, vel = rng.normal(0, 1.5, (n, 2)), rng.normal(0, 1.5, (n, 2))
+        inverse_tau = np.repeat(1.0 / rng.uniform(0.3, 1.0, n)[:, None], 2, axis=1)
+        inter = rng.normal(0, 6.0, (n, 2))  # some beyond the clip
+        radii = rng.uniform(0.2, 0.3, n)
+        d_wall = rng.uniform(0.1, 0.6, n)
+        d_wall[rng.random(n) < 0.3] = np.inf  # far: no guard
+        ang = rng.uniform(0, 2 * np.pi, n)
+        n_wall = np.stack([np.cos(ang), np.sin(ang)], 1)
+        n_wall[np.isinf(d_wall)] = 0.0
+        guard = trial % 4 != 0
+        want = clip_norm((goal - vel) * inverse_tau + inter, 8.0)
+        if guard:
+            want = wall_guard(vel, want, radii, d_wall, n_wall, 0.1)
+        got = steering_acceleration(goal, vel, inverse_tau, inter, 8.0, radii, d_wall, n_wall, 0.1, guard,
+                                    WALL_GUARD_MARGIN)
+        assert got.tobytes() == want.tobytes(), f"trial {trial}"

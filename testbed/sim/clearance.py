@@ -16,6 +16,7 @@ import shapely
 
 from testbed.geometry import Grid, occupancy_grid, signed_clearance
 from testbed.scene import Scene
+import testbed.sim.compiled as compiled_kernels
 
 __all__ = ["ClearanceField", "exact_clearance"]
 
@@ -78,8 +79,9 @@ class ClearanceField:
             few = self._clearance_few(p)
             if few is not None:
                 return few
-        if self.has_obstacles and n and compiled is not False and _grid_kernel() is not None:
-            out = _grid_kernel()(np.ascontiguousarray(p), self._box, self._cells, self._field_flat, self.exact_within)
+        if self.has_obstacles and n and compiled is not False and compiled_kernels.available():
+            out = compiled_kernels.clearance_grid(np.ascontiguousarray(p), self._box, self._cells, self._field_flat,
+                                                  self.exact_within)
             if out is not None:
                 dist, normals, sampled, near = out
                 if near.size:  # refined, then the nearer of them and the bounds edge, as below
@@ -167,18 +169,6 @@ class ClearanceField:
         sign = np.where(inside, -1.0, 1.0)
         normal = away * (sign / np.maximum(d, 1e-12))[:, None]
         return sign * d, normal
-
-
-_GRID_KERNEL: list = []  # [the compiled bounds-and-grid kernel, or None], decided at the first use
-
-
-def _grid_kernel():
-    """:func:`testbed.sim.compiled.clearance_grid` when numba is available, else None."""
-    if not _GRID_KERNEL:
-        from testbed.sim.compiled import available, clearance_grid
-
-        _GRID_KERNEL.append(clearance_grid if available() else None)
-    return _GRID_KERNEL[0]
 
 
 _EDGE_NORMALS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])

@@ -29,13 +29,14 @@ from testbed import OBS_DT
 from testbed.config import config_from_mapping
 from testbed.data.tracks import Tracks
 from testbed.scene import Behaviour, Circle, Scene
+import testbed.sim.compiled as compiled_kernels
 from testbed.sim.clearance import ClearanceField
 from testbed.sim.population import STOP_DWELL, STOP_PASS, STOP_SINK, AgentTable, Spawner
 from testbed.sim.recorder import TrackRecorder
 from testbed.sim.robot import RobotBody
 from testbed.sim.routing import RoutingParams, route_map, sample_directions
-from testbed.sim.steering import (WALL_PREFERENCE_RANGE, Agents, NeighbourList, SocialForceParams, clip_norm,
-                                  interaction_force, wall_guard)
+from testbed.sim.steering import (WALL_GUARD_MARGIN, WALL_PREFERENCE_RANGE, Agents, NeighbourList, SocialForceParams,
+                                  clip_norm, interaction_force, wall_guard)
 from testbed.sim.world import PhysicsParams, PhysicsWorld
 
 __all__ = ["SimConfig", "SimState", "Simulator"]
@@ -504,11 +505,15 @@ class Simulator:
         """Goal term ``(v0 e - v) / tau`` at the current velocity plus the latest interactions,
         clipped, then the wall guard for the people near an obstacle (the guard needs the exact
         clearance of every substep: a linear estimate fails at the corners of door posts)."""
+        near = plan.near
+        if compiled_kernels.available():  # the same operations in one compiled loop: the same bytes
+            return compiled_kernels.steering_acceleration(
+                plan.goal_velocity, vel, plan.inverse_tau, plan.interaction, self.social.max_accel, plan.agents.radii,
+                *wall, dt, near.size > 0, WALL_GUARD_MARGIN)
         acc = plan.goal_velocity - vel
         acc *= plan.inverse_tau
         acc += plan.interaction
         acc = clip_norm(acc, self.social.max_accel)
-        near = plan.near
         if near.size:
             d_wall, n_wall = wall
             if 2 * near.size > len(vel):  # most are near: guard everyone (no-op where the clearance is inf)

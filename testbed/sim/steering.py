@@ -41,9 +41,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+import testbed.sim.compiled as compiled_kernels
+
 
 __all__ = ["SocialForceParams", "WALL_DRIFT", "WALL_GAP", "WALL_PREFERENCE_RANGE", "FORMATION_SPACING", "Agents", "social_force", "interaction_force", "goal_force", "clip_norm",
-           "neighbour_pairs", "NeighbourList", "pedestrian_pair_forces", "wall_guard"]
+           "neighbour_pairs", "NeighbourList", "pedestrian_pair_forces", "wall_guard", "WALL_GUARD_MARGIN"]
 
 
 WALL_DRIFT = 0.6
@@ -271,25 +273,12 @@ def pedestrian_pair_forces(nl: NeighbourList, x: np.ndarray, v: np.ndarray, head
     if available), False the numpy kernel, True the compiled one (ImportError without numba).
     """
     if compiled is None:
-        if not _COMPILED:  # decided at the first use
-            from testbed.sim.compiled import available, pedestrian_pairs
-
-            _COMPILED.append(pedestrian_pairs if available() else None)
-        kernel = _COMPILED[0]
-    elif compiled:
-        from testbed.sim.compiled import numba, pedestrian_pairs
-
-        if numba is None:
-            raise ImportError("pedestrian_pair_forces(compiled=True) needs numba (pip install numba)")
-        kernel = pedestrian_pairs
-    else:
-        kernel = None
-    if kernel is not None:
-        return kernel(nl, x, v, heading, p)
+        compiled = compiled_kernels.available()
+    elif compiled and not compiled_kernels.installed():
+        raise ImportError("pedestrian_pair_forces(compiled=True) needs numba (pip install numba)")
+    if compiled:
+        return compiled_kernels.pedestrian_pairs(nl, x, v, heading, p)
     return _pedestrian_pairs_numpy(nl, x, v, heading, p)
-
-
-_COMPILED: list = []  # [the compiled pair kernel, or None for the numpy one]
 
 
 def _pedestrian_pairs_numpy(nl: NeighbourList, x: np.ndarray, v: np.ndarray, heading: np.ndarray,
@@ -573,8 +562,12 @@ def social_force(
     return clip_norm(goal_force(agents) + inter, params.max_accel)
 
 
+WALL_GUARD_MARGIN = 0.005
+"""Gap [m] that :func:`wall_guard` leaves between a body and the wall by default."""
+
+
 def wall_guard(velocities: np.ndarray, acc: np.ndarray, radii: np.ndarray, wall_distance: np.ndarray,
-               wall_normal: np.ndarray, dt: float, margin: float = 0.005) -> np.ndarray:
+               wall_normal: np.ndarray, dt: float, margin: float = WALL_GUARD_MARGIN) -> np.ndarray:
     """Add the acceleration that keeps each body from running into its nearest obstacle.
 
     The physics engine detects contacts only once shapes overlap, so a body walking or pushed at
