@@ -50,8 +50,8 @@ _RUN = """
 import numpy as np, sys
 from testbed.experiments.bench_sim import bench_scene
 from testbed.sim import SimConfig, Simulator
-sim = Simulator(bench_scene(50), seed=3, config=SimConfig(record=False))
-out = [np.concatenate([s.positions, s.velocities], 1).ravel() for s in (sim.step() for _ in range(40))]
+sim = Simulator(bench_scene(200), seed=3, config=SimConfig(record=False))  # dense: overlaps to separate
+out = [np.concatenate([s.positions, s.velocities], 1).ravel() for s in (sim.step() for _ in range(30))]
 sys.stdout.buffer.write(np.concatenate(out).tobytes())
 """
 

@@ -8,7 +8,9 @@ hottest parts run as compiled loops instead:
   (about 45 array calls per substep in numpy);
 - :func:`clearance_grid`, the bounds and grid part of :meth:`testbed.sim.clearance.ClearanceField.clearance`;
 - :func:`steering_acceleration`, the goal term, clipping and wall guard of every substep
-  (:meth:`testbed.sim.simulator.Simulator._steering`).
+  (:meth:`testbed.sim.simulator.Simulator._steering`);
+- :func:`separate_pairs`, the overlap correction after each observation step
+  (:meth:`testbed.sim.simulator.Simulator._separate_people`).
 
 Every operation is the one numpy performs, in the same order, on the same doubles: IEEE adds,
 multiplies, divides and square roots are exactly rounded, and numba contracts nothing into fused
@@ -31,7 +33,7 @@ import numpy as np
 
 _KERNELS: list = []  # [testbed.sim.numba_kernels, or None], loaded at the first use
 
-__all__ = ["available", "installed", "pedestrian_pairs", "clearance_grid", "steering_acceleration"]
+__all__ = ["available", "installed", "pedestrian_pairs", "clearance_grid", "steering_acceleration", "separate_pairs"]
 
 
 def available() -> bool:
@@ -106,6 +108,22 @@ def steering_acceleration(goal_velocity: np.ndarray, velocities: np.ndarray, inv
            np.ascontiguousarray(wall_distance, dtype=np.float64), np.ascontiguousarray(wall_normal, dtype=np.float64),
            float(dt), bool(guard), float(margin), out)
     return out
+
+
+def separate_pairs(pos: np.ndarray, pair_index: np.ndarray, radius_sum: np.ndarray, tolerance: float,
+                   passes: int) -> np.ndarray | None:
+    """Push apart the pairs (``pair_index`` ``(2k,)``: the i sides, then the j sides) that overlap by
+    more than ``tolerance`` [m], each side by half the excess, ``passes`` times, as
+    :meth:`~testbed.sim.simulator.Simulator._separate_people` does; ``pos`` ``(n, 2)`` (C-contiguous
+    float64) in place. Returns the slots that moved, or None when nobody did."""
+    n, k = len(pos), len(radius_sum)
+    moved = np.empty(n, np.bool_)
+    ever = np.empty(n, np.bool_)
+    sums = np.empty((2, n, 2))
+    if not _kernels().separate(pos, pair_index, k, radius_sum, float(tolerance), int(passes), np.empty(k, np.bool_),
+                               moved, ever, sums[0], sums[1]):
+        return None
+    return ever.nonzero()[0]
 
 
 def clearance_grid(points: np.ndarray, box: tuple, cells: tuple, field: np.ndarray, exact_within: float):

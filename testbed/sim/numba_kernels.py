@@ -170,3 +170,61 @@ def steer(goal, v, inverse_tau, interaction, max_accel, radii, d_wall, n_wall, d
                 ay = ay + (excess / dt) * ny
         out[a, 0] = ax
         out[a, 1] = ay
+
+
+@_jit
+def separate(pos, pair_index, k, radius_sum, tol, passes, active, moved, ever, si, sj):
+    """:meth:`testbed.sim.simulator.Simulator._separate_people` on ``pos`` ``(n, 2)`` (in place):
+    each pass tests its pairs at the positions before it, sums each side's pushes in pair order
+    (the bincounts), then moves everyone by the difference; the next pass takes the pairs with a
+    side that moved. ``ever`` ``(n,)``: who moved. Returns how many passes moved someone."""
+    n = pos.shape[0]
+    for e in range(k):
+        active[e] = True
+    for a in range(n):
+        ever[a] = False
+    moving = 0
+    for _ in range(passes):
+        for a in range(n):
+            si[a, 0] = 0.0
+            si[a, 1] = 0.0
+            sj[a, 0] = 0.0
+            sj[a, 1] = 0.0
+            moved[a] = False
+        hits = 0
+        for e in range(k):
+            if not active[e]:
+                continue
+            i = pair_index[e]
+            j = pair_index[k + e]
+            d0 = pos[i, 0] - pos[j, 0]
+            d1 = pos[i, 1] - pos[j, 1]
+            dist = np.sqrt(d0 * d0 + d1 * d1)
+            excess = radius_sum[e] - tol - dist
+            if excess > 0:
+                hits += 1
+                if dist < 1e-9:  # coincident centres: along x
+                    p0 = (0.5 * excess) * 1.0
+                    p1 = (0.5 * excess) * 0.0
+                else:
+                    f = 0.5 * excess / _maximum(dist, 1e-9)
+                    p0 = f * d0
+                    p1 = f * d1
+                si[i, 0] += p0
+                si[i, 1] += p1
+                sj[j, 0] += p0
+                sj[j, 1] += p1
+                moved[i] = True
+                moved[j] = True
+        if hits == 0:
+            break
+        moving += 1
+        for a in range(n):
+            pos[a, 0] += si[a, 0] - sj[a, 0]
+            pos[a, 1] += si[a, 1] - sj[a, 1]
+            if moved[a]:
+                ever[a] = True
+        for e in range(k):
+            if active[e]:
+                active[e] = moved[pair_index[e]] or moved[pair_index[k + e]]
+    return moving

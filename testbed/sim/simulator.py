@@ -458,6 +458,11 @@ class Simulator:
         nl = plan.neighbours
         if not len(nl.ped_i):
             return
+        if compiled_kernels.available() and pos.flags.c_contiguous:  # the same operations compiled: same bytes
+            slots = compiled_kernels.separate_pairs(pos, nl.pair_index, nl.radius_sum, _OVERLAP_TOL, _SEPARATE_PASSES)
+            if slots is not None:
+                self.world.move(slots, pos[slots], vel[slots])
+            return
         i, j, radius_sum = nl.ped_i, nl.ped_j, nl.radius_sum
         n = len(pos)
         moved = np.zeros(n, bool)
