@@ -111,3 +111,23 @@ def test_compiled_steering_is_the_numpy_bytes():
         got = steering_acceleration(goal, vel, inverse_tau, inter, 8.0, radii, d_wall, n_wall, 0.1, guard,
                                     WALL_GUARD_MARGIN)
         assert got.tobytes() == want.tobytes(), f"trial {trial}"
+
+
+def test_compiled_directions_are_the_numpy_bytes():
+    from testbed.experiments.bench_sim import bench_scene
+    from testbed.sim import SimConfig, Simulator, sample_directions
+
+    sim = Simulator(bench_scene(50), seed=0, config=SimConfig(record=False))
+    grid = sim.routes.grid
+    stack = np.stack([sim.routes.field(r).direction for r in sim.scene.regions]).astype(np.float32)
+    b = sim.scene.bounds
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        n = int(rng.integers(9, 400))
+        pts = rng.uniform([b.xmin - 2, b.ymin - 2], [b.xmax + 2, b.ymax + 2], (n, 2))  # outside too: clamped
+        if trial % 2:
+            pts = np.round(pts / grid.resolution) * grid.resolution  # on cell edges
+        which = rng.integers(-1, len(stack), n)  # -1 wraps to the last field, as numpy's take does
+        a = sample_directions(grid, stack, which, pts)
+        c = sample_directions(grid, stack, which, pts, compiled=False)
+        assert a.tobytes() == c.tobytes(), f"trial {trial}"

@@ -9,6 +9,7 @@ hottest parts run as compiled loops instead:
 - :func:`clearance_grid`, the bounds and grid part of :meth:`testbed.sim.clearance.ClearanceField.clearance`;
 - :func:`steering_acceleration`, the goal term, clipping and wall guard of every substep
   (:meth:`testbed.sim.simulator.Simulator._steering`);
+- :func:`sample_directions`, the routing directions of :func:`testbed.sim.routing.sample_directions`;
 - :func:`separate_pairs`, the overlap correction after each observation step
   (:meth:`testbed.sim.simulator.Simulator._separate_people`).
 
@@ -33,7 +34,8 @@ import numpy as np
 
 _KERNELS: list = []  # [testbed.sim.numba_kernels, or None], loaded at the first use
 
-__all__ = ["available", "installed", "pedestrian_pairs", "clearance_grid", "steering_acceleration", "separate_pairs"]
+__all__ = ["available", "installed", "pedestrian_pairs", "clearance_grid", "steering_acceleration", "separate_pairs",
+           "sample_directions"]
 
 
 def available() -> bool:
@@ -124,6 +126,21 @@ def separate_pairs(pos: np.ndarray, pair_index: np.ndarray, radius_sum: np.ndarr
                                moved, ever, sums[0], sums[1]):
         return None
     return ever.nonzero()[0]
+
+
+def sample_directions(stack: np.ndarray, which: np.ndarray, points: np.ndarray, ny: int, nx: int,
+                      constants: tuple) -> np.ndarray | None:
+    """:func:`testbed.sim.routing.sample_directions` of ``points`` ``(n, 2)`` from direction fields
+    ``stack`` ``(R, ny, nx, 2)`` (float32), field ``which`` ``(n,)`` per point; constants: origin x, y
+    [m], inverse resolution, the last fractional cell x, y, the last lower-corner cell x, y, the
+    four corners' row offsets. ``(n, 2)``, or None when a point is not finite."""
+    ox, oy, inverse, fx_max, fy_max, ix_max, iy_max, offsets = constants
+    out = np.empty((len(points), 2))
+    ok = _kernels().sample_directions(
+        np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(which, dtype=np.int64),
+        np.ascontiguousarray(stack).reshape(-1, 2), ny * nx, ox, oy, inverse, fx_max, fy_max, int(ix_max), int(iy_max),
+        nx, int(offsets[1]), int(offsets[2]), int(offsets[3]), out)
+    return out if ok else None
 
 
 def clearance_grid(points: np.ndarray, box: tuple, cells: tuple, field: np.ndarray, exact_within: float):

@@ -228,3 +228,57 @@ def separate(pos, pair_index, k, radius_sum, tol, passes, active, moved, ever, s
             if active[e]:
                 active[e] = moved[pair_index[e]] or moved[pair_index[k + e]]
     return moving
+
+
+@_jit
+def sample_directions(points, which, stack, cells, ox, oy, inverse, fx_max, fy_max, ix_max, iy_max, nx, o1, o2, o3,
+                      out):
+    """:func:`testbed.sim.routing.sample_directions` (bilinear, renormalised) into ``out`` ``(n, 2)``;
+    stack ``(R * ny * nx, 2)`` float32, cells = ny * nx, o1..o3 the corners' row offsets.
+    Returns False for points that are not finite (the numpy path takes those)."""
+    rows = stack.shape[0]
+    for a in range(points.shape[0]):
+        x = points[a, 0]
+        y = points[a, 1]
+        if not (abs(x) < 1e15 and abs(y) < 1e15):
+            return False
+        fx = _minimum(_maximum((x - ox) * inverse - 0.5, 0.0), fx_max)
+        fy = _minimum(_maximum((y - oy) * inverse - 0.5, 0.0), fy_max)
+        cx = min(int(fx), ix_max)
+        cy = min(int(fy), iy_max)
+        tx = fx - cx
+        ty = fy - cy
+        i00 = cx + cy * nx + which[a] * cells
+        r00, r10, r01, r11 = i00, i00 + o1, i00 + o2, i00 + o3
+        if r00 < 0:  # numpy's take wraps negative rows
+            r00 += rows
+        if r10 < 0:
+            r10 += rows
+        if r01 < 0:
+            r01 += rows
+        if r11 < 0:
+            r11 += rows
+        one_minus_tx = 1 - tx
+        lx = np.float64(stack[r00, 0]) * one_minus_tx
+        lx += np.float64(stack[r10, 0]) * tx
+        ly = np.float64(stack[r00, 1]) * one_minus_tx
+        ly += np.float64(stack[r10, 1]) * tx
+        hx = np.float64(stack[r01, 0]) * one_minus_tx
+        hx += np.float64(stack[r11, 0]) * tx
+        hy = np.float64(stack[r01, 1]) * one_minus_tx
+        hy += np.float64(stack[r11, 1]) * tx
+        one_minus_ty = 1 - ty
+        lx *= one_minus_ty
+        ly *= one_minus_ty
+        hx *= ty
+        hy *= ty
+        lx += hx
+        ly += hy
+        norm = np.sqrt(lx * lx + ly * ly)
+        if norm > 1e-9:
+            out[a, 0] = lx / norm
+            out[a, 1] = ly / norm
+        else:
+            out[a, 0] = 0.0
+            out[a, 1] = 0.0
+    return True

@@ -26,6 +26,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from testbed.geometry import Grid, conservative_occupancy
+import testbed.sim.compiled as compiled_kernels
 from testbed.scene import Region, Scene, SceneError
 
 __all__ = ["RoutingParams", "RoutingField", "RouteMap", "route_map", "sample_directions"]
@@ -234,11 +235,14 @@ def route_map(scene: Scene, params: RoutingParams | None = None) -> RouteMap:
     return rm
 
 
-def sample_directions(grid: Grid, stack: np.ndarray, which: np.ndarray, points: np.ndarray) -> np.ndarray:
+def sample_directions(grid: Grid, stack: np.ndarray, which: np.ndarray, points: np.ndarray,
+                      compiled: bool | None = None) -> np.ndarray:
     """Unit directions from several fields at once.
 
     stack ``(R, ny, nx, 2)`` direction fields on ``grid``; which ``(n,)`` field index per point;
     points ``(n, 2)`` [m]. Bilinear interpolation, renormalised; ``(n, 2)`` (zero where undefined).
+    compiled: None uses :mod:`testbed.sim.compiled` for many points of a float32 stack when numba is
+    available, False never (the same bytes either way).
     """
     ny, nx = grid.shape
     origin, inverse, last_f, last_i, stride, corner_offsets = _lookup_constants(grid)
@@ -246,6 +250,10 @@ def sample_directions(grid: Grid, stack: np.ndarray, which: np.ndarray, points: 
         few = _sample_directions_few(stack, which, points, grid)
         if few is not None:
             return few
+    elif len(points) and compiled is not False and stack.dtype == np.float32 and compiled_kernels.available():
+        out = compiled_kernels.sample_directions(stack, which, points, ny, nx, _few_constants(grid))
+        if out is not None:
+            return out
     # Rows (x, y) over the points, not (n, 2) columns: numpy loops over long rows much faster.
     f = points.T - origin  # (2, n) fractional cell (x, y)
     f *= inverse
