@@ -9,6 +9,8 @@ hottest parts run as compiled loops instead:
 - :func:`clearance_grid`, the bounds and grid part of :meth:`testbed.sim.clearance.ClearanceField.clearance`;
 - :func:`steering_acceleration`, the goal term, clipping and wall guard of every substep
   (:meth:`testbed.sim.simulator.Simulator._steering`);
+- :func:`headings` and :func:`wall_terms`, the walking headings and the wall terms of
+  :func:`testbed.sim.steering.interaction_force`;
 - :func:`sample_directions`, the routing directions of :func:`testbed.sim.routing.sample_directions`;
 - :func:`separate_pairs`, the overlap correction after each observation step
   (:meth:`testbed.sim.simulator.Simulator._separate_people`).
@@ -35,7 +37,7 @@ import numpy as np
 _KERNELS: list = []  # [testbed.sim.numba_kernels, or None], loaded at the first use
 
 __all__ = ["available", "installed", "pedestrian_pairs", "clearance_grid", "steering_acceleration", "separate_pairs",
-           "sample_directions"]
+           "sample_directions", "headings", "wall_terms"]
 
 
 def available() -> bool:
@@ -141,6 +143,29 @@ def sample_directions(stack: np.ndarray, which: np.ndarray, points: np.ndarray, 
         np.ascontiguousarray(stack).reshape(-1, 2), ny * nx, ox, oy, inverse, fx_max, fy_max, int(ix_max), int(iy_max),
         nx, int(offsets[1]), int(offsets[2]), int(offsets[3]), out)
     return out if ok else None
+
+
+def headings(velocities: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Unit walking headings ``(n, 2)`` (:func:`testbed.sim.steering._headings`)."""
+    out = np.empty((len(velocities), 2))
+    _kernels().headings(np.ascontiguousarray(velocities, dtype=np.float64),
+                        np.ascontiguousarray(direction, dtype=np.float64), out)
+    return out
+
+
+def wall_terms(acc: np.ndarray, radii: np.ndarray, wall_distance: np.ndarray, wall_normal: np.ndarray, p) -> None:
+    """The wall terms of :func:`testbed.sim.steering.interaction_force` on ``acc`` ``(n, 2)``
+    (C-contiguous float64, in place): bracing within ``p.wall_range``, then the repulsion within
+    ``p.wall_cutoff`` (numpy's exponential in between, over everyone as there)."""
+    kern = _kernels()
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    wall_distance = np.ascontiguousarray(wall_distance, dtype=np.float64)
+    wall_normal = np.ascontiguousarray(wall_normal, dtype=np.float64)
+    exponent = np.empty(len(acc))
+    if kern.wall_brace(acc, radii, wall_distance, wall_normal, float(p.wall_range), 1.0 / p.wall_range,
+                       float(p.wall_cutoff), exponent):
+        np.exp(exponent, out=exponent)
+        kern.wall_push(acc, wall_distance, wall_normal, float(p.wall_cutoff), float(p.wall_strength), exponent)
 
 
 def clearance_grid(points: np.ndarray, box: tuple, cells: tuple, field: np.ndarray, exact_within: float):

@@ -282,3 +282,48 @@ def sample_directions(points, which, stack, cells, ox, oy, inverse, fx_max, fy_m
             out[a, 0] = 0.0
             out[a, 1] = 0.0
     return True
+
+
+@_jit
+def headings(v, direction, out):
+    """:func:`testbed.sim.steering._headings` into ``out`` ``(n, 2)``."""
+    for a in range(v.shape[0]):
+        speed = v[a, 0] * v[a, 0]
+        speed += v[a, 1] * v[a, 1]
+        speed = np.sqrt(speed)
+        if speed > 0.1:
+            out[a, 0] = v[a, 0] / speed
+            out[a, 1] = v[a, 1] / speed
+        else:
+            out[a, 0] = direction[a, 0]
+            out[a, 1] = direction[a, 1]
+
+
+@_jit
+def wall_brace(acc, radii, wall_distance, wall_normal, wall_range, inverse_range, wall_cutoff, exponent):
+    """The first half of the wall terms of :func:`testbed.sim.steering.interaction_force`: within
+    ``wall_range`` of a wall the part of ``acc`` pointing into it is dropped (in place); the wall
+    repulsion's exponent per person into ``exponent``. Returns whether anyone is within ``wall_cutoff``."""
+    near = False
+    for a in range(acc.shape[0]):
+        gap = wall_distance[a] - radii[a]
+        if gap < wall_range:
+            into = acc[a, 0] * wall_normal[a, 0]
+            into += acc[a, 1] * wall_normal[a, 1]
+            into = _minimum(into, 0.0)
+            acc[a, 0] = acc[a, 0] - into * wall_normal[a, 0]
+            acc[a, 1] = acc[a, 1] - into * wall_normal[a, 1]
+        exponent[a] = _minimum(-gap, 0.0) * inverse_range
+        if wall_distance[a] < wall_cutoff:
+            near = True
+    return near
+
+
+@_jit
+def wall_push(acc, wall_distance, wall_normal, wall_cutoff, strength, magnitude):
+    """The second half: ``acc`` += strength * exp(exponent) along the normal within ``wall_cutoff``."""
+    for a in range(acc.shape[0]):
+        if wall_distance[a] < wall_cutoff:
+            m = strength * magnitude[a]
+            acc[a, 0] = acc[a, 0] + m * wall_normal[a, 0]
+            acc[a, 1] = acc[a, 1] + m * wall_normal[a, 1]

@@ -272,11 +272,9 @@ def pedestrian_pair_forces(nl: NeighbourList, x: np.ndarray, v: np.ndarray, head
     installed, else in numpy; the same bytes either way. compiled: None picks (the compiled kernel
     if available), False the numpy kernel, True the compiled one (ImportError without numba).
     """
-    if compiled is None:
-        compiled = compiled_kernels.available()
-    elif compiled and not compiled_kernels.installed():
+    if compiled and not compiled_kernels.installed():
         raise ImportError("pedestrian_pair_forces(compiled=True) needs numba (pip install numba)")
-    if compiled:
+    if compiled or (compiled is None and compiled_kernels.available()):
         return compiled_kernels.pedestrian_pairs(nl, x, v, heading, p)
     return _pedestrian_pairs_numpy(nl, x, v, heading, p)
 
@@ -435,7 +433,8 @@ def interaction_force(
         raise ValueError(f"interaction_force: the neighbour list is for {nl.n} pedestrians and {nl.m} "
                          f"others, got {n} and {m}")
 
-    heading = _headings(v, agents.direction)
+    compiled = compiled_kernels.available()
+    heading = compiled_kernels.headings(v, agents.direction) if compiled else _headings(v, agents.direction)
     if len(nl.ped_i):
         acc = pedestrian_pair_forces(nl, x, v, heading, p)
     else:
@@ -446,20 +445,10 @@ def interaction_force(
     # People do not let others' repulsion or their own evasion push them into a wall: within
     # ``wall_range`` of one, the part of the interaction pointing into it is dropped.
     # (Masked updates over everyone: the same values for those concerned, the others untouched.)
-    gap = wall_distance - r
-    touching = gap < p.wall_range
-    if touching.any():
-        into = _row_dot(acc, wall_normal)
-        np.minimum(into, 0.0, out=into)
-        np.subtract(acc, into[:, None] * wall_normal, out=acc, where=touching[:, None])
-    near = wall_distance < p.wall_cutoff
-    if near.any():
-        np.negative(gap, out=gap)  # r - d
-        np.minimum(gap, 0.0, out=gap)
-        gap *= 1.0 / p.wall_range
-        mag_w = np.exp(gap, out=gap)
-        mag_w = p.wall_strength * mag_w
-        np.add(acc, mag_w[:, None] * wall_normal, out=acc, where=near[:, None])
+    if compiled and acc.flags.c_contiguous and acc.dtype == np.float64:  # the same, compiled
+        compiled_kernels.wall_terms(acc, r, wall_distance, wall_normal, p)
+    else:
+        _wall_terms(acc, r, wall_distance, wall_normal, p)
 
     if p.wall_preference != 0.0:
         acc += _wall_preference(p.wall_preference, r, wall_distance, wall_normal)
@@ -483,6 +472,26 @@ def interaction_force(
     if p.noise > 0:
         acc += rng.normal(0.0, p.noise, size=acc.shape)
     return acc
+
+
+def _wall_terms(acc: np.ndarray, r: np.ndarray, wall_distance: np.ndarray, wall_normal: np.ndarray,
+                p: SocialForceParams) -> None:
+    """The wall terms of :func:`interaction_force` on ``acc`` ``(n, 2)`` in place, in numpy: within
+    ``wall_range`` the part pointing into the wall is dropped, then the repulsion within ``wall_cutoff``."""
+    gap = wall_distance - r
+    touching = gap < p.wall_range
+    if touching.any():
+        into = _row_dot(acc, wall_normal)
+        np.minimum(into, 0.0, out=into)
+        np.subtract(acc, into[:, None] * wall_normal, out=acc, where=touching[:, None])
+    near = wall_distance < p.wall_cutoff
+    if near.any():
+        np.negative(gap, out=gap)  # r - d
+        np.minimum(gap, 0.0, out=gap)
+        gap *= 1.0 / p.wall_range
+        mag_w = np.exp(gap, out=gap)
+        mag_w = p.wall_strength * mag_w
+        np.add(acc, mag_w[:, None] * wall_normal, out=acc, where=near[:, None])
 
 
 def _wall_preference(preference: float, r: np.ndarray, wall_distance: np.ndarray,
@@ -562,8 +571,7 @@ def social_force(
     return clip_norm(goal_force(agents) + inter, params.max_accel)
 
 
-WALL_GUARD_MARGIN = 0.005
-"""Gap [m] that :func:`wall_guard` leaves between a body and the wall by default."""
+WALL_GUARD_MARGIN = 0.005  # [m]: the gap that wall_guard leaves between a body and the wall by default
 
 
 def wall_guard(velocities: np.ndarray, acc: np.ndarray, radii: np.ndarray, wall_distance: np.ndarray,
