@@ -4,7 +4,8 @@ For N = 50, 200, 1000 pedestrians, held about constant (each flow arrives faster
 leave, and the population cap is N), in a room with a grid of pillars (20 x 20 m for N <= 200,
 sized for 0.5 ped/m^2 above that, about 45 x 45 m at N = 1000), three steppers are timed:
 
-- ``full``: :class:`testbed.sim.Simulator` (routing, social force, wall guard, spawning, physics);
+- ``full``: :class:`testbed.sim.Simulator` (routing, social force, wall guard, spawning, physics),
+  with its compiled kernels when numba is installed (``machine.sim_compiled`` in the JSON);
 - ``raw``: the floor: the same discs and obstacles in pymunk, one batch read, a goal force and one
   batch write per substep, 4 substeps (no neighbours, no routing, no spawning);
 - ``pysocialforce``: the pysocialforce package at the same N (skipped if it is not installed);
@@ -261,9 +262,18 @@ def run_bench(sizes=SIZES, repeats: int = 5, steps: int = 20, warmup: int = 5, s
 
 
 def machine_info() -> dict:
+    """The machine and versions; ``sim_compiled``: whether the simulator ran its numba kernels
+    (:mod:`testbed.sim.compiled`: same results, faster; off without numba or with TESTBED_SIM_NUMBA=0)."""
+    from testbed.sim import compiled
+
+    try:
+        numba_version = __import__("numba").__version__
+    except ImportError:
+        numba_version = None
     return {"platform": platform.platform(), "processor": platform.processor(), "machine": platform.machine(),
             "python": platform.python_version(), "cpu_count": os.cpu_count(),
-            "numpy": np.__version__, "pymunk": __import__("pymunk").version,
+            "numpy": np.__version__, "pymunk": __import__("pymunk").version, "numba": numba_version,
+            "sim_compiled": compiled.available(),
             "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
