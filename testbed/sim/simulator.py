@@ -29,13 +29,14 @@ from testbed import OBS_DT
 from testbed.config import config_from_mapping
 from testbed.data.tracks import Tracks
 from testbed.scene import Behaviour, Circle, Scene
+import testbed.sim.compiled as compiled_kernels
 from testbed.sim.clearance import ClearanceField
 from testbed.sim.population import STOP_DWELL, STOP_PASS, STOP_SINK, AgentTable, Spawner
 from testbed.sim.recorder import TrackRecorder
 from testbed.sim.robot import RobotBody
 from testbed.sim.routing import RoutingParams, route_map, sample_directions
-from testbed.sim.steering import (WALL_PREFERENCE_RANGE, Agents, NeighbourList, SocialForceParams, clip_norm,
-                                  interaction_force, wall_guard)
+from testbed.sim.steering import (WALL_GUARD_MARGIN, WALL_PREFERENCE_RANGE, Agents, NeighbourList, SocialForceParams,
+                                  clip_norm, interaction_force, wall_guard)
 from testbed.sim.world import PhysicsParams, PhysicsWorld
 
 __all__ = ["SimConfig", "SimState", "Simulator"]
@@ -457,6 +458,11 @@ class Simulator:
         nl = plan.neighbours
         if not len(nl.ped_i):
             return
+        if compiled_kernels.available() and pos.flags.c_contiguous:  # the same operations compiled: same bytes
+            slots = compiled_kernels.separate_pairs(pos, nl.pair_index, nl.radius_sum, _OVERLAP_TOL, _SEPARATE_PASSES)
+            if slots is not None:
+                self.world.move(slots, pos[slots], vel[slots])
+            return
         i, j, radius_sum = nl.ped_i, nl.ped_j, nl.radius_sum
         n = len(pos)
         moved = np.zeros(n, bool)
@@ -473,15 +479,19 @@ class Simulator:
             hit = (excess > 0).nonzero()[0]
             if not hit.size:
                 break
-            push = (0.5 * excess[hit] / np.maximum(dist[hit], 1e-9))[:, None] * d[hit]
-            push[dist[hit] < 1e-9] = (0.5 * excess[hit][dist[hit] < 1e-9])[:, None] * np.array([1.0, 0.0])
-            shift = np.stack([np.bincount(i[hit], push[:, 0], minlength=n) - np.bincount(j[hit], push[:, 0], minlength=n),
-                              np.bincount(i[hit], push[:, 1], minlength=n) - np.bincount(j[hit], push[:, 1], minlength=n)],
-                             axis=1)
-            pos += shift
+            i_hit, j_hit, dist_hit, excess_hit = i[hit], j[hit], dist[hit], excess[hit]
+            push = (0.5 * excess_hit / np.maximum(dist_hit, 1e-9))[:, None] * d[hit]
+            tiny = dist_hit < 1e-9
+            if tiny.any():
+                push[tiny] = (0.5 * excess_hit[tiny])[:, None] * np.array([1.0, 0.0])
+            # per side, x sums in bins 0..n-1 and y sums in n..2n-1 of one bincount (each bin adds in pair order)
+            push = push.T.ravel()
+            shift = np.bincount(np.concatenate([i_hit, i_hit + n]), push, minlength=2 * n)
+            shift -= np.bincount(np.concatenate([j_hit, j_hit + n]), push, minlength=2 * n)
+            pos += shift.reshape(2, n).T
             moved[:] = False
-            moved[i[hit]] = True
-            moved[j[hit]] = True
+            moved[i_hit] = True
+            moved[j_hit] = True
             ever_moved = moved.copy() if k == 0 else ever_moved | moved
         if k == 0 and not hit.size:
             return
@@ -500,11 +510,15 @@ class Simulator:
         """Goal term ``(v0 e - v) / tau`` at the current velocity plus the latest interactions,
         clipped, then the wall guard for the people near an obstacle (the guard needs the exact
         clearance of every substep: a linear estimate fails at the corners of door posts)."""
+        near = plan.near
+        if compiled_kernels.available():  # the same operations in one compiled loop: the same bytes
+            return compiled_kernels.steering_acceleration(
+                plan.goal_velocity, vel, plan.inverse_tau, plan.interaction, self.social.max_accel, plan.agents.radii,
+                *wall, dt, near.size > 0, WALL_GUARD_MARGIN)
         acc = plan.goal_velocity - vel
         acc *= plan.inverse_tau
         acc += plan.interaction
         acc = clip_norm(acc, self.social.max_accel)
-        near = plan.near
         if near.size:
             d_wall, n_wall = wall
             if 2 * near.size > len(vel):  # most are near: guard everyone (no-op where the clearance is inf)
@@ -520,22 +534,27 @@ class Simulator:
         region = a.target_region()
         kind = a.target_kind()
         inside = self._region_shapes.contains(region, pos)
-        rows = np.arange(len(a))
-        # Standing people count down; done -> next leg.
-        a.dwell_left[a.standing] -= self.config.obs_dt
-        done = a.standing & (a.dwell_left <= 0)
-        a.standing[done] = False
-        a.leg[done] += 1
-        # Arriving at an attractor: start standing.
-        start = inside & (kind == STOP_DWELL) & ~a.standing & ~done
-        a.standing[start] = True
-        a.dwell_left[start] = self._dwell_until_release(region[start], a.route_dwell[rows[start], a.leg[start]])
-        for i in np.flatnonzero(start):  # a spot in the region, uniform (few start per step)
-            a.stand_point[i] = self.scene.regions[region[i]].sample(self._rng_stand, 1)[0]
-            a.anchor[i] = a.stand_point[i]
-        a.pause_left[start] = 0.0
+        # Arriving at an attractor: start standing (those standing and done do not start again).
+        start = inside & (kind == STOP_DWELL)
+        # (Each update below is skipped when it concerns nobody, as it mostly does.)
+        if a.standing.any():  # Standing people count down; done -> next leg.
+            a.dwell_left[a.standing] -= self.config.obs_dt
+            done = a.standing & (a.dwell_left <= 0)
+            a.standing[done] = False
+            a.leg[done] += 1
+            start &= ~a.standing & ~done
+        if start.any():
+            rows = np.arange(len(a))
+            a.standing[start] = True
+            a.dwell_left[start] = self._dwell_until_release(region[start], a.route_dwell[rows[start], a.leg[start]])
+            for i in np.flatnonzero(start):  # a spot in the region, uniform (few start per step)
+                a.stand_point[i] = self.scene.regions[region[i]].sample(self._rng_stand, 1)[0]
+                a.anchor[i] = a.stand_point[i]
+            a.pause_left[start] = 0.0
         # Passing a waypoint.
-        a.leg[inside & (kind == STOP_PASS)] += 1
+        passing = inside & (kind == STOP_PASS)
+        if passing.any():
+            a.leg[passing] += 1
         self._advance_behaviour(pos)
         # Leaving at the sink.
         gone = (inside & (kind == STOP_SINK)).nonzero()[0]
@@ -571,7 +590,8 @@ class Simulator:
         beh, a, dt = self.behaviour, self.agents, self.config.obs_dt
         rng = self._rng_behaviour
         paused = a.pause_left > 0  # at the start of this step (a stop that just ended walks on next step)
-        a.pause_left[paused] = np.maximum(a.pause_left[paused] - dt, 0.0)
+        if paused.any():
+            a.pause_left[paused] = np.maximum(a.pause_left[paused] - dt, 0.0)
         walking = ~a.standing & ~paused
         stop = walking & (a.linger_at <= self.time)
         if stop.any():
