@@ -261,8 +261,8 @@ class PredictiveMPC(Agent):
         Depth by depth over the first ``search_steps`` steps, every kept sequence is extended by each
         action (standing still, 3 speeds x ``search_headings`` directions); an extension that comes
         within ``obstacle_margin`` of an obstacle is dropped; the rest are ranked by their expected
-        collisions so far (each step's fraction of modes closer than ``ped_margin``, the
-        ``_people_costs`` test), then by the goal distance of their end, and the best
+        collisions so far (each step's fraction of the first ``search_modes`` modes closer than
+        ``ped_margin``, the ``_people_costs`` test), then by the goal distance of their end, and the best
         ``search_beam``, at most one per 0.1 m cell, are kept. The survivors follow the goal field for
         the rest of the horizon and join the other samples (the cost then chooses among all).
         Unlike the lattice, whose samples hold one control, the search can weave: side-step, wait,
