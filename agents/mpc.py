@@ -279,8 +279,7 @@ class PredictiveMPC(Agent):
         n, K = people.shape[:2]
         P = people.reshape(n * K, people.shape[2], 2)
         rr = np.repeat(radii + robot.radius, K)
-        dist0 = np.linalg.norm(P - pos, axis=-1) - rr[:, None]  # (M, H+1) from the robot's start
-        stride = np.linalg.norm(np.diff(P, axis=1), axis=-1)  # (M, H)
+        in_reach = _ReachFilter(P, rr, pos)
         x = pos[None].astype(np.float64)  # (b, 2) ends of the kept sequences
         seq = np.zeros((1, 0, 2))
         hits = np.zeros(1)
@@ -288,9 +287,7 @@ class PredictiveMPC(Agent):
             x0 = np.repeat(x, A, axis=0)
             x1 = x0 + np.tile(acts, (len(x), 1)) * dt
             h_new = np.repeat(hits, A)
-            # only (person, mode) pairs that can come within ped_margin of where the robot can be
-            cols = np.flatnonzero(np.minimum(dist0[:, h - 1], dist0[:, h]) - 0.5 * stride[:, h - 1]
-                                  < robot.v_max * dt * h + cfg.ped_margin)
+            cols = in_reach(h, robot.v_max * dt * h + cfg.ped_margin)
             if len(cols):
                 c = _closest_approach(x0, x1, P[cols, h - 1], P[cols, h]) - rr[cols][None]
                 h_new = h_new + (c < cfg.ped_margin).sum(axis=1) / K
@@ -418,15 +415,14 @@ class PredictiveMPC(Agent):
         x0 = X[0, 0]
         P = people.reshape(n * K, H1, 2)  # (M, H+1, 2)
         rr = np.repeat(radii + robot.radius, K)  # (M,)
-        dist0 = np.linalg.norm(P - x0, axis=-1) - rr[:, None]  # (M, H+1) from the robot's start
-        stride = np.linalg.norm(np.diff(P, axis=1), axis=-1)  # (M, H)
+        in_reach = _ReachFilter(P, rr, x0)
         collision = np.zeros(S)
         proximity = np.zeros(S)
         near = np.zeros(S)
         subs = (np.arange(1, cfg.substeps + 1) / cfg.substeps)
         for h in range(1, H1):
             reach = robot.v_max * robot.dt * h + cfg.comfort
-            cols = np.flatnonzero(np.minimum(dist0[:, h - 1], dist0[:, h]) - 0.5 * stride[:, h - 1] < reach)
+            cols = in_reach(h, reach)
             if len(cols) == 0:
                 continue
             p0, p1, r = P[cols, h - 1], P[cols, h], rr[cols]
@@ -480,6 +476,22 @@ class PredictiveMPC(Agent):
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
         return {"goal": goal_cost, "obstacle": obstacle_cost, "collision": cfg.w_collision * collision,
                 "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near}
+
+
+class _ReachFilter:
+    """Which (person, mode) tracks ``P`` ``(M, H+1, 2)`` (contact radii ``rr`` ``(M,)``) can come within
+    ``reach`` [m] of ``start`` ``(2,)`` during step h: a point of a step's segment is within half its
+    length of an end, so tracks whose nearer end, less half the stride, stays beyond ``reach`` are
+    out (a conservative bound: nothing in reach is dropped)."""
+
+    def __init__(self, P: np.ndarray, rr: np.ndarray, start: np.ndarray):
+        self.gap = np.linalg.norm(P - start, axis=-1) - rr[:, None]  # (M, H+1) surface gap to start
+        self.half_stride = 0.5 * np.linalg.norm(np.diff(P, axis=1), axis=-1)  # (M, H)
+
+    def __call__(self, h: int, reach: float) -> np.ndarray:
+        """Indices of the tracks that may come within ``reach`` during step ``h`` (1-based)."""
+        g = self.gap
+        return np.flatnonzero(np.minimum(g[:, h - 1], g[:, h]) - self.half_stride[:, h - 1] < reach)
 
 
 def _closest_approach(x0: np.ndarray, x1: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:

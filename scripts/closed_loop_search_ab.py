@@ -17,7 +17,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from testbed.experiments.closed_loop_bench import _ClosedLoop  # noqa: E402
+from testbed.experiments.closed_loop_bench import _ClosedLoop, run_lockstep  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -31,11 +31,7 @@ def main(argv=None) -> int:
     for rep in range(args.repeats):
         loops = {name: _ClosedLoop(fast=True, threads=args.threads) for name in out}
         loops["no_search"].agent.config = dataclasses.replace(loops["no_search"].agent.config, search_beam=0)
-        for i in range(args.steps):
-            for name in (list(loops) if i % 2 == 0 else list(loops)[::-1]):
-                loops[name].step()
-        for name, loop in loops.items():
-            r = loop.result()
+        for name, r in run_lockstep(loops, args.steps).items():
             out[name].append(r)
             print(rep, name, f"{r['steps_per_s']:.2f} steps/s", {k: round(v, 1) for k, v in r["ms"].items()})
     summary = {name: {"steps_per_s_median": float(np.median([r["steps_per_s"] for r in rs])),

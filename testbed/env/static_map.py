@@ -77,6 +77,7 @@ class StaticMap:
         self.patch_grid, self._patch_occ = occupancy_grid(scene, patch_resolution, 0.0)
         self.grid, occupied = occupancy_grid(scene, plan_resolution, self.robot_radius)
         self.free = ~occupied
+        self._near_sources: np.ndarray | None = None  # see _source_cells
         self._build_graph()
 
     # -- exact geometry -------------------------------------------------------------------------
@@ -187,7 +188,7 @@ class StaticMap:
         centers = self.cell_centers(np.arange(len(self._cells)))
         safe = self.clearance(centers) >= self.robot_radius + wall_margin + res / np.sqrt(2)
         if avoid_sources:
-            safe &= ~self._near_sources(centers, self.robot_radius + res / np.sqrt(2))
+            safe &= ~self._source_cells()
         nodes = np.flatnonzero(safe)
         if len(nodes) == 0:
             raise RuntimeError(f"StaticMap: scene {self.scene.name!r}: no cell {wall_margin} m clear of the walls"
@@ -211,13 +212,17 @@ class StaticMap:
         raise RuntimeError(f"StaticMap: scene {self.scene.name!r}: no start/goal pair found in {tries} tries "
                            f"(distance {min_distance}-{max_distance} m, {ped_clearance} m from people)")
 
-    def _near_sources(self, points: np.ndarray, margin: float) -> np.ndarray:
-        """``(n,)`` bool: within ``margin`` [m] of a region some flow spawns people in."""
-        names = {f.source for f in self.scene.flows}
-        zones = [r.to_shapely().buffer(margin) for r in self.scene.regions if r.name in names]
-        if not zones:
-            return np.zeros(len(points), bool)
-        return shapely.contains_xy(shapely.union_all(zones), points[:, 0], points[:, 1])
+    def _source_cells(self) -> np.ndarray:
+        """``(n_cells,)`` bool: free cells whose robot-sized disc, jittered within the cell, may touch a
+        region some flow spawns people in (computed once per map)."""
+        if self._near_sources is None:
+            centers = self.cell_centers(np.arange(len(self._cells)))
+            margin = self.robot_radius + self.grid.resolution / np.sqrt(2)
+            names = {f.source for f in self.scene.flows}
+            zones = [r.to_shapely().buffer(margin) for r in self.scene.regions if r.name in names]
+            self._near_sources = (shapely.contains_xy(shapely.union_all(zones), centers[:, 0], centers[:, 1])
+                                  if zones else np.zeros(len(centers), bool))
+        return self._near_sources
 
     def goal_field(self, goal: np.ndarray, near: float = 1.0) -> GoalField:
         """Geodesic distance field to ``goal`` ``(2,)`` [m]: Dijkstra from the free cells within

@@ -15,7 +15,7 @@ import numpy as np
 
 from testbed.experiments.eval_nav import PrefilledPredictor, pool_windows
 
-__all__ = ["closed_loop_benchmark", "closed_loop_pair"]
+__all__ = ["closed_loop_benchmark", "closed_loop_pair", "run_lockstep"]
 
 
 class _TimedPredictor:
@@ -83,7 +83,12 @@ def closed_loop_pair(steps: int = 40, **kw) -> dict[str, dict]:
     """The fast and the full path of :func:`closed_loop_benchmark` (same arguments but ``fast``) in
     lockstep: one step of each in turn (which goes first alternates), so both see the same load.
     Returns ``{"fast": record, "full": record}``."""
-    loops = {"fast": _ClosedLoop(fast=True, **kw), "full": _ClosedLoop(fast=False, **kw)}
+    return run_lockstep({"fast": _ClosedLoop(fast=True, **kw), "full": _ClosedLoop(fast=False, **kw)}, steps)
+
+
+def run_lockstep(loops: dict, steps: int) -> dict[str, dict]:
+    """Step the closed loops ``{name: _ClosedLoop}`` in turn, ``steps`` each (which goes first
+    alternates), so that all see the same machine load; returns ``{name: record}``."""
     order = list(loops)
     for i in range(steps):
         for name in (order if i % 2 == 0 else order[::-1]):
