@@ -1,16 +1,53 @@
 """Exact STES top-m over a large, fixed pool (:class:`STESIndex`): a block k-d tree with bounds,
 so that a query scans only the blocks that can hold its extremes or its best examples, and the
-result equals the dense :func:`testbed.predict.selection.stes_select` exactly."""
+result equals the dense :func:`testbed.predict.selection.stes_select` exactly.
+
+Two searches over the same blocks give the same answers: a compiled one per query
+(:mod:`testbed.predict.stes_kernels`, with numba, the ``fast`` extra; queries on all cores) and a
+vectorised numpy one (without numba, or with ``TESTBED_NUMBA=0``)."""
 
 from __future__ import annotations
 
+import os
 from typing import NamedTuple
 
 import numpy as np
 
 from testbed.predict.selection import CHUNK_ELEMS, as_trajectories, flat_features, stes_scores, top_m
 
-__all__ = ["STESIndex", "kd_order"]
+__all__ = ["STESIndex", "kd_order", "compiled_available"]
+
+_KERNEL: list = []  # [testbed.predict.stes_kernels, or None], loaded at the first use
+
+
+def _usable_cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+_POOLS: dict = {}
+
+
+def _thread_pool(n: int):
+    """A process-wide pool of ``n`` threads for the compiled search (created at first use)."""
+    if n not in _POOLS:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOLS[n] = ThreadPoolExecutor(n, thread_name_prefix="stes")
+    return _POOLS[n]
+
+
+def compiled_available() -> bool:
+    """Whether :class:`STESIndex` searches with the compiled kernel by default: numba is installed and
+    the environment variable ``TESTBED_NUMBA`` is not ``0`` (read at the first call)."""
+    if not _KERNEL:
+        kernel = None
+        if os.environ.get("TESTBED_NUMBA", "1").strip() != "0":
+            try:
+                import testbed.predict.stes_kernels as kernel
+            except ImportError:
+                kernel = None
+        _KERNEL.append(kernel)
+    return _KERNEL[0] is not None
 
 
 def _principal_basis(x: np.ndarray, k: int) -> np.ndarray:
@@ -68,6 +105,10 @@ class _Boxes:
         self.centre = np.ascontiguousarray(((lo + hi) / 2).T)  # (k, nb)
         self.half = np.ascontiguousarray(((hi - lo) / 2).T)
         self.rlo, self.rhi = resid.min(axis=1), resid.max(axis=1)  # (nb,)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(centre, half, rlo, rhi), as the compiled search takes them."""
+        return self.centre, self.half, self.rlo, self.rhi
 
     def bounds(self, qc: np.ndarray, qr: np.ndarray, upper: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """``(Q, nb)`` lower and (when ``upper``) upper bounds of the squared distance of queries with
@@ -231,6 +272,11 @@ class STESIndex:
     (ties: the lower pool index counts as more similar); the only possible difference is between two
     scores within float64 rounding (~1e-12) of each other, which the two dot-product orders may
     rank differently. Pools smaller than :attr:`DENSE_BELOW` are scored densely.
+
+    With numba (and ``compiled`` not False) each query instead runs its own branch and bound over the
+    same blocks and bounds in compiled code, scanning in float64 only the blocks whose bound can
+    still change its extremes or its top m (:func:`testbed.predict.stes_kernels.stes_top_k`); the
+    answer is the same.
     """
 
     DENSE_BELOW = 2048
@@ -239,13 +285,18 @@ class STESIndex:
     BOX_DIMS = 3
     """Principal directions spanned by each block's box (more: tighter boxes, costlier bounds)."""
 
-    def __init__(self, pool_past: np.ndarray, block: int = 128):
+    def __init__(self, pool_past: np.ndarray, block: int = 128, compiled: bool | None = None,
+                 threads: int | None = None):
         p = as_trajectories(pool_past, "STESIndex: pool_past", 3)
         if p.shape[1] < 2:
             raise ValueError("STESIndex: need at least 2 observed steps for velocities")
         if block < 1:
             raise ValueError(f"STESIndex: block={block} must be >= 1")
+        if compiled and not compiled_available():
+            raise ValueError("STESIndex: compiled=True needs numba (pip install -e '.[fast]') and TESTBED_NUMBA != 0")
         self.size, self.t_obs, self.block = len(p), p.shape[1], int(block)
+        self.compiled = compiled_available() if compiled is None else bool(compiled)
+        self.threads = max(1, int(threads)) if threads is not None else _usable_cpus()
         self._past = p
         if self.size < self.DENSE_BELOW:
             return
@@ -260,14 +311,22 @@ class STESIndex:
         cv, rv = _project(self._vel, self._basis_v)
         # position blocks: their rows, their rows' velocities, a position and a velocity box
         self._p_index, self._p_safe = _blocked(kd_order(cp, self.block), self.block)
-        self._p_rows = _BlockRows(self._pos, self._p_safe)
-        self._pv_rows = _BlockRows(self._vel, self._p_safe)
         self._p_box = _Boxes(cp[self._p_safe], rp[self._p_safe])
         self._pv_box = _Boxes(cv[self._p_safe], rv[self._p_safe])
         # velocity blocks, for the velocity extremes
-        _, self._v_safe = _blocked(kd_order(cv, self.block), self.block)
-        self._v_rows = _BlockRows(self._vel, self._v_safe)
+        v_index, self._v_safe = _blocked(kd_order(cv, self.block), self.block)
         self._v_box = _Boxes(cv[self._v_safe], rv[self._v_safe])
+        if self.compiled:  # float64 rows in block order (the compiled search scans them exactly)
+            ps, vs = self._p_safe.ravel(), self._v_safe.ravel()
+            self._kernel_arrays = (
+                np.ascontiguousarray(self._pos[ps]), self._pos_sq[ps], np.ascontiguousarray(self._vel[ps]),
+                self._vel_sq[ps], np.ascontiguousarray(self._p_index.ravel()), self._p_box.arrays(),
+                self._pv_box.arrays(), np.ascontiguousarray(self._vel[vs]), self._vel_sq[vs],
+                np.ascontiguousarray(v_index.ravel()), self._v_box.arrays())
+        else:  # float32 block rows for the vectorised scans
+            self._p_rows = _BlockRows(self._pos, self._p_safe)
+            self._pv_rows = _BlockRows(self._vel, self._p_safe)
+            self._v_rows = _BlockRows(self._vel, self._v_safe)
 
     @property
     def nbytes(self) -> int:
@@ -278,6 +337,8 @@ class STESIndex:
                 total += value.nbytes
             elif isinstance(value, (_Boxes, _BlockRows)):
                 total += sum(a.nbytes for a in value.__dict__.values() if isinstance(a, np.ndarray))
+        if hasattr(self, "_kernel_arrays"):  # the boxes' arrays are counted once, above
+            total += sum(a.nbytes for a in self._kernel_arrays if isinstance(a, np.ndarray))
         return total
 
     def select(self, query_past: np.ndarray, m: int, return_scores: bool = False):
@@ -296,10 +357,35 @@ class STESIndex:
             scores = stes_scores(q, self._past)
             idx = top_m(scores, k)
             return (idx, np.take_along_axis(scores, idx, 1)) if return_scores else idx
+        if self.compiled:
+            return self._select_compiled(q, k, return_scores)
         step = max(1, CHUNK_ELEMS // (8 * len(self._p_index)))  # bounds the (queries, blocks) arrays
         parts = [self._select_blocks(q[s : s + step], k) for s in range(0, Q, step)]
         idx = np.concatenate([a for a, _ in parts])
         return (idx, np.concatenate([b for _, b in parts])) if return_scores else idx
+
+    def _select_compiled(self, q: np.ndarray, k: int, return_scores: bool):
+        qp, qv = flat_features(q)
+        qp, qv = np.ascontiguousarray(qp - self._ref_p), np.ascontiguousarray(qv - self._ref_v)
+        qp_sq, qv_sq = (qp * qp).sum(1), (qv * qv).sum(1)
+        cpq, rpq = _project(qp, self._basis_p)
+        cvq, rvq = _project(qv, self._basis_v)
+        slack_p = 1e-10 * (1.0 + qp_sq + self._max_sq)  # as in _select_blocks
+        slack_v = 1e-10 * (1.0 + qv_sq + self._max_sq)
+        idx, val = np.empty((len(q), k), np.int64), np.empty((len(q), k))
+
+        def run(s: slice) -> None:
+            _KERNEL[0].stes_top_k(qp[s], qp_sq[s], qv[s], qv_sq[s], cpq[s], rpq[s], cvq[s], rvq[s], slack_p[s],
+                                  slack_v[s], k, *self._kernel_arrays, self.block, idx[s], val[s])
+
+        n = min(self.threads, len(q))
+        if n <= 1:
+            run(slice(None))
+        else:  # plain threads (the kernel releases the GIL): no OpenMP pool beside torch's to spin
+            cuts = np.linspace(0, len(q), n + 1).astype(int)
+            list(_thread_pool(n).map(run, [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]))
+        idx, val = np.ascontiguousarray(idx[:, ::-1]), np.ascontiguousarray(val[:, ::-1])  # least similar first
+        return (idx, val) if return_scores else idx
 
     def _select_blocks(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         Q, block = len(q), self.block

@@ -23,8 +23,8 @@ truncation; the exponential stays numpy's own (a compiled ``exp`` may round diff
 per-pedestrian sums add the pairs' terms in ``np.bincount``'s order. So the results are identical
 bytes, which ``tests/test_sim_compiled.py`` checks against the numpy code.
 
-Off with the environment variable ``TESTBED_SIM_NUMBA=0`` (or without numba): then the numpy code
-runs. Compiled code is cached next to this module (``__pycache__``), so only the first run
+Off with the environment variable ``TESTBED_SIM_NUMBA=0`` (or ``TESTBED_NUMBA=0``, which also turns
+off the compiled STES search, or without numba): then the numpy code runs. Compiled code is cached next to this module (``__pycache__``), so only the first run
 compiles (about two seconds).
 """
 
@@ -41,11 +41,11 @@ __all__ = ["available", "installed", "pedestrian_pairs", "clearance_grid", "stee
 
 
 def available() -> bool:
-    """Whether the compiled kernels are used: numba is installed and ``TESTBED_SIM_NUMBA`` is not
-    ``0`` (read at the first call)."""
+    """Whether the compiled kernels are used: numba is installed and neither ``TESTBED_SIM_NUMBA`` nor
+    ``TESTBED_NUMBA`` is ``0`` (read at the first call)."""
     if not _KERNELS:
         kernels = None
-        if os.environ.get("TESTBED_SIM_NUMBA", "1").strip() != "0":
+        if "0" not in (os.environ.get("TESTBED_SIM_NUMBA", "1").strip(), os.environ.get("TESTBED_NUMBA", "1").strip()):
             try:
                 import testbed.sim.numba_kernels as kernels
             except ImportError:
