@@ -50,6 +50,26 @@ def test_output_shape_and_loss_matches_brute_force():
     assert model(dataclasses.replace(batch, target=None)).loss is None
 
 
+def test_inference_attention_of_short_sequences_equals_sdpa():
+    """Inference runs unmasked attention of few query tokens as plain products (faster on CPU);
+    the outputs are SDPA's up to rounding, for both layouts."""
+    from testbed.predict.trajicl import model as model_module
+
+    for norm_first in (True, False):
+        model, batch = _model(norm_first=norm_first), random_batch()
+        with torch.inference_mode():
+            fast = model(batch).pred
+        old = model_module._SHORT_QUERIES
+        model_module._SHORT_QUERIES = 0  # every attention through SDPA
+        try:
+            with torch.inference_mode():
+                fused = model(batch).pred
+        finally:
+            model_module._SHORT_QUERIES = old
+        torch.testing.assert_close(fast, fused, rtol=1e-5, atol=1e-5)
+        assert not torch.equal(fast, fused) or old == 0  # the plain path did run
+
+
 def test_wta_gradient_only_reaches_the_best_mode():
     pred = torch.zeros(2, 3, 4, 2, requires_grad=True)
     target = torch.ones(2, 4, 2)
