@@ -51,8 +51,8 @@ def test_output_shape_and_loss_matches_brute_force():
 
 
 def test_inference_attention_of_short_sequences_equals_sdpa():
-    """Inference runs unmasked attention of few query tokens as plain products (faster on CPU);
-    the outputs are SDPA's up to rounding, for both layouts."""
+    """Inference runs attention of few query tokens as plain products (faster on CPU); the outputs
+    are SDPA's up to rounding, for both layouts, with padded agents and examples (masks)."""
     from testbed.predict.trajicl import model as model_module
 
     for norm_first in (True, False):

@@ -50,16 +50,20 @@ __all__ = [
 
 
 _SHORT_QUERIES = 32
-"""Unmasked inference attention with at most this many query tokens runs as two plain products
+"""Inference attention with at most this many query tokens runs as two plain products
 (:func:`_plain_attention`): at these sizes (21 tokens per agent, 12 future queries) the CPU's
-fused SDPA kernel is several times slower than the products it fuses (3.7x on 50 x 8 agents' 21
-tokens, AMD EPYC, 2 threads); for long or masked sequences the fused kernel is the faster one."""
+fused SDPA kernel is several times slower than the products it fuses (3.3x on 320 agents' 21
+masked tokens, AMD EPYC, 2 threads); for long query sequences (the in-context predictor's 189
+tokens) the fused kernel is the faster one."""
 
 
-def _plain_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """softmax(q k^T / sqrt(d)) v for ``(B, H, Lq, d)`` queries and ``(B, H, L, d)`` keys and values
-    (the same function as SDPA without mask or dropout, rounded differently: about 1e-6 relative)."""
+def _plain_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """softmax(q k^T / sqrt(d)) v for ``(B, H, Lq, d)`` queries and ``(B, H, L, d)`` keys and values,
+    keys where ``mask`` ``(B, 1, 1, L)`` is False left out (every row needs a valid key); the same
+    function as SDPA without dropout, rounded differently (about 1e-6 relative)."""
     s = torch.matmul(q, k.transpose(-1, -2)).mul_(1.0 / math.sqrt(q.shape[-1]))
+    if mask is not None:
+        s.masked_fill_(~mask, float("-inf"))
     return torch.matmul(torch.softmax(s, dim=-1), v)
 
 
@@ -108,8 +112,8 @@ class TransformerLayer(nn.Module):
         q = q.reshape(B, n_out, H, D // H).transpose(1, 2)  # (B, H, Lq, D/H)
         k, v = kv.reshape(B, L, 2, H, D // H).permute(2, 0, 3, 1, 4)  # (B, H, L, D/H) each
         mask = None if valid is None else valid[:, None, None, :]  # (B, 1, 1, L), True = attend
-        if mask is None and n_out <= _SHORT_QUERIES and not torch.is_grad_enabled():
-            y = _plain_attention(q, k, v)
+        if n_out <= _SHORT_QUERIES and not torch.is_grad_enabled():
+            y = _plain_attention(q, k, v, mask)
         else:
             p = self.dropout if self.training else 0.0
             y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)  # (B, H, Lq, D/H)
