@@ -59,7 +59,7 @@ import numpy as np
 
 from agents.base import Agent, RobotModel
 from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
-from testbed import T_PRED
+from testbed import T_PRED, compiled_kernels
 
 __all__ = ["MPCConfig", "PredictiveMPC"]
 
@@ -289,10 +289,10 @@ class PredictiveMPC(Agent):
             h_new = np.repeat(hits, A)
             cols = in_reach(h, robot.v_max * dt * h + cfg.ped_margin)
             if len(cols):
-                c = _closest_approach(x0, x1, P[cols, h - 1], P[cols, h]) - rr[cols][None]
+                c = _clearances(x0, x1, P[cols, h - 1], P[cols, h], rr[cols], cfg.ped_margin)
                 h_new = h_new + (c < cfg.ped_margin).sum(axis=1) / K
-            mid = 0.5 * (x0 + x1)
-            ok = np.minimum(field.clearance(x1), field.clearance(mid)) - robot.radius >= cfg.obstacle_margin
+            ends_mids = field.clearance(np.concatenate([x1, 0.5 * (x0 + x1)]))  # one lookup for both
+            ok = np.minimum(ends_mids[:len(x1)], ends_mids[len(x1):]) - robot.radius >= cfg.obstacle_margin
             if not ok.any():
                 break
             idx = np.flatnonzero(ok)
@@ -427,7 +427,7 @@ class PredictiveMPC(Agent):
                 continue
             p0, p1, r = P[cols, h - 1], P[cols, h], rr[cols]
             if cfg.substeps == 0:
-                c = _closest_approach(X[:, h - 1], X[:, h], p0, p1) - r  # (S, m) clearance [m]
+                c = _clearances(X[:, h - 1], X[:, h], p0, p1, r, max(cfg.comfort, cfg.ped_margin))  # (S, m) [m]
             else:
                 dmin = None
                 for a in subs:
@@ -460,7 +460,8 @@ class PredictiveMPC(Agent):
 
         # static obstacles: midpoint and end of every step
         mid = 0.5 * (X[:, 1:] + X[:, :-1])
-        clear = np.minimum(field.clearance(mid.reshape(-1, 2)), field.clearance(flat)).reshape(S, H) - robot.radius
+        both = field.clearance(np.concatenate([mid.reshape(-1, 2), flat]))  # midpoints, then ends: one lookup
+        clear = np.minimum(both[:S * H], both[S * H:]).reshape(S, H) - robot.radius
         obstacle = (cfg.w_obstacle * (clear < cfg.obstacle_margin)
                     + cfg.w_obstacle_soft * np.maximum(cfg.obstacle_comfort - clear, 0.0) ** 2)
         obstacle_cost = (obstacle * alive).sum(axis=1)
@@ -494,17 +495,29 @@ class _ReachFilter:
         return np.flatnonzero(np.minimum(g[:, h - 1], g[:, h]) - self.half_stride[:, h - 1] < reach)
 
 
-def _closest_approach(x0: np.ndarray, x1: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
-    """Smallest centre distance ``(S, m)`` [m] between robots moving x0 -> x1 ``(S, 2)`` and people
-    moving p0 -> p1 ``(m, 2)``, both linearly over the same interval (exact closest approach)."""
-    # relative position rel = x0 - p0 and its change d = dx - dp over the step, as (S, m) dot
-    # products from matrix products (S, 2) x (2, m); closest approach at t in [0, 1]
+def _clearances(x0: np.ndarray, x1: np.ndarray, p0: np.ndarray, p1: np.ndarray, r: np.ndarray,
+                far: float = np.inf) -> np.ndarray:
+    """Clearances ``(S, m)`` [m]: the smallest centre distance between robots moving x0 -> x1 ``(S, 2)``
+    and people moving p0 -> p1 ``(m, 2)``, both linearly over the same interval (exact closest
+    approach), less the contact distances ``r`` ``(m,)``. Compiled with numba (the same doubles) when
+    available (:mod:`testbed.compiled_kernels`, switch ``TESTBED_MPC_NUMBA``); there, pairs whose
+    clearance is certainly above ``far`` [m] may come back as +inf (callers only compare clearances
+    with thresholds up to ``far``, so their costs are the same bytes either way)."""
+    kernels = compiled_kernels.load("agents.mpc_kernels", "TESTBED_MPC_NUMBA")
+    if kernels is not None:
+        out = np.empty((len(x0), len(p0)))
+        kernels.clearances(x0, x1, p0, p1, np.asarray(r, np.float64), float(far), out)
+        return out
+    # relative position rel = x0 - p0 and its change u = dx - dp over the step; the closest approach
+    # is at t in [0, 1] minimising |rel + t u|^2 = rr + t (2 rd + t dd)
     dx, dp = x1 - x0, p1 - p0
-    rr_ = (x0 * x0).sum(1)[:, None] + (p0 * p0).sum(1)[None] - 2.0 * (x0 @ p0.T)
-    rd = ((x0 * dx).sum(1)[:, None] - x0 @ dp.T - (dx @ p0.T) + (p0 * dp).sum(1)[None])
-    dd = (dx * dx).sum(1)[:, None] + (dp * dp).sum(1)[None] - 2.0 * (dx @ dp.T)
-    t = np.clip(-rd / np.maximum(dd, 1e-12), 0.0, 1.0)
-    return np.sqrt(np.maximum(rr_ + t * (2.0 * rd + t * dd), 0.0))
+    rx, ry = x0[:, 0, None] - p0[None, :, 0], x0[:, 1, None] - p0[None, :, 1]
+    ux, uy = dx[:, 0, None] - dp[None, :, 0], dx[:, 1, None] - dp[None, :, 1]
+    rr = rx * rx + ry * ry
+    rd = rx * ux + ry * uy
+    dd = ux * ux + uy * uy
+    t = np.minimum(np.maximum(-rd / np.maximum(dd, 1e-12), 0.0), 1.0)
+    return np.sqrt(np.maximum(rr + t * (2.0 * rd + t * dd), 0.0)) - r
 
 
 def _descent_direction(field: NavigationField, points: np.ndarray, goal: np.ndarray, h: float = 0.1) -> np.ndarray:

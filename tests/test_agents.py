@@ -252,3 +252,39 @@ def test_mpc_oracle_on_the_invisible_env(room):
     info, _ = run(env, make_agent("mpc_oracle", env=env), options=AROUND_PILLAR)
     assert info["outcome"] == "success"
     assert isinstance(make_agent("mpc_oracle", env=env).map, MapKnowledge)
+
+
+def test_compiled_clearances_are_the_numpy_bytes(monkeypatch):
+    """The MPC's clearance test compiled (numba) gives exactly the numpy code's doubles, degenerate
+    motions included (robot and person moving alike, standing still, touching)."""
+    from testbed import compiled_kernels
+    from agents.mpc import _clearances
+
+    if compiled_kernels.load("agents.mpc_kernels") is None:
+        pytest.skip("numba missing or switched off")
+    rng = np.random.default_rng(0)
+    x0 = rng.normal(0, 2, (300, 2))
+    x1 = x0 + rng.normal(0, 0.4, (300, 2))
+    p0 = rng.normal(0, 2, (90, 2))
+    p1 = p0 + rng.normal(0, 0.5, (90, 2))
+    x1[:20] = x0[:20]  # robots standing still
+    p1[:10] = p0[:10]  # people standing still (dd = 0 against the still robots)
+    p0[10:20], p1[10:20] = x0[:10], x1[:10]  # moving exactly with a robot: distance 0 throughout
+    r = rng.uniform(0.4, 0.6, 90)
+    compiled, pruned = _clearances(x0, x1, p0, p1, r), _clearances(x0, x1, p0, p1, r, far=0.3)
+    mpc = PredictiveMPC(RobotModel(), MPCConfig(horizon=5))
+    X = np.cumsum(np.concatenate([np.zeros((40, 1, 2)), rng.normal(0, 0.3, (40, 5, 2))], axis=1), axis=1)
+    people = rng.uniform(-2, 2, (12, 1, 1, 2)) + np.cumsum(rng.normal(0, 0.3, (12, 3, 6, 2)), axis=2)
+    alive, radii = rng.random((40, 5)) > 0.1, rng.uniform(0.2, 0.3, 12)
+    costs = mpc._people_costs(X, alive, people, radii)
+    monkeypatch.setitem(compiled_kernels._LOADED, "agents.mpc_kernels", None)
+    reference = _clearances(x0, x1, p0, p1, r)
+    assert compiled.tobytes() == reference.tobytes()
+    far = np.isinf(pruned)  # pairs certainly beyond `far` skip the exact test
+    assert 0 < far.sum() < far.size and (reference[far] > 0.3).all()
+    assert pruned[~far].tobytes() == reference[~far].tobytes()
+    for a, b in zip(costs, mpc._people_costs(X, alive, people, radii)):  # the planner's costs: same bytes
+        assert a.tobytes() == b.tobytes()
+    a = np.linspace(0.0, 1.0, 2001)[:, None, None, None]  # and both are the closest approach (fine grid)
+    grid = np.linalg.norm((1 - a) * (x0[:, None] - p0[None]) + a * (x1[:, None] - p1[None]), axis=-1).min(0) - r
+    assert (reference <= grid + 1e-12).all() and (grid - reference).max() < 1e-4  # the grid only overshoots

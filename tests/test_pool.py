@@ -110,3 +110,25 @@ def test_memory_and_growth_are_bounded():
     assert len(pool) == 1000 and sizes[-1] < 1.2 * 1000 * (per_entry + 64)
     assert sizes[-1] == sizes[10]  # no growth once full
     assert pool.past.shape == (1000, 9, 2) and pool.future.shape == (1000, 12, 2)
+
+
+def test_stes_index_tree_only_for_entries_queried_again():
+    """A pool that changes between queries (online) is scanned without a tree; entries queried a
+    second time unchanged get the tree; both give the dense selection."""
+    from testbed.predict.selection import stes_select
+    from testbed.predict.stes_index import STESIndex, compiled_available
+
+    rng = np.random.default_rng(0)
+    pool = ExamplePool(capacity=5000, n_agents=2, t_obs=9, t_pred=12)
+    pool.add(windows_at(rng.uniform(0, 30, (STESIndex.DENSE_BELOW + 500, 2))))
+    queries = pool.past[:7] + 0.05
+    first = pool.stes_index()
+    assert first.tree == (not compiled_available())
+    np.testing.assert_array_equal(first.select(queries, 8), stes_select(queries, pool.past, 8))
+    second = pool.stes_index()  # the same entries again: the tree
+    assert second.tree and (second is first) == (not compiled_available())
+    assert pool.stes_index() is second
+    np.testing.assert_array_equal(second.select(queries, 8), stes_select(queries, pool.past, 8))
+    pool.add(windows_at(rng.uniform(0, 30, (10, 2)), t0=100))
+    assert pool.stes_index().tree == (not compiled_available())  # changed: no tree again
+    assert pool.build_stes_index().tree and pool.stes_index().tree

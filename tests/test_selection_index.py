@@ -117,11 +117,28 @@ def test_m_larger_than_a_block(compiled):
 
 
 def test_compiled_switch(monkeypatch):
+    from testbed import compiled_kernels
     import testbed.predict.stes_index as stes_index
 
-    monkeypatch.setattr(stes_index, "_KERNEL", [None])  # as without numba, or with TESTBED_NUMBA=0
+    monkeypatch.setitem(compiled_kernels._LOADED, stes_index._MODULE, None)  # as without numba or with TESTBED_NUMBA=0
     assert not stes_index.compiled_available()
     index = STESIndex(walks(np.random.default_rng(0), P))
     assert not index.compiled
     with pytest.raises(ValueError, match="numba"):
         STESIndex(walks(np.random.default_rng(0), P), compiled=True)
+
+
+@pytest.mark.skipif(not compiled_available(), reason="numba missing")
+@pytest.mark.parametrize("size", [500, P])
+def test_scan_of_every_row_equals_dense(size):
+    """tree=False (and small pools, with numba): every query scans every row in compiled code."""
+    rng = np.random.default_rng(size)
+    pool = clustered(rng, size)
+    queries = np.concatenate([clustered(rng, 6), walks(rng, 4)])
+    dense = stes_scores(queries, pool)
+    for m in (1, 8, 40):
+        got, val = STESIndex(pool, tree=False, threads=2).select(queries, m, return_scores=True)
+        np.testing.assert_array_equal(got, top_m(dense, m))
+        np.testing.assert_allclose(val, np.take_along_axis(dense, got, 1), atol=1e-9)
+    with pytest.raises(ValueError, match="numba"):
+        STESIndex(pool if size >= STESIndex.DENSE_BELOW else walks(rng, P), compiled=False, tree=False)

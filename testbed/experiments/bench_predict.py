@@ -328,7 +328,7 @@ def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed,
         pool.add(windows.subset(rows))
         bytes_empty_cache = pool.memory_bytes()
         t0 = time.perf_counter()
-        index = pool.stes_index()
+        index = pool.build_stes_index()
         build_ms = (time.perf_counter() - t0) * 1e3
         row = {"pool_size": size, "index_build_ms": build_ms, "index_bytes": index.nbytes,
                "pool_bytes": bytes_empty_cache}

@@ -227,10 +227,29 @@ class ExamplePool:
                          self._t0[:n].copy(), np.zeros(n, np.int64), ["pool"], self.t_obs)
 
     def stes_index(self):
-        """An :class:`~testbed.predict.stes_index.STESIndex` over the current entries (rebuilt on change)."""
+        """An :class:`~testbed.predict.stes_index.STESIndex` over the current entries (rebuilt on change).
+
+        A tree pays off only when the same entries are queried again. So (with numba) the entries
+        of a pool that changed since it was last queried get a tree-less index first (every query
+        scans every row; nothing to build: a pool that changes at every step, as online in the
+        closed loop, never builds a tree), and a tree once they are queried a second time."""
+        from testbed.predict.stes_index import STESIndex, compiled_available
+
+        if self._index is not None and self._index_version == self.version:
+            if not self._index.tree and self.size >= STESIndex.DENSE_BELOW:
+                return self.build_stes_index()  # queried again unchanged: now the tree
+            return self._index
+        self._index = STESIndex(self.past, tree=not compiled_available())
+        self._index_version = self.version
+        return self._index
+
+    def build_stes_index(self):
+        """The tree :class:`~testbed.predict.stes_index.STESIndex` over the current entries, built now
+        (for a pool that will be queried many times unchanged; :meth:`stes_index` then returns it)."""
         from testbed.predict.stes_index import STESIndex
 
-        if self._index is None or self._index_version != self.version:
+        if (self._index is None or self._index_version != self.version
+                or (not self._index.tree and self.size >= STESIndex.DENSE_BELOW)):
             self._index = STESIndex(self.past)
             self._index_version = self.version
         return self._index

@@ -13,11 +13,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from testbed import compiled_kernels
 from testbed.predict.selection import CHUNK_ELEMS, as_trajectories, flat_features, stes_scores, top_m
 
 __all__ = ["STESIndex", "kd_order", "compiled_available"]
 
-_KERNEL: list = []  # [testbed.predict.stes_kernels, or None], loaded at the first use
+_MODULE = "testbed.predict.stes_kernels"
 
 
 def _usable_cpus() -> int:
@@ -37,17 +38,9 @@ def _thread_pool(n: int):
 
 
 def compiled_available() -> bool:
-    """Whether :class:`STESIndex` searches with the compiled kernel by default: numba is installed and
-    the environment variable ``TESTBED_NUMBA`` is not ``0`` (read at the first call)."""
-    if not _KERNEL:
-        kernel = None
-        if os.environ.get("TESTBED_NUMBA", "1").strip() != "0":
-            try:
-                import testbed.predict.stes_kernels as kernel
-            except ImportError:
-                kernel = None
-        _KERNEL.append(kernel)
-    return _KERNEL[0] is not None
+    """Whether :class:`STESIndex` searches with the compiled kernels by default: numba is installed and
+    the environment variable ``TESTBED_NUMBA`` is not ``0`` (:mod:`testbed.compiled_kernels`)."""
+    return compiled_kernels.load(_MODULE) is not None
 
 
 def _principal_basis(x: np.ndarray, k: int) -> np.ndarray:
@@ -276,17 +269,21 @@ class STESIndex:
     With numba (and ``compiled`` not False) each query instead runs its own branch and bound over the
     same blocks and bounds in compiled code, scanning in float64 only the blocks whose bound can
     still change its extremes or its top m (:func:`testbed.predict.stes_kernels.stes_top_k`); the
-    answer is the same.
+    answer is the same. ``tree=False`` (compiled only) skips the tree: every query scans every row
+    in compiled code, which costs more per query but almost nothing to build, for a pool that
+    changes between two queries (:meth:`testbed.predict.pool.ExamplePool.stes_index` chooses);
+    pools smaller than :attr:`DENSE_BELOW` are scanned so too.
     """
 
     DENSE_BELOW = 2048
-    """Pools smaller than this are scored densely (faster than the block scan there)."""
+    """Pools smaller than this are scored densely (faster than the block scan there): by the numpy
+    reference, or with numba by the compiled scan of every row."""
 
     BOX_DIMS = 3
     """Principal directions spanned by each block's box (more: tighter boxes, costlier bounds)."""
 
     def __init__(self, pool_past: np.ndarray, block: int = 128, compiled: bool | None = None,
-                 threads: int | None = None):
+                 threads: int | None = None, tree: bool = True):
         p = as_trajectories(pool_past, "STESIndex: pool_past", 3)
         if p.shape[1] < 2:
             raise ValueError("STESIndex: need at least 2 observed steps for velocities")
@@ -297,14 +294,20 @@ class STESIndex:
         self.size, self.t_obs, self.block = len(p), p.shape[1], int(block)
         self.compiled = compiled_available() if compiled is None else bool(compiled)
         self.threads = max(1, int(threads)) if threads is not None else _usable_cpus()
+        self.tree = bool(tree) and self.size >= self.DENSE_BELOW
         self._past = p
-        if self.size < self.DENSE_BELOW:
+        if self.size == 0 or (self.size < self.DENSE_BELOW and not self.compiled):
             return
+        if not self.tree and not self.compiled:
+            raise ValueError("STESIndex: tree=False needs the compiled search (numba)")
         pos, vel = flat_features(p)
         self._ref_p, self._ref_v = pos.mean(0), vel.mean(0)  # as mse_matrix centres the pool
         self._pos, self._vel = pos - self._ref_p, vel - self._ref_v  # (P, 2T), (P, 2(T-1)) float64
         self._pos_sq, self._vel_sq = (self._pos * self._pos).sum(1), (self._vel * self._vel).sum(1)
         self._max_sq = max(float(self._pos_sq.max()), float(self._vel_sq.max()))
+        if not self.tree:
+            self._init_scan_all()
+            return
         self._basis_p = _principal_basis(self._pos, self.BOX_DIMS)
         self._basis_v = _principal_basis(self._vel, self.BOX_DIMS)
         cp, rp = _project(self._pos, self._basis_p)
@@ -328,17 +331,27 @@ class STESIndex:
             self._pv_rows = _BlockRows(self._vel, self._p_safe)
             self._v_rows = _BlockRows(self._vel, self._v_safe)
 
+    def _init_scan_all(self) -> None:
+        """The transposed pool vectors the compiled scan of every row reads."""
+        self._pos_t, self._vel_t = np.ascontiguousarray(self._pos.T), np.ascontiguousarray(self._vel.T)
+
     @property
     def nbytes(self) -> int:
-        """Bytes held by the index's own arrays (not counting the pool past it keeps)."""
-        total = 0
+        """Bytes held by the index's own arrays (not counting the pool past it keeps; views counted once)."""
+        arrays = []
         for value in self.__dict__.values():
-            if isinstance(value, np.ndarray) and value is not self._past:
-                total += value.nbytes
-            elif isinstance(value, (_Boxes, _BlockRows)):
-                total += sum(a.nbytes for a in value.__dict__.values() if isinstance(a, np.ndarray))
-        if hasattr(self, "_kernel_arrays"):  # the boxes' arrays are counted once, above
-            total += sum(a.nbytes for a in self._kernel_arrays if isinstance(a, np.ndarray))
+            if isinstance(value, (_Boxes, _BlockRows)):
+                value = tuple(value.__dict__.values())
+            for a in value if isinstance(value, tuple) else (value,):
+                for x in a if isinstance(a, tuple) else (a,):
+                    if isinstance(x, np.ndarray):
+                        arrays.append(x)
+        seen, total = {id(self._past)}, 0
+        for x in arrays:
+            base = x if x.base is None else x.base
+            if id(base) not in seen:
+                seen.add(id(base))
+                total += base.nbytes
         return total
 
     def select(self, query_past: np.ndarray, m: int, return_scores: bool = False):
@@ -353,7 +366,7 @@ class STESIndex:
         if k <= 0 or Q == 0:
             empty = np.zeros((Q, max(k, 0)), np.int64)
             return (empty, np.zeros(empty.shape)) if return_scores else empty
-        if self.size < self.DENSE_BELOW:
+        if self.size < self.DENSE_BELOW and not self.compiled:
             scores = stes_scores(q, self._past)
             idx = top_m(scores, k)
             return (idx, np.take_along_axis(scores, idx, 1)) if return_scores else idx
@@ -368,22 +381,29 @@ class STESIndex:
         qp, qv = flat_features(q)
         qp, qv = np.ascontiguousarray(qp - self._ref_p), np.ascontiguousarray(qv - self._ref_v)
         qp_sq, qv_sq = (qp * qp).sum(1), (qv * qv).sum(1)
+        if not self.tree:
+            return self._threaded(len(q), k, return_scores, lambda s, idx, val: compiled_kernels.load(_MODULE).stes_scan_all(
+                qp[s], qp_sq[s], qv[s], qv_sq[s], k, self._pos_t, self._pos_sq, self._vel_t, self._vel_sq, idx, val))
         cpq, rpq = _project(qp, self._basis_p)
         cvq, rvq = _project(qv, self._basis_v)
         slack_p = 1e-10 * (1.0 + qp_sq + self._max_sq)  # as in _select_blocks
         slack_v = 1e-10 * (1.0 + qv_sq + self._max_sq)
-        idx, val = np.empty((len(q), k), np.int64), np.empty((len(q), k))
+        return self._threaded(len(q), k, return_scores, lambda s, idx, val: compiled_kernels.load(_MODULE).stes_top_k(
+            qp[s], qp_sq[s], qv[s], qv_sq[s], cpq[s], rpq[s], cvq[s], rvq[s], slack_p[s], slack_v[s], k,
+            *self._kernel_arrays, self.block, idx, val))
 
-        def run(s: slice) -> None:
-            _KERNEL[0].stes_top_k(qp[s], qp_sq[s], qv[s], qv_sq[s], cpq[s], rpq[s], cvq[s], rvq[s], slack_p[s],
-                                  slack_v[s], k, *self._kernel_arrays, self.block, idx[s], val[s])
-
-        n = min(self.threads, len(q))
+    def _threaded(self, Q: int, k: int, return_scores: bool, kernel):
+        """Run ``kernel(slice, idx, val)`` (best first into ``(n, k)`` outputs) on slices of the Q
+        queries on :attr:`threads` plain threads (the kernels release the GIL; no OpenMP pool beside
+        torch's to spin); returns the selection least similar first."""
+        idx, val = np.empty((Q, k), np.int64), np.empty((Q, k))
+        n = min(self.threads, Q)
+        cuts = np.linspace(0, Q, n + 1).astype(int)
+        jobs = [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
         if n <= 1:
-            run(slice(None))
-        else:  # plain threads (the kernel releases the GIL): no OpenMP pool beside torch's to spin
-            cuts = np.linspace(0, len(q), n + 1).astype(int)
-            list(_thread_pool(n).map(run, [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]))
+            kernel(jobs[0], idx, val)
+        else:
+            list(_thread_pool(n).map(lambda s: kernel(s, idx[s], val[s]), jobs))
         idx, val = np.ascontiguousarray(idx[:, ::-1]), np.ascontiguousarray(val[:, ::-1])  # least similar first
         return (idx, val) if return_scores else idx
 

@@ -171,3 +171,48 @@ def stes_top_k(qp, qp_sq, qv, qv_sq, cpq, rpq, cvq, rvq, slack_p, slack_v, k,
                      + _unit(_sq(qv[q], qv_sq[q], p_vel, p_vel_sq, r), Dv, sv_lo, sv_span))
                 if count < k or s > val[k - 1] or (s == val[k - 1] and i < idx[k - 1]):
                     count = _insert(val, idx, count, s, i)
+
+
+@_jit
+def _dots(q, rows_t, out):
+    """``out[r] = q . rows_t[:, r]``, summed over the dimensions in order (rows innermost: vectorised)."""
+    P = rows_t.shape[1]
+    for r in range(P):
+        out[r] = 0.0
+    for t in range(rows_t.shape[0]):
+        x, row = q[t], rows_t[t]
+        for r in range(P):
+            out[r] += x * row[r]
+
+
+@_jit
+def stes_scan_all(qp, qp_sq, qv, qv_sq, k, pos_t, pos_sq, vel_t, vel_sq, out_idx, out_val):
+    """Exact STES top-``k`` of every query by a scan of every pool row (for pools that change
+    between queries: nothing to build), into ``out_idx``/``out_val`` ``(Q, k)``, best first.
+    pos_t ``(Dp, P)``, vel_t ``(Dv, P)``: the centred pool vectors, transposed; *_sq their squared
+    norms; the queries as in :func:`stes_top_k`."""
+    Q, P = qp.shape[0], pos_t.shape[1]
+    Dp, Dv = qp.shape[1], qv.shape[1]
+    dp, dv = np.empty(P), np.empty(P)
+    for q in range(Q):
+        _dots(qp[q], pos_t, dp)
+        _dots(qv[q], vel_t, dv)
+        p_min, p_max, v_min, v_max = np.inf, -np.inf, np.inf, -np.inf
+        for r in range(P):
+            d = (qp_sq[q] + pos_sq[r]) - 2.0 * dp[r]
+            d = d if d > 0.0 else 0.0
+            dp[r] = d
+            p_min, p_max = min(p_min, d), max(p_max, d)
+            d = (qv_sq[q] + vel_sq[r]) - 2.0 * dv[r]
+            d = d if d > 0.0 else 0.0
+            dv[r] = d
+            v_min, v_max = min(v_min, d), max(v_max, d)
+        sp_lo, sp_hi = 1.0 / (1.0 + p_max / Dp), 1.0 / (1.0 + p_min / Dp)
+        sv_lo, sv_hi = 1.0 / (1.0 + v_max / Dv), 1.0 / (1.0 + v_min / Dv)
+        sp_span, sv_span = sp_hi - sp_lo, sv_hi - sv_lo
+        val, idx = out_val[q], out_idx[q]
+        count = 0
+        for r in range(P):
+            s = _unit(dp[r], Dp, sp_lo, sp_span) + _unit(dv[r], Dv, sv_lo, sv_span)
+            if count < k or s > val[k - 1]:  # rows come in index order: a tie never displaces
+                count = _insert(val, idx, count, s, r)

@@ -23,53 +23,40 @@ truncation; the exponential stays numpy's own (a compiled ``exp`` may round diff
 per-pedestrian sums add the pairs' terms in ``np.bincount``'s order. So the results are identical
 bytes, which ``tests/test_sim_compiled.py`` checks against the numpy code.
 
-Off with the environment variable ``TESTBED_SIM_NUMBA=0`` (or ``TESTBED_NUMBA=0``, which also turns
-off the compiled STES search, or without numba): then the numpy code runs. Compiled code is cached next to this module (``__pycache__``), so only the first run
+Off with the environment variable ``TESTBED_SIM_NUMBA=0`` (or ``TESTBED_NUMBA=0``, which turns off
+every compiled kernel, see :mod:`testbed.compiled_kernels`), or without numba: then the numpy code
+runs. Compiled code is cached next to this module (``__pycache__``), so only the first run
 compiles (about two seconds).
 """
 
 from __future__ import annotations
 
-import os
+import importlib
 
 import numpy as np
 
-_KERNELS: list = []  # [testbed.sim.numba_kernels, or None], loaded at the first use
+from testbed import compiled_kernels
 
 __all__ = ["available", "installed", "pedestrian_pairs", "clearance_grid", "steering_acceleration", "separate_pairs",
            "sample_directions", "headings", "wall_terms"]
+
+_MODULE = "testbed.sim.numba_kernels"
 
 
 def available() -> bool:
     """Whether the compiled kernels are used: numba is installed and neither ``TESTBED_SIM_NUMBA`` nor
     ``TESTBED_NUMBA`` is ``0`` (read at the first call)."""
-    if not _KERNELS:
-        kernels = None
-        if "0" not in (os.environ.get("TESTBED_SIM_NUMBA", "1").strip(), os.environ.get("TESTBED_NUMBA", "1").strip()):
-            try:
-                import testbed.sim.numba_kernels as kernels
-            except ImportError:
-                kernels = None
-        _KERNELS.append(kernels)
-    return _KERNELS[0] is not None
+    return compiled_kernels.load(_MODULE, "TESTBED_SIM_NUMBA") is not None
 
 
 def installed() -> bool:
     """Whether numba can be imported (the kernels can run even if :func:`available` says no)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    return compiled_kernels.numba_installed()
 
 
 def _kernels():
     """The kernels module, also when switched off by ``TESTBED_SIM_NUMBA`` (for checks)."""
-    if _KERNELS and _KERNELS[0] is not None:
-        return _KERNELS[0]
-    import testbed.sim.numba_kernels as numba_kernels
-
-    return numba_kernels
+    return compiled_kernels.load(_MODULE, "TESTBED_SIM_NUMBA") or importlib.import_module(_MODULE)
 
 
 def pedestrian_pairs(nl, x: np.ndarray, v: np.ndarray, heading: np.ndarray, p) -> np.ndarray:

@@ -226,10 +226,14 @@ class TrajICLPredictor:
         self._last_index = index  # the examples of the latest pass (for the viewer: last_examples)
         valid = index >= 0
         T, D = q_feat.shape[1], q_feat.shape[2]
-        feat = np.zeros((B, M, T, D), np.float32)
         ex_rel = np.zeros((B, M, 2), np.float32)
+        if valid.size and valid.all():  # the usual case: one gather straight into the batch
+            feat = self._pool_features(index.reshape(-1)).reshape(B, M, T, D)
+        else:
+            feat = np.zeros((B, M, T, D), np.float32)
         if valid.any():
-            feat[valid] = self._pool_features(index[valid])
+            if not valid.all():
+                feat[valid] = self._pool_features(index[valid])
             # primaries' last observed positions of the used entries only (pool.origin copies them all)
             ex_origin = self.pool.past[index[valid], -1].astype(np.float64)
             ex_rel[valid] = ex_origin - np.broadcast_to(origin[:, None], (B, M, 2))[valid]
@@ -250,12 +254,11 @@ class TrajICLPredictor:
 
     def _pool_features(self, index: np.ndarray) -> np.ndarray:
         """Encoder features ``(n, T, D)`` of pool entries ``index`` ``(n,)``, computed once per entry."""
-        unique, inverse = np.unique(index, return_inverse=True)
-        cached, have = self.pool.cached_features(self._feature_key, unique)
+        cached, have = self.pool.cached_features(self._feature_key, index)
         if not have.all():
-            self._encode_into_cache(unique[~have])
-            cached, have = self.pool.cached_features(self._feature_key, unique)
-        return cached[inverse]
+            self._encode_into_cache(np.unique(index[~have]))
+            cached, have = self.pool.cached_features(self._feature_key, index)
+        return cached
 
     def _encode_into_cache(self, missing: np.ndarray) -> None:
         """Features of pool entries ``missing`` into the pool's cache: from the predictor's memo of
