@@ -15,7 +15,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("testbed", "agents", "scenes")
 
 LAYERS = [
-    ("testbed", "testbed.errors", "testbed.config", "testbed.inputs", "testbed._import_root", "testbed.parallel"),
+    ("testbed", "testbed.errors", "testbed.config", "testbed.inputs", "testbed._import_root", "testbed.parallel",
+     "testbed.compiled_kernels"),
     ("testbed.geometry",),
     ("testbed.scene",),
     ("testbed.data", "scenes"),

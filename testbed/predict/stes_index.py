@@ -3,7 +3,7 @@ so that a query scans only the blocks that can hold its extremes or its best exa
 result equals the dense :func:`testbed.predict.selection.stes_select` exactly.
 
 Two searches over the same blocks give the same answers: a compiled one per query
-(:mod:`testbed.predict.stes_kernels`, with numba, the ``fast`` extra; queries on all cores) and a
+(:mod:`testbed.predict.stes_kernels`, with numba; queries on all cores) and a
 vectorised numpy one (without numba, or with ``TESTBED_NUMBA=0``)."""
 
 from __future__ import annotations
@@ -290,7 +290,7 @@ class STESIndex:
         if block < 1:
             raise ValueError(f"STESIndex: block={block} must be >= 1")
         if compiled and not compiled_available():
-            raise ValueError("STESIndex: compiled=True needs numba (pip install -e '.[fast]') and TESTBED_NUMBA != 0")
+            raise ValueError("STESIndex: compiled=True needs numba importable and TESTBED_NUMBA != 0")
         self.size, self.t_obs, self.block = len(p), p.shape[1], int(block)
         self.compiled = compiled_available() if compiled is None else bool(compiled)
         self.threads = max(1, int(threads)) if threads is not None else _usable_cpus()

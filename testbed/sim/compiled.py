@@ -1,7 +1,7 @@
-"""Compiled kernels of the simulator (optional, with numba): the same results as the numpy code.
+"""Compiled kernels of the simulator (numba): the same results as the numpy code.
 
 At a few hundred people the simulator's numpy code spends most of its time in the overhead of
-small array calls. When numba is installed (``pip install numba``, the ``fast`` extra) its
+small array calls. When numba imports (a dependency; see :mod:`testbed.compiled_kernels`) its
 hottest parts run as compiled loops instead:
 
 - :func:`pedestrian_pairs`, the pair forces of :func:`testbed.sim.steering.pedestrian_pair_forces`
