@@ -98,11 +98,11 @@ def pg_es_loop(q, pred, cp, cf, reduce):
             sv = norm_loop([1 / (1 + mse(np.diff(x, axis=0), np.diff(y, axis=0))) for y in ys])
             per_k.append([a + b for a, b in zip(sp, sv)])
         per_k = np.array(per_k)
-        out[i] = per_k.min(0) if reduce == "min_similarity" else per_k.max(0)
+        out[i] = {"min_similarity": per_k.min(0), "max_similarity": per_k.max(0), "mean_similarity": per_k.mean(0)}[reduce]
     return out
 
 
-@pytest.mark.parametrize("reduce", ["min_similarity", "max_similarity"])
+@pytest.mark.parametrize("reduce", ["min_similarity", "max_similarity", "mean_similarity"])
 def test_pgs_against_loops(reduce):
     rng = np.random.default_rng(3)
     full = trajs(rng, 2 + 2 * 7, t=21)

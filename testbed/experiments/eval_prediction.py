@@ -81,6 +81,7 @@ class FileResult:
 TRAJICL_VARIANTS = {
     "pg_es": {"selection": "pg_es", "pg_reduce": "min_similarity"},
     "pg_es_max": {"selection": "pg_es", "pg_reduce": "max_similarity"},
+    "pg_es_mean": {"selection": "pg_es", "pg_reduce": "mean_similarity"},
     "pg_es_pool2": {"selection": "pg_es", "pg_reduce": "min_similarity", "pg_candidates": 0, "pg_iterations": 2},
     "pg_es_max_pool2": {"selection": "pg_es", "pg_reduce": "max_similarity", "pg_candidates": 0, "pg_iterations": 2},
     "stes": {"selection": "stes"},

@@ -12,7 +12,8 @@ the same value (zero range) the normalised value is 0.
 PG-ES compares ``[past, predicted_k]`` of the query with ``[past, future]`` of each candidate with the
 same S (normalised over the candidates, separately for each mode k) and aggregates over the K modes:
 ``"min_similarity"`` takes the least similar mode (the paper's literal "minimum over K"),
-``"max_similarity"`` the closest mode.
+``"max_similarity"`` the closest mode, ``"mean_similarity"`` the mean over the modes (a reading of
+our own: no single outlying mode decides).
 
 Selections are ordered LEAST similar first, most similar LAST (the model puts the most similar next
 to the query). Ties at equal score keep lower pool indices as more similar.
@@ -36,7 +37,7 @@ __all__ = [
     "top_m",
 ]
 
-PG_ES_REDUCTIONS = ("min_similarity", "max_similarity")
+PG_ES_REDUCTIONS = ("min_similarity", "max_similarity", "mean_similarity")
 CHUNK_ELEMS = 8_000_000  # bound on temporary elements per block of work
 _SMALL_PRODUCT = 1 << 22
 """Matrix products up to this many multiply-adds use numpy's own loops instead of OpenBLAS: above a
@@ -156,7 +157,7 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
     cand_past: ``(Q, C, T_OBS, 2)``; cand_future: ``(Q, C, T_PRED, 2)`` world [m];
     cand_valid: ``(Q, C)`` bool, False = empty slot (excluded from normalisation, score -inf).
     For each mode k, S_k = norm(S_p) + norm(S_v) of [past, pred_k] vs [past_e, future_e] over the 21
-    steps (normalised over the valid candidates of that query and mode); then min or max over K.
+    steps (normalised over the valid candidates of that query and mode); then min, max or mean over K.
     Returns ``(Q, C)`` float64.
     """
     if reduce not in PG_ES_REDUCTIONS:
@@ -185,6 +186,8 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
     valid = None if cand_valid is None else cand_valid[:, None, :]
     sk = (minmax_normalise(1.0 / (1.0 + _batched_mse(qp, cpos)), valid)
           + minmax_normalise(1.0 / (1.0 + _batched_mse(qv, cvel)), valid))  # (Q, K, C)
+    if reduce == "mean_similarity":
+        return sk.mean(axis=1)
     return sk.min(axis=1) if reduce == "min_similarity" else sk.max(axis=1)
 
 
