@@ -50,7 +50,8 @@ __all__ = [
 
 
 _SHORT_QUERIES = 32
-"""Inference attention with at most this many query tokens runs as two plain products
+"""Inference attention (``torch.inference_mode``, eval mode: the predictor's calls; training and
+its no-grad example encoding keep SDPA) with at most this many query tokens runs as two plain products
 (:func:`_plain_attention`): at these sizes (21 tokens per agent, 12 future queries) the CPU's
 fused SDPA kernel is several times slower than the products it fuses (3.3x on 320 agents' 21
 masked tokens, AMD EPYC, 2 threads); for long query sequences (the in-context predictor's 189
@@ -112,7 +113,7 @@ class TransformerLayer(nn.Module):
         q = q.reshape(B, n_out, H, D // H).transpose(1, 2)  # (B, H, Lq, D/H)
         k, v = kv.reshape(B, L, 2, H, D // H).permute(2, 0, 3, 1, 4)  # (B, H, L, D/H) each
         mask = None if valid is None else valid[:, None, None, :]  # (B, 1, 1, L), True = attend
-        if n_out <= _SHORT_QUERIES and not torch.is_grad_enabled():
+        if n_out <= _SHORT_QUERIES and not self.training and torch.is_inference_mode_enabled():
             y = _plain_attention(q, k, v, mask)
         else:
             p = self.dropout if self.training else 0.0
