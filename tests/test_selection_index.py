@@ -142,3 +142,19 @@ def test_scan_of_every_row_equals_dense(size):
         np.testing.assert_allclose(val, np.take_along_axis(dense, got, 1), atol=1e-9)
     with pytest.raises(ValueError, match="numba"):
         STESIndex(pool if size >= STESIndex.DENSE_BELOW else walks(rng, P), compiled=False, tree=False)
+
+
+@pytest.mark.skipif(not compiled_available() or not hasattr(__import__("os"), "fork"), reason="numba or fork missing")
+def test_threaded_search_works_in_a_forked_child():
+    """The search's thread pool is per process: a child forked after the parent used it must not
+    wait on the parent's threads (which a fork does not copy)."""
+    import multiprocessing as mp
+
+    rng = np.random.default_rng(2)
+    pool, queries = walks(rng, P), walks(rng, 6)
+    index = STESIndex(pool, threads=2)
+    want = index.select(queries, 8)  # creates the parent's pool of threads
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as workers:
+        got = workers.apply_async(index.select, (queries, 8)).get(timeout=60)
+    np.testing.assert_array_equal(got, want)

@@ -26,6 +26,8 @@ def _usable_cpus() -> int:
 
 
 _POOLS: dict = {}
+if hasattr(os, "register_at_fork"):  # a forked child inherits the pools but not their threads
+    os.register_at_fork(after_in_child=_POOLS.clear)
 
 
 def _thread_pool(n: int):
