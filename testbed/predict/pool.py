@@ -236,9 +236,7 @@ class ExamplePool:
         from testbed.predict.stes_index import STESIndex, compiled_available
 
         if self._index is not None and self._index_version == self.version:
-            if not self._index.tree and self.size >= STESIndex.DENSE_BELOW:
-                return self.build_stes_index()  # queried again unchanged: now the tree
-            return self._index
+            return self.build_stes_index()  # queried again unchanged: the tree (built once)
         self._index = STESIndex(self.past, tree=not compiled_available())
         self._index_version = self.version
         return self._index

@@ -14,15 +14,12 @@ from typing import NamedTuple
 import numpy as np
 
 from testbed import compiled_kernels
+from testbed.parallel import default_workers
 from testbed.predict.selection import CHUNK_ELEMS, as_trajectories, flat_features, stes_scores, top_m
 
 __all__ = ["STESIndex", "kd_order", "compiled_available"]
 
 _MODULE = "testbed.predict.stes_kernels"
-
-
-def _usable_cpus() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 _POOLS: dict = {}
@@ -295,7 +292,7 @@ class STESIndex:
             raise ValueError("STESIndex: compiled=True needs numba importable and TESTBED_NUMBA != 0")
         self.size, self.t_obs, self.block = len(p), p.shape[1], int(block)
         self.compiled = compiled_available() if compiled is None else bool(compiled)
-        self.threads = max(1, int(threads)) if threads is not None else _usable_cpus()
+        self.threads = max(1, int(threads)) if threads is not None else default_workers()
         self.tree = bool(tree) and self.size >= self.DENSE_BELOW
         self._past = p
         if self.size == 0 or (self.size < self.DENSE_BELOW and not self.compiled):
@@ -307,8 +304,9 @@ class STESIndex:
         self._pos, self._vel = pos - self._ref_p, vel - self._ref_v  # (P, 2T), (P, 2(T-1)) float64
         self._pos_sq, self._vel_sq = (self._pos * self._pos).sum(1), (self._vel * self._vel).sum(1)
         self._max_sq = max(float(self._pos_sq.max()), float(self._vel_sq.max()))
-        if not self.tree:
-            self._init_scan_all()
+        if not self.tree:  # the compiled scan of every row reads the vectors transposed
+            self._pos_t, self._vel_t = np.ascontiguousarray(self._pos.T), np.ascontiguousarray(self._vel.T)
+            del self._pos, self._vel
             return
         self._basis_p = _principal_basis(self._pos, self.BOX_DIMS)
         self._basis_v = _principal_basis(self._vel, self.BOX_DIMS)
@@ -328,14 +326,11 @@ class STESIndex:
                 self._vel_sq[ps], np.ascontiguousarray(self._p_index.ravel()), self._p_box.arrays(),
                 self._pv_box.arrays(), np.ascontiguousarray(self._vel[vs]), self._vel_sq[vs],
                 np.ascontiguousarray(v_index.ravel()), self._v_box.arrays())
+            del self._pos, self._vel  # the kernel reads its block-ordered copies only
         else:  # float32 block rows for the vectorised scans
             self._p_rows = _BlockRows(self._pos, self._p_safe)
             self._pv_rows = _BlockRows(self._vel, self._p_safe)
             self._v_rows = _BlockRows(self._vel, self._v_safe)
-
-    def _init_scan_all(self) -> None:
-        """The transposed pool vectors the compiled scan of every row reads."""
-        self._pos_t, self._vel_t = np.ascontiguousarray(self._pos.T), np.ascontiguousarray(self._vel.T)
 
     @property
     def nbytes(self) -> int:

@@ -227,13 +227,13 @@ class TrajICLPredictor:
         valid = index >= 0
         T, D = q_feat.shape[1], q_feat.shape[2]
         ex_rel = np.zeros((B, M, 2), np.float32)
-        if valid.size and valid.all():  # the usual case: one gather straight into the batch
-            feat = self._pool_features(index.reshape(-1)).reshape(B, M, T, D)
-        else:
-            feat = np.zeros((B, M, T, D), np.float32)
+        feat = None if valid.size and valid.all() else np.zeros((B, M, T, D), np.float32)
         if valid.any():
-            if not valid.all():
-                feat[valid] = self._pool_features(index[valid])
+            rows = self._pool_features(index[valid])  # (n, T, D), valid slots in row-major order
+            if feat is None:  # every slot filled (the usual case): the gather is the batch
+                feat = rows.reshape(B, M, T, D)
+            else:
+                feat[valid] = rows
             # primaries' last observed positions of the used entries only (pool.origin copies them all)
             ex_origin = self.pool.past[index[valid], -1].astype(np.float64)
             ex_rel[valid] = ex_origin - np.broadcast_to(origin[:, None], (B, M, 2))[valid]
