@@ -59,12 +59,12 @@ def _oracle_predictor(model, futures: dict, m: int):
     from testbed.predict.trajicl.predictor import TrajICLPredictor
 
     class OracleGuided(TrajICLPredictor):
-        def _predict_queries(self, query, query_mask, origin, filled):
+        def _predict_queries(self, *args, **kwargs):
             self._first_pass = True
-            return super()._predict_queries(query, query_mask, origin, filled)
+            return super()._predict_queries(*args, **kwargs)
 
         def _run(self, q_feat, q_tok_mask, index, origin):
-            pred = super()._run(q_feat, q_tok_mask, index, origin)
+            pred, used = super()._run(q_feat, q_tok_mask, index, origin)
             if self._first_pass:  # the STES pass: hand PG-ES the answer as its guide
                 self._first_pass = False
                 for i, o in enumerate(origin):
@@ -72,9 +72,10 @@ def _oracle_predictor(model, futures: dict, m: int):
                     if gt is not None:
                         pred[i] = gt[None]
                         self.guided += 1
-            return pred
+            return pred, used
 
-    p = OracleGuided(model=model, selection="pg_es", num_examples=m, pg_candidates=max(32, 2 * m))
+    # one thread: the first-pass flag is per predictor, not per part of a split batch
+    p = OracleGuided(model=model, selection="pg_es", num_examples=m, pg_candidates=max(32, 2 * m), threads=1)
     p.guided = 0
     return p
 

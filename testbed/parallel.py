@@ -47,7 +47,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from testbed.errors import UserError
 
-__all__ = ["BACKENDS", "Job", "JobFailure", "RunReport", "run_jobs", "default_workers", "code_fingerprint",
+__all__ = ["BACKENDS", "Job", "JobFailure", "RunReport", "run_jobs", "default_workers", "thread_pool", "code_fingerprint",
            "runtime_identity", "torch_threads", "Backend"]
 
 BACKENDS = ("local", "ray", "serial")
@@ -108,6 +108,25 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+_THREAD_POOLS: dict = {}
+if hasattr(os, "register_at_fork"):  # a forked child inherits the pools' objects but not their threads
+    os.register_at_fork(after_in_child=_THREAD_POOLS.clear)
+
+
+def thread_pool(name: str, n: int):
+    """The process-wide ``ThreadPoolExecutor`` of ``n`` threads named ``name`` (created at first use).
+
+    For work that releases the GIL (numba kernels, torch). A task must not wait on tasks of its own
+    pool; use another name for a nested level. A forked child starts without pools (it would wait
+    forever on threads it did not inherit)."""
+    key = (name, int(n))
+    if key not in _THREAD_POOLS:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _THREAD_POOLS[key] = ThreadPoolExecutor(int(n), thread_name_prefix=name)
+    return _THREAD_POOLS[key]
 
 
 @functools.lru_cache(maxsize=1)

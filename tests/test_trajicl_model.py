@@ -125,6 +125,39 @@ def test_precomputed_example_features_equal_the_full_path():
     assert torch.allclose(model(cached).pred, model(batch).pred, atol=1e-5)
 
 
+def test_example_token_stride_reads_every_sth_step_counted_from_the_end():
+    assert preset("tiny").example_token_steps == tuple(range(21))
+    assert preset("tiny", example_token_stride=3).example_token_steps == (2, 5, 8, 11, 14, 17, 20)
+    assert preset("tiny", example_token_stride=21).example_token_steps == (20,)
+    assert preset("tiny", example_token_stride=50).example_token_steps == (20,)
+    with pytest.raises(UserError, match="example_token_stride"):
+        preset("tiny", example_token_stride=0)
+
+
+def test_example_token_stride_equals_masking_the_unread_example_tokens():
+    """Reading every s-th example token is the full predictor with the other example tokens masked
+    (attention has no positions), so a strided model is the same function on fewer tokens."""
+    full = _model()
+    strided = TrajICL(dataclasses.replace(full.config, example_token_stride=4)).eval()
+    strided.load_state_dict(full.state_dict())
+    batch = random_batch()
+    batch.ex_valid[0, 1] = False
+    B, M, N, T, _ = batch.ex_traj.shape
+    query, query_mask = full.encode_query(batch.query, batch.query_mask)
+    feat = full.example_features(batch)  # (B, M, T, D)
+    ex_mask = batch.ex_valid[:, :, None].expand(B, M, T).clone()
+    unread = torch.ones(T, dtype=torch.bool)
+    unread[list(strided.config.example_token_steps)] = False
+    masked_mask = ex_mask.clone()
+    masked_mask[:, :, unread] = False
+    with torch.no_grad():
+        want = full.icl(query, query_mask, feat, masked_mask)
+        got = strided.icl(query, query_mask, feat, ex_mask)
+        assert torch.allclose(got, want, atol=1e-5)
+        assert not torch.allclose(full.icl(query, query_mask, feat, ex_mask), want, atol=1e-4)
+        assert strided(batch).pred.shape == (B, 20, 12, 2)
+
+
 def test_example_order_only_matters_through_srpe():
     batch = random_batch()
     perm = torch.tensor([2, 0, 3, 1])

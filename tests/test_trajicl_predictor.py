@@ -92,3 +92,31 @@ def test_registry_loads_a_checkpoint(model, windows, tmp_path):
                                TrajICLPredictor(model=model, selection="stes").predict(past, mask), atol=1e-6)
     with pytest.raises(UserError, match="not found"):
         make_predictor("trajicl", checkpoint=tmp_path / "missing.safetensors")
+
+
+@pytest.mark.parametrize("selection", ["stes", "pg_es", "none"])
+def test_a_batch_split_over_threads_predicts_what_one_thread_does(model, windows, selection):
+    """threads=3 cuts 40 queries into 3 parts on worker threads (each filling the shared feature
+    cache); predictions equal the one-part call to float rounding, and the examples exactly."""
+    from testbed.predict.trajicl import predictor as predictor_module
+
+    assert [(p.start, p.stop) for p in predictor_module._parts(40, 3)] == [(0, 13), (13, 27), (27, 40)]
+    assert len(predictor_module._parts(15, 3)) == 1  # parts of fewer than MIN_QUERIES_PER_THREAD: no split
+    past, mask = _now(windows, np.arange(60, 100))
+    threads_before = torch.get_num_threads()
+    results = []
+    for threads in (1, 3, 3):
+        pred = TrajICLPredictor(model=model, selection=selection, num_examples=4, pg_candidates=8, threads=threads)
+        pred.observe(windows.subset(np.arange(60)))
+        results.append((pred.predict(past, mask), pred.last_examples))
+    (one, ex_one), (split, ex_split), (again, _) = results
+    np.testing.assert_allclose(split, one, atol=1e-5)
+    np.testing.assert_array_equal(ex_split[0], ex_one[0])
+    np.testing.assert_array_equal(ex_split[1], ex_one[1])
+    assert np.array_equal(split, again)  # same inputs and thread count: same bytes
+    assert torch.get_num_threads() == threads_before  # the workers' one thread is their own
+
+
+def test_threads_is_validated(model):
+    with pytest.raises(UserError, match="threads"):
+        TrajICLPredictor(model=model, threads=0)

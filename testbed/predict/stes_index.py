@@ -8,32 +8,17 @@ vectorised numpy one (without numba, or with ``TESTBED_NUMBA=0``)."""
 
 from __future__ import annotations
 
-import os
 from typing import NamedTuple
 
 import numpy as np
 
 from testbed import compiled_kernels
-from testbed.parallel import default_workers
+from testbed.parallel import default_workers, thread_pool
 from testbed.predict.selection import CHUNK_ELEMS, as_trajectories, flat_features, stes_scores, top_m
 
 __all__ = ["STESIndex", "kd_order", "compiled_available"]
 
 _MODULE = "testbed.predict.stes_kernels"
-
-
-_POOLS: dict = {}
-if hasattr(os, "register_at_fork"):  # a forked child inherits the pools but not their threads
-    os.register_at_fork(after_in_child=_POOLS.clear)
-
-
-def _thread_pool(n: int):
-    """A process-wide pool of ``n`` threads for the compiled search (created at first use)."""
-    if n not in _POOLS:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOLS[n] = ThreadPoolExecutor(n, thread_name_prefix="stes")
-    return _POOLS[n]
 
 
 def compiled_available() -> bool:
@@ -400,7 +385,7 @@ class STESIndex:
         if n <= 1:
             kernel(jobs[0], idx, val)
         else:
-            list(_thread_pool(n).map(lambda s: kernel(s, idx[s], val[s]), jobs))
+            list(thread_pool("stes", n).map(lambda s: kernel(s, idx[s], val[s]), jobs))
         idx, val = np.ascontiguousarray(idx[:, ::-1]), np.ascontiguousarray(val[:, ::-1])  # least similar first
         return (idx, val) if return_scores else idx
 

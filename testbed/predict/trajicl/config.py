@@ -48,6 +48,11 @@ class TrajICLConfig:
     use_rcpe, use_srpe: switch the two example position encodings (for ablations).
     max_agents: windows are cut to the primary and its nearest max_agents - 1 neighbours
         (attention over all agents' tokens costs O((N * T)^2)).
+    example_token_stride: the in-context predictor reads every s-th encoded token of each example,
+        counted back from its last future step (1: all T_OBS + T_PRED, as in the paper; 3: 7 of 21;
+        21: the last one only). Each encoded token has already attended to the example's whole
+        window, so fewer tokens keep most of its content and shorten the predictor's sequence
+        (T + M * T tokens at s = 1, the largest attention of a call with examples).
     k_modes, t_obs, t_pred: output modes and window lengths (the paper's 20, 9, 12).
     """
 
@@ -66,12 +71,14 @@ class TrajICLConfig:
     use_rcpe: bool = True
     use_srpe: bool = True
     max_agents: int = 16
+    example_token_stride: int = 1
     k_modes: int = K_MODES
     t_obs: int = T_OBS
     t_pred: int = T_PRED
 
     def __post_init__(self) -> None:
-        positive = ("d_model", "n_heads", "d_ffn", "rcpe_hidden", "max_agents", "k_modes", "t_obs", "t_pred")
+        positive = ("d_model", "n_heads", "d_ffn", "rcpe_hidden", "max_agents", "example_token_stride", "k_modes",
+                    "t_obs", "t_pred")
         for name in positive:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -97,6 +104,11 @@ class TrajICLConfig:
     def t_total(self) -> int:
         """Tokens per agent: T_OBS past + T_PRED future."""
         return self.t_obs + self.t_pred
+
+    @property
+    def example_token_steps(self) -> tuple[int, ...]:
+        """Steps (0 .. t_total - 1, ascending) of the example tokens the in-context predictor reads."""
+        return tuple(range(self.t_total - 1, -1, -self.example_token_stride))[::-1]
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -327,22 +327,27 @@ class TrajectoryEncoder(nn.Module):
 
 class InContextPredictor(nn.Module):
     """forward(query ``(B, T, D)``, query_mask ``(B, T)``, examples ``(B, M, T, D)``, example_mask
-    ``(B, M, T)``) -> the query's future tokens ``(B, T_PRED, D)`` after attending to the examples."""
+    ``(B, M, T)``) -> the query's future tokens ``(B, T_PRED, D)`` after attending to the examples
+    (to the S = len(config.example_token_steps) tokens of each it reads)."""
 
     def __init__(self, config: TrajICLConfig) -> None:
         super().__init__()
         self.t_obs = config.t_obs
+        steps = config.example_token_steps
+        self.example_steps = None if len(steps) == config.t_total else list(steps)
         self.stack = TransformerStack(config, config.n_icl_layers)
 
     def forward(self, query: torch.Tensor, query_mask: torch.Tensor,
                 examples: torch.Tensor, example_mask: torch.Tensor) -> torch.Tensor:
         B, T, D = query.shape
-        M = examples.shape[1]
+        if self.example_steps is not None:  # config.example_token_stride > 1
+            examples, example_mask = examples[:, :, self.example_steps], example_mask[:, :, self.example_steps]
+        M, S = examples.shape[1], examples.shape[2]
         t_pred = T - self.t_obs
-        tokens = torch.cat([query[:, self.t_obs:], query[:, :self.t_obs], examples.reshape(B, M * T, D)],
-                           dim=1)  # (B, T + M*T, D): query future, query past, examples
+        tokens = torch.cat([query[:, self.t_obs:], query[:, :self.t_obs], examples.reshape(B, M * S, D)],
+                           dim=1)  # (B, T + M*S, D): query future, query past, examples' read steps
         valid = torch.cat([query_mask[:, self.t_obs:], query_mask[:, :self.t_obs],
-                           example_mask.reshape(B, M * T)], dim=1)  # (B, T + M*T)
+                           example_mask.reshape(B, M * S)], dim=1)  # (B, T + M*S)
         return self.stack(tokens, valid, n_out=t_pred)  # (B, T_PRED, D)
 
 

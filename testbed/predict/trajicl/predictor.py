@@ -16,8 +16,17 @@ predict(past, mask) for everyone observed now:
    and model, keyed by a fingerprint of the weights; ``encode_pool()`` computes them all ahead, and
    the predictor remembers features by window content, so a pool emptied and refilled with the same
    windows, as at every episode of ``eval-nav``, is not encoded again; the query is encoded once per call and its
-   encoding reused by the STES pass and every PG-ES pass). All queries of a call go through the
-   network as one batch (up to ``batch_size``), under ``torch.inference_mode``.
+   encoding reused by the STES pass and every PG-ES pass). The queries of a call go through the
+   network in batches of up to ``batch_size``, under ``torch.inference_mode``.
+
+Threads: with ``threads`` > 1 (default: the caller's torch thread count) a batch of at least
+``2 * MIN_QUERIES_PER_THREAD`` queries is cut into that many contiguous parts, each predicted
+(encoding, selection, network) on its own thread with one torch thread. At these sizes (50 people,
+tokens of width 64) one call on 2 intra-op threads reaches about half of the 2-thread matmul
+throughput, and two halves side by side come close to all of it (``testbed bench predict``). Each
+part sees the same pool, index and examples, so a query's prediction equals the one-thread result up
+to float rounding of the smaller matmuls (about 1e-6 m); the same inputs and thread count give the
+same bytes.
 
 ``predict(past, mask, targets=idx)`` predicts only the pedestrians ``idx`` (the others get zeros);
 their queries still see every observed pedestrian as a neighbour, so each predicted row is the same
@@ -37,6 +46,7 @@ Pedestrians with no observed step get zeros (as the baselines). Output is in the
 from __future__ import annotations
 
 import contextlib
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +55,7 @@ import torch
 from testbed import K_MODES
 from testbed.data.windows import WindowSet, observed_batch
 from testbed.errors import UserError
+from testbed.parallel import thread_pool
 from testbed.predict.baselines import fill_past
 from testbed.predict.examples import trained_with_masked_neighbour_futures
 from testbed.predict.pool import ExamplePool
@@ -53,12 +64,15 @@ from testbed.predict.selection import PG_ES_REDUCTIONS, pg_es_select, random_sel
 from testbed.predict.trajicl.checkpoint import load_checkpoint
 from testbed.predict.trajicl.model import TrajICL
 
-__all__ = ["TrajICLPredictor", "SELECTIONS", "QUANTIZE", "DEFAULT_CHECKPOINT", "quantize_int8", "weights_fingerprint"]
+__all__ = ["TrajICLPredictor", "SELECTIONS", "QUANTIZE", "DEFAULT_CHECKPOINT", "MIN_QUERIES_PER_THREAD",
+           "quantize_int8", "weights_fingerprint"]
 
 SELECTIONS = ("pg_es", "stes", "random", "none")
 QUANTIZE = ("none", "int8", "bf16")
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "trajicl_cpu.safetensors"
 """Packaged checkpoint used when none is given (may be absent in a fresh checkout)."""
+MIN_QUERIES_PER_THREAD = 8
+"""A batch is split over threads only into parts of at least this many queries."""
 
 
 class TrajICLPredictor:
@@ -78,6 +92,9 @@ class TrajICLPredictor:
     memo_size: example windows whose features the predictor remembers by content across pool
         resets (default ``pool_capacity``; 0 disables), so a pool refilled with the same windows is
         not encoded again.
+    threads: parts a batch is split into, one thread each (see the module docstring); None: the
+        calling thread's ``torch.get_num_threads()`` at each call; 1: one part on the caller's
+        torch threads. ``"random"`` selection always runs as one part (its draws are sequential).
     """
 
     accepts_targets = True
@@ -87,7 +104,8 @@ class TrajICLPredictor:
                  selection: str = "pg_es", num_examples: int = 8, pg_reduce: str = "min_similarity",
                  pg_iterations: int = 1, pg_candidates: int = 32, pool: ExamplePool | None = None,
                  pool_capacity: int = 20_000, radius: float = 5.0, batch_size: int = 256, seed: int = 0,
-                 device: str = "cpu", quantize: str = "none", memo_size: int | None = None):
+                 device: str = "cpu", quantize: str = "none", memo_size: int | None = None,
+                 threads: int | None = None):
         if selection not in SELECTIONS:
             raise UserError(f"TrajICLPredictor: selection must be one of {SELECTIONS}, got {selection!r}")
         if pg_reduce not in PG_ES_REDUCTIONS:
@@ -100,6 +118,8 @@ class TrajICLPredictor:
             raise UserError(f"TrajICLPredictor: quantize={quantize!r} runs on the CPU only, got device={device!r}")
         if num_examples < 0 or batch_size < 1:
             raise UserError("TrajICLPredictor: num_examples must be >= 0 and batch_size >= 1")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise UserError(f"TrajICLPredictor: threads must be a positive integer or None, got {threads!r}")
         if pg_candidates != 0 and pg_candidates < num_examples:
             raise UserError(f"TrajICLPredictor: pg_candidates={pg_candidates} < num_examples={num_examples}")
         if model is None:
@@ -126,6 +146,8 @@ class TrajICLPredictor:
         self.selection, self.num_examples = selection, num_examples
         self.pg_reduce, self.pg_iterations, self.pg_candidates = pg_reduce, pg_iterations, pg_candidates
         self.radius, self.batch_size, self.seed = radius, batch_size, seed
+        self.threads = threads
+        self._cache_lock = threading.Lock()  # the pool's feature cache is filled from the worker threads
         self.pool = pool if pool is not None else ExamplePool(capacity=pool_capacity, n_agents=cfg.max_agents,
                                                               t_obs=cfg.t_obs, t_pred=cfg.t_pred)
         self._feature_key = ("trajicl", fingerprint, quantize)
@@ -180,50 +202,63 @@ class TrajICLPredictor:
         queries = observed_batch(past, mask, n_max=self.model.config.max_agents, radius=self.radius,
                                  targets=targets)
         filled = fill_past(past[targets], mask[targets])  # (B, T_OBS, 2) world, for similarity
+        m = self.num_examples if (self.selection != "none" and len(self.pool)) else 0
+        index = self.pool.stes_index() if m and self.selection in ("stes", "pg_es") else None
+        threads = 1 if self.selection == "random" else (self.threads or torch.get_num_threads())
         chosen = []
         for s in range(0, len(targets), self.batch_size):
             sl = slice(s, s + self.batch_size)
-            pred = self._predict_queries(queries.query[sl], queries.query_mask[sl], queries.origin[sl], filled[sl])
-            out[targets[sl]] = pred
-            chosen.append(self._last_index)
+            parts = _parts(len(targets[sl]), threads)
+            args = [(queries.query[sl][p], queries.query_mask[sl][p], queries.origin[sl][p], filled[sl][p], m, index)
+                    for p in parts]
+            if len(parts) == 1:
+                results = [self._predict_queries(*args[0])]
+            else:
+                results = list(thread_pool("trajicl", len(parts)).map(lambda a: self._predict_queries(*a, one_thread=True),
+                                                                      args))
+            out[targets[sl]] = np.concatenate([pred for pred, _ in results])
+            chosen.extend(idx for _, idx in results)
         self.last_examples = (targets, np.concatenate(chosen))
         return out
 
     # -- internals -------------------------------------------------------------------------------
     def _predict_queries(self, query: np.ndarray, query_mask: np.ndarray, origin: np.ndarray,
-                         filled: np.ndarray) -> np.ndarray:
-        """One chunk of queries -> ``(B, K, T_PRED, 2)`` world [m]."""
+                         filled: np.ndarray, m: int, index, one_thread: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """One part of a batch -> (``(B, K, T_PRED, 2)`` world [m], the examples of its last pass
+        ``(B, M)``). m: examples per query (0: zero-shot); index: the pool's STESIndex for STES /
+        PG-ES; one_thread: run torch on one thread (a worker thread of a split batch)."""
+        if one_thread:
+            torch.set_num_threads(1)  # this thread's own count: the caller's is unchanged
         with torch.inference_mode(), self._precision():
             q = torch.from_numpy(np.ascontiguousarray(query, np.float32)).to(self.device)
             qm = torch.from_numpy(np.ascontiguousarray(query_mask)).to(self.device)
             q_feat, q_tok_mask = self.model.encode_query(q, qm)
-            m = self.num_examples if (self.selection != "none" and len(self.pool)) else 0
             if m == 0:
                 return self._run(q_feat, q_tok_mask, np.full((len(query), 0), -1, np.int64), origin)
             if self.selection == "random":
                 return self._run(q_feat, q_tok_mask, random_select(self._rng, len(self.pool), len(query), m), origin)
             c = self.pg_candidates if self.selection == "pg_es" else m
             c = len(self.pool) if c == 0 else c
-            cand = self.pool.stes_index().select(filled, c)  # (B, <=c) least..most similar
-            pred = self._run(q_feat, q_tok_mask, cand[:, -m:], origin)
+            cand = index.select(filled, c)  # (B, <=c) least..most similar
+            pred, used = self._run(q_feat, q_tok_mask, cand[:, -m:], origin)
             if self.selection == "stes":
-                return pred
+                return pred, used
             step = max(1, 4096 // max(1, cand.shape[1]))  # queries per pg_es_select call: bounded memory
             for _ in range(self.pg_iterations):  # pool views: pg_es_select converts only the candidates
                 chosen = np.concatenate([pg_es_select(filled[s:s + step], pred[s:s + step], cand[s:s + step],
                                                     self.pool.past, self.pool.future, m, self.pg_reduce)
                                          for s in range(0, len(cand), step)])
-                pred = self._run(q_feat, q_tok_mask, chosen, origin)
-            return pred
+                pred, used = self._run(q_feat, q_tok_mask, chosen, origin)
+            return pred, used
 
-    def _run(self, q_feat: torch.Tensor, q_tok_mask: torch.Tensor, index: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    def _run(self, q_feat: torch.Tensor, q_tok_mask: torch.Tensor, index: np.ndarray,
+             origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Network on encoded queries with pool examples ``index`` ``(B, m)`` (-1 empty, least..most
-        similar) -> world predictions ``(B, K, T_PRED, 2)``."""
+        similar) -> (world predictions ``(B, K, T_PRED, 2)``, the examples ``(B, M)`` as used)."""
         B = q_feat.shape[0]
         M = self.num_examples if index.shape[1] else 0
         if index.shape[1] < M:  # pool smaller than M: empty slots go first (least similar end)
             index = np.concatenate([np.full((B, M - index.shape[1]), -1, np.int64), index], axis=1)
-        self._last_index = index  # the examples of the latest pass (for the viewer: last_examples)
         valid = index >= 0
         T, D = q_feat.shape[1], q_feat.shape[2]
         ex_rel = np.zeros((B, M, 2), np.float32)
@@ -240,7 +275,7 @@ class TrajICLPredictor:
         pred = self.model.predict_from_features(
             q_feat, q_tok_mask, torch.from_numpy(feat).to(self.device), torch.from_numpy(ex_rel).to(self.device),
             torch.from_numpy(valid).to(self.device))
-        return pred.float().cpu().numpy().astype(np.float64) + origin[:, None, None, :]
+        return pred.float().cpu().numpy().astype(np.float64) + origin[:, None, None, :], index
 
     def encode_pool(self) -> int:
         """Encode every pool entry whose features are not cached yet (e.g. right after the pool was
@@ -254,11 +289,12 @@ class TrajICLPredictor:
 
     def _pool_features(self, index: np.ndarray) -> np.ndarray:
         """Encoder features ``(n, T, D)`` of pool entries ``index`` ``(n,)``, computed once per entry."""
-        cached, have = self.pool.cached_features(self._feature_key, index)
-        if not have.all():
-            self._encode_into_cache(np.unique(index[~have]))
+        with self._cache_lock:
             cached, have = self.pool.cached_features(self._feature_key, index)
-        return cached
+            if not have.all():
+                self._encode_into_cache(np.unique(index[~have]))
+                cached, have = self.pool.cached_features(self._feature_key, index)
+            return cached
 
     def _encode_into_cache(self, missing: np.ndarray) -> None:
         """Features of pool entries ``missing`` into the pool's cache: from the predictor's memo of
@@ -286,6 +322,13 @@ class TrajICLPredictor:
         if len(self._memo) >= self.memo_size:
             self._memo.pop(next(iter(self._memo)))  # the oldest
         self._memo[digest] = feature
+
+
+def _parts(n: int, threads: int) -> list[slice]:
+    """``n`` queries cut into at most ``threads`` contiguous parts of at least MIN_QUERIES_PER_THREAD."""
+    k = max(1, min(threads, n // MIN_QUERIES_PER_THREAD))
+    bounds = np.linspace(0, n, k + 1).round().astype(int)
+    return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 def _digest(traj: np.ndarray, mask: np.ndarray) -> bytes:
