@@ -109,6 +109,28 @@ def test_flop_meter_matches_torch_count_of_the_linear_layers(model, windows):
     assert matmul_limit_ms(meter.shapes, 1, repeats=1) > 0
 
 
+def test_flop_meter_counts_a_split_batch_once(model, windows):
+    """A batch split over threads does the same products in parts: the same FLOPs as one part, and
+    the time inside the network counts overlapping parts once (never more than the call's wall time)."""
+    import time
+
+    pool = ExamplePool(capacity=500, n_agents=model.config.max_agents)
+    pool.add(windows)
+    past, mask = _crowd(n=24)
+    flops, inside, wall = {}, {}, {}
+    for threads in (1, 3):
+        pred = TrajICLPredictor(model=model, selection="pg_es", pool=pool, threads=threads)
+        pred.predict(past, mask)
+        meter = NetworkMeter(pred.model)
+        with meter.active():
+            t0 = time.perf_counter()
+            pred.predict(past, mask)
+            wall[threads] = time.perf_counter() - t0
+        flops[threads], inside[threads] = meter.flops, meter.network_s
+    assert flops[3] == flops[1] > 0
+    assert 0 < inside[3] <= wall[3]
+
+
 def test_reach_test():
     cfg = RelevanceConfig(deviation=1.0, margin=1.5)
     robot = np.array([0.0, 0.0])
@@ -183,6 +205,11 @@ def test_bench_predict_fields_and_medium_shape(tmp_path):
         assert all(r[f"{kind}_ms"] > 0 and r["scored"] > 0 for r in q["methods"].values())
     assert "bfloat16 autocast" in rec["markdown"]
     assert (tmp_path / "b.json").exists() and len(rec["models"]) == 1
+    split = run_bench_predict(pool_sizes=(300,), n_peds=16, repeats=1, preset_name="tiny", threads=2,
+                              progress=False, int8=False, bf16=False)["results"][0]
+    for m in ("zero-shot", "stes", "pg_es"):  # beside it: the same call as one part on 2 intra-op threads
+        assert split[f"{m}_one_part_ms"] > 0 and split[f"{m}_parts"] == 2
+        assert split[f"{m}_of_limit"] == pytest.approx(split[f"{m}_limit_2t_ms"] / split[f"{m}_ms"])
     with pytest.raises(UserError, match="nope.toml"):
         model_config(config_path=tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"

@@ -100,8 +100,8 @@ def test_a_batch_split_over_threads_predicts_what_one_thread_does(model, windows
     cache); predictions equal the one-part call to float rounding, and the examples exactly."""
     from testbed.predict.trajicl import predictor as predictor_module
 
-    assert [(p.start, p.stop) for p in predictor_module._parts(40, 3)] == [(0, 13), (13, 27), (27, 40)]
-    assert len(predictor_module._parts(15, 3)) == 1  # parts of fewer than MIN_QUERIES_PER_THREAD: no split
+    assert [(p.start, p.stop) for p in predictor_module.batch_parts(40, 3)] == [(0, 13), (13, 27), (27, 40)]
+    assert len(predictor_module.batch_parts(15, 3)) == 1  # parts of fewer than MIN_QUERIES_PER_THREAD: no split
     past, mask = _now(windows, np.arange(60, 100))
     threads_before = torch.get_num_threads()
     results = []

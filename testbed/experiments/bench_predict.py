@@ -39,6 +39,11 @@ products alone at their shapes on 1 / 2 threads, this machine's matmul limit for
 ``{method}_gflops_limit_1t`` / ``_2t`` (FLOPs / that time) and ``{method}_of_limit`` (limit at the
 bench's thread count / call time: 1 = the call runs at the machine's matmul speed).
 
+With more than one thread the predictor splits the 50 queries over the threads
+(:func:`~testbed.predict.trajicl.predictor.batch_parts`); ``{method}_one_part_ms`` and
+``{method}_one_part_network_ms`` time the same call as one part on the bench's intra-op threads, side
+by side, and the limits are those of the whole batch's products (``{method}_parts``: the split).
+
 int8 (``--int8``, default on): the same calls at the largest pool <= 10k with dynamic int8 linear
 layers, and minADE/minFDE (K=20) of float32 and int8 side by side on the pedestrians fully observed
 over past and future at 12 instants of the query run (``int8`` in the record, with the relative
@@ -222,6 +227,11 @@ def _metered_call(predictor, past, mask, repeats: int, threads: int) -> dict:
             "gflops_limit_2t": flops / lim2 / 1e6, "of_limit": lim / (1e3 * med)}
 
 
+_LIMIT_KEYS = ("limit_1t_ms", "limit_2t_ms", "gflops_limit_1t", "gflops_limit_2t")
+"""Limit fields taken from the one-part call when a batch is split over threads: the products of the
+whole batch, which a split call computes in parts."""
+
+
 def accuracy_queries(scene: str = "plaza_crossing", seed: int = 1, instants: int = 12, t_pred: int = 12):
     """(list of (past, mask) per instant, list of ground-truth futures ``(n, t_pred, 2)``, list of
     row indices scored): everyone present at an instant goes in as context; those observed over all
@@ -308,7 +318,7 @@ def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed,
     from testbed.predict.baselines import fill_past
     from testbed.predict.pool import ExamplePool
     from testbed.predict.selection import stes_scores, top_m
-    from testbed.predict.trajicl.predictor import TrajICLPredictor
+    from testbed.predict.trajicl.predictor import TrajICLPredictor, batch_parts
 
     pool_sizes = tuple(int(p) for p in pool_sizes)
     if not pool_sizes or min(pool_sizes) < 1 or n_peds < 1 or m < 1 or repeats < 1:
@@ -337,6 +347,13 @@ def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed,
             predictor = TrajICLPredictor(model=model, selection=selection, num_examples=m, pool=pool,
                                          pg_iterations=1, pg_reduce="min_similarity")
             cost = _metered_call(predictor, past, mask, repeats, threads)
+            if threads > 1:  # beside it: the batch as one part on `threads` intra-op threads
+                one = TrajICLPredictor(model=model, selection=selection, num_examples=m, pool=pool,
+                                       pg_iterations=1, pg_reduce="min_similarity", threads=1)
+                one_cost = _metered_call(one, past, mask, repeats, threads)
+                cost = {**cost, **{k: one_cost[k] for k in _LIMIT_KEYS}, "one_part_ms": one_cost["ms"],
+                        "one_part_network_ms": one_cost["network_ms"], "parts": len(batch_parts(n_peds, threads))}
+                cost["of_limit"] = cost["limit_2t_ms"] / cost["ms"]
             row.update({f"{method}_{k}": v for k, v in cost.items()})
             say(f"  pool {size}: {method} {cost['ms']:.1f} ms, {cost['gflop']:.2f} GFLOP, {cost['gflops']:.1f} "
                 f"GFLOP/s (matmul limit {cost['gflops_limit_1t']:.0f} / {cost['gflops_limit_2t']:.0f} on 1 / 2 "
@@ -414,6 +431,13 @@ def format_markdown(record: dict, machine: bool = True) -> str:
           f"{r['retrieval_ms']:.2f}", f"{r['dense_retrieval_ms']:.1f}", "yes" if r["retrieval_exact"] else "NO",
           f"{r['index_build_ms']:.0f}", f"{r['pool_bytes'] / mb:.1f}", f"{r['pool_bytes_with_cache'] / mb:.1f}",
           f"{r['index_bytes'] / mb:.1f}"] for r in record["results"]], align="rrrrrrcrrrr")
+    if "zero-shot_one_part_ms" in record["results"][0]:
+        lines += ["", f"The batch split over {record['threads']} threads (one torch thread each; the tables' ms) "
+                  f"beside it as one part on {record['threads']} intra-op threads [ms]:", *markdown_table(
+                      ["pool", *(f"{mth}: split / one part" for mth in METHODS)],
+                      [[r["pool_size"], *(f"{r[mth + '_ms']:.1f} / {r[mth + '_one_part_ms']:.1f} "
+                                          f"({r[mth + '_one_part_ms'] / r[mth + '_ms']:.2f}x)" for mth in METHODS)]
+                       for r in record["results"]], align="rrrr")]
     if "zero-shot_gflop" in record["results"][0]:
         lines += ["", *markdown_table(
             ["pool", "method", "GFLOP per call", "ms", "GFLOP/s", "matmul limit 1 / 2 threads [GFLOP/s]",

@@ -23,6 +23,7 @@ would take, i.e. how far the whole call is from the machine's limit for this wor
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import Counter
 from contextlib import contextmanager
@@ -42,27 +43,33 @@ class NetworkMeter:
     """Counts FLOPs and product shapes of ``model`` and times its entry points while active.
 
     Use ``with meter.active(): ...``; then ``flops`` (total), ``shapes`` (a Counter of
-    ``("linear", rows, in, out)`` and ``("bmm", batch, n, k, m)`` products) and ``network_s`` [s].
+    ``("linear", rows, in, out)`` and ``("bmm", batch, n, k, m)`` products) and ``network_s`` [s]:
+    the wall time during which at least one thread was inside an entry point (parts of a batch
+    predicted on several threads at once count once).
     """
 
     def __init__(self, model: torch.nn.Module):
         self.model = model
+        self._lock = threading.Lock()
         self.reset()
 
     def reset(self) -> None:
         self.flops = 0
         self.shapes: Counter = Counter()
         self.network_s = 0.0
+        self._inside, self._since = 0, 0.0
 
     def _linear(self, rows: int, d_in: int, d_out: int) -> None:
         if rows:
-            self.flops += 2 * rows * d_in * d_out
-            self.shapes[("linear", rows, d_in, d_out)] += 1
+            with self._lock:
+                self.flops += 2 * rows * d_in * d_out
+                self.shapes[("linear", rows, d_in, d_out)] += 1
 
     def _bmm(self, batch: int, n: int, k: int, m: int) -> None:
         if batch and n and m:
-            self.flops += 2 * batch * n * k * m
-            self.shapes[("bmm", batch, n, k, m)] += 1
+            with self._lock:
+                self.flops += 2 * batch * n * k * m
+                self.shapes[("bmm", batch, n, k, m)] += 1
 
     @contextmanager
     def active(self):
@@ -89,11 +96,17 @@ class NetworkMeter:
 
     def _timed(self, fn):
         def run(*args, **kwargs):
-            t = time.perf_counter()
+            with self._lock:
+                if self._inside == 0:
+                    self._since = time.perf_counter()
+                self._inside += 1
             try:
                 return fn(*args, **kwargs)
             finally:
-                self.network_s += time.perf_counter() - t
+                with self._lock:
+                    self._inside -= 1
+                    if self._inside == 0:
+                        self.network_s += time.perf_counter() - self._since
         return run
 
     def _linear_hook(self, module, inputs, output) -> None:

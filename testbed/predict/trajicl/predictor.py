@@ -65,7 +65,7 @@ from testbed.predict.trajicl.checkpoint import load_checkpoint
 from testbed.predict.trajicl.model import TrajICL
 
 __all__ = ["TrajICLPredictor", "SELECTIONS", "QUANTIZE", "DEFAULT_CHECKPOINT", "MIN_QUERIES_PER_THREAD",
-           "quantize_int8", "weights_fingerprint"]
+           "batch_parts", "quantize_int8", "weights_fingerprint"]
 
 SELECTIONS = ("pg_es", "stes", "random", "none")
 QUANTIZE = ("none", "int8", "bf16")
@@ -208,7 +208,7 @@ class TrajICLPredictor:
         chosen = []
         for s in range(0, len(targets), self.batch_size):
             sl = slice(s, s + self.batch_size)
-            parts = _parts(len(targets[sl]), threads)
+            parts = batch_parts(len(targets[sl]), threads)
             args = [(queries.query[sl][p], queries.query_mask[sl][p], queries.origin[sl][p], filled[sl][p], m, index)
                     for p in parts]
             if len(parts) == 1:
@@ -324,7 +324,7 @@ class TrajICLPredictor:
         self._memo[digest] = feature
 
 
-def _parts(n: int, threads: int) -> list[slice]:
+def batch_parts(n: int, threads: int) -> list[slice]:
     """``n`` queries cut into at most ``threads`` contiguous parts of at least MIN_QUERIES_PER_THREAD."""
     k = max(1, min(threads, n // MIN_QUERIES_PER_THREAD))
     bounds = np.linspace(0, n, k + 1).round().astype(int)
