@@ -23,10 +23,12 @@ Threads: with ``threads`` > 1 (default: the caller's torch thread count) a batch
 ``2 * MIN_QUERIES_PER_THREAD`` queries is cut into that many contiguous parts, each predicted
 (encoding, selection, network) on its own thread with one torch thread. At these sizes (50 people,
 tokens of width 64) one call on 2 intra-op threads reaches about half of the 2-thread matmul
-throughput, and two halves side by side come close to all of it (``testbed bench predict``). Each
-part sees the same pool, index and examples, so a query's prediction equals the one-thread result up
-to float rounding of the smaller matmuls (about 1e-6 m); the same inputs and thread count give the
-same bytes.
+throughput. Two parts side by side gain less than the network alone would (the network alone: 1.4x
+in a micro-benchmark), because selection, gathering and the Python between the operators hold the
+GIL: ``testbed bench predict`` measured PG-ES 1.0-1.2x (median about 1.08x) and zero-shot 0.8-1.1x
+against one part on a 2-vCPU AMD EPYC (``docs/results/realtime.md``, section 6). Each part sees the
+same pool, index and examples, so a query's prediction equals the one-part result up to float
+rounding of the smaller matmuls (about 1e-6 m); the same inputs and thread count give the same bytes.
 
 ``predict(past, mask, targets=idx)`` predicts only the pedestrians ``idx`` (the others get zeros);
 their queries still see every observed pedestrian as a neighbour, so each predicted row is the same
