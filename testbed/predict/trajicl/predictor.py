@@ -96,7 +96,8 @@ class TrajICLPredictor:
         not encoded again.
     threads: parts a batch is split into, one thread each (see the module docstring); None: the
         calling thread's ``torch.get_num_threads()`` at each call; 1: one part on the caller's
-        torch threads. ``"random"`` selection always runs as one part (its draws are sequential).
+        torch threads. ``"random"`` selection (its draws are sequential) and a GPU device always
+        run as one part.
     """
 
     accepts_targets = True
@@ -206,7 +207,8 @@ class TrajICLPredictor:
         filled = fill_past(past[targets], mask[targets])  # (B, T_OBS, 2) world, for similarity
         m = self.num_examples if (self.selection != "none" and len(self.pool)) else 0
         index = self.pool.stes_index() if m and self.selection in ("stes", "pg_es") else None
-        threads = 1 if self.selection == "random" else (self.threads or torch.get_num_threads())
+        split = self.selection != "random" and self.device.type == "cpu"
+        threads = (self.threads or torch.get_num_threads()) if split else 1
         chosen = []
         for s in range(0, len(targets), self.batch_size):
             sl = slice(s, s + self.batch_size)
