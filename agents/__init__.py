@@ -20,6 +20,8 @@ Names (:data:`AGENTS`):
 - ``mpc_knn_stes``: MPC on the K most similar pool futures (STES nearest neighbours).
 - ``mpc_trajicl_zs``: MPC on TrajICL zero-shot (no in-context examples).
 - ``mpc_trajicl``: MPC on TrajICL with online in-context examples (PG-ES selection).
+- ``mpc_trajicl_density``: ``mpc_trajicl`` with each mode's expected collisions weighted by its
+  kernel density among the K (``MPCConfig(mode_weights="density")``) instead of 1/K.
 - ``mpc_oracle``: MPC on the true future (needs ``privileged_future``: testbed/CrowdNav-invisible-v0).
 - ``orca``: ORCA through the ``pyrvo`` binding of RVO2 (optional extra ``orca``; :class:`ORCARobot`).
 - ``ppo``: a CrowdNav-style MLP policy trained with Stable-Baselines3 PPO, shipped as safetensors
@@ -32,6 +34,7 @@ Agents that use the static map (``social_force``, ``mpc_*``) get it from ``env``
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -84,6 +87,11 @@ def _mpc(use_predictions: bool):
     return build
 
 
+def _mpc_density(robot, map_knowledge, config: MPCConfig | None = None, **kw) -> Agent:
+    config = dataclasses.replace(config or MPCConfig(), mode_weights="density")
+    return PredictiveMPC(robot, map_knowledge=map_knowledge, use_predictions=True, config=config, **kw)
+
+
 AGENTS: dict[str, AgentSpec] = {
     "goal_seeker": AgentSpec(lambda robot, map_knowledge, **kw: GoalSeeker(robot, **kw), uses_map=False,
                              description="straight at the goal, blind to people and obstacles"),
@@ -97,6 +105,8 @@ AGENTS: dict[str, AgentSpec] = {
                                 description="sampling MPC on TrajICL zero-shot"),
     "mpc_trajicl": AgentSpec(_mpc(True), "trajicl", {"selection": "pg_es"},
                              description="sampling MPC on TrajICL with online in-context examples (PG-ES)"),
+    "mpc_trajicl_density": AgentSpec(_mpc_density, "trajicl", {"selection": "pg_es"},
+                                     description="mpc_trajicl with each mode weighted by its kernel density among the K"),
     "mpc_oracle": AgentSpec(_mpc(True), "oracle", privileged_future=True,
                             description="sampling MPC on the true future (invisible robot only)"),
     "orca": AgentSpec(lambda robot, map_knowledge, **kw: _orca(robot, map_knowledge, **kw),

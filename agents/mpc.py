@@ -26,7 +26,7 @@ Every decision step (:meth:`PredictiveMPC.act`):
      x_{h-1} -> x_h and the person moving p_{n,k,h-1} -> p_{n,k,h} (both linearly; the smallest
      centre distance at ``substeps`` instants of the step, minus both radii). ``w_collision`` x
      (the fraction of modes with c < ``ped_margin``, summed over people: an expected number of
-     collisions, the K modes weighted equally) +
+     collisions, the K modes weighted equally, or by their likelihood with ``mode_weights="density"``) +
      ``w_proximity`` x (mean over modes of max(0, ``comfort`` - c)^2, summed over people), each
      step weighted ``discount``^(h-1) and only while the goal has not been reached; plus the
      safety tier ``w_near`` x (the same expected collisions over the first ``near_steps`` steps,
@@ -61,7 +61,9 @@ from agents.base import Agent, RobotModel
 from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
 from testbed import T_PRED, compiled_kernels
 
-__all__ = ["MPCConfig", "PredictiveMPC"]
+__all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS"]
+
+MODE_WEIGHTS = ("uniform", "density")
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,11 @@ class MPCConfig:
     velocity sequences over the first ``search_steps`` steps (at most H), each step choosing among standing
     still and 3 speeds x ``search_headings`` directions, join the samples; the search counts
     collisions with the first ``search_modes`` modes of each person (the cost then scores all).
-    max_modes: modes used per person (the first ones). patch_resolution: cell [m] of the
+    max_modes: modes used per person (the first ones). mode_weights: how the K modes of a person
+    share its expected collisions and proximity: ``"uniform"`` (1/K each, the default) or
+    ``"density"`` (each mode's kernel density among the K, :func:`testbed.predict.modes.mode_likelihoods`
+    with ``mode_bandwidth`` [m]: a mode that many others agree with counts more than an outlier).
+    patch_resolution: cell [m] of the
     observation's occupancy patch (for the observation-only field). substeps: instants per step at
     which clearance to people is checked (0: exact closest approach along the step).
     """
@@ -115,6 +121,8 @@ class MPCConfig:
     search_headings: int = 8
     search_modes: int = 4
     max_modes: int = 20
+    mode_weights: str = "uniform"
+    mode_bandwidth: float = 0.5
     substeps: int = 0
     patch_resolution: float = 0.25
 
@@ -136,6 +144,10 @@ class MPCConfig:
                              f"{self.substeps}, {self.near_steps}, {self.evade_people}")
         if not 0 < self.discount <= 1:
             raise ValueError(f"MPCConfig.discount: expected a value in (0, 1], got {self.discount!r}")
+        if self.mode_weights not in MODE_WEIGHTS:
+            raise ValueError(f"MPCConfig.mode_weights: expected one of {MODE_WEIGHTS}, got {self.mode_weights!r}")
+        if not self.mode_bandwidth > 0:
+            raise ValueError(f"MPCConfig.mode_bandwidth: expected a value > 0 [m], got {self.mode_bandwidth!r}")
 
 
 class PredictiveMPC(Agent):
@@ -416,6 +428,11 @@ class PredictiveMPC(Agent):
         P = people.reshape(n * K, H1, 2)  # (M, H+1, 2)
         rr = np.repeat(radii + robot.radius, K)  # (M,)
         in_reach = _ReachFilter(P, rr, x0)
+        mode_w = None  # None: 1/K each (the uniform path keeps its integer counts)
+        if cfg.mode_weights == "density" and K > 1:
+            from testbed.predict.modes import mode_likelihoods
+
+            mode_w = mode_likelihoods(people[:, :, 1:], cfg.mode_bandwidth).reshape(n * K)  # (M,), sums to 1 per person
         collision = np.zeros(S)
         proximity = np.zeros(S)
         near = np.zeros(S)
@@ -436,12 +453,21 @@ class PredictiveMPC(Agent):
                     d2 = (x * x).sum(1)[:, None] + (p * p).sum(1)[None, :] - 2.0 * (x @ p.T)  # (S, m)
                     dmin = d2 if dmin is None else np.minimum(dmin, d2)
                 c = np.sqrt(np.maximum(dmin, 0.0)) - r  # (S, m) clearance [m]
-            hits = (c < cfg.ped_margin).sum(axis=1)
-            weight = alive[:, h - 1] * cfg.discount ** (h - 1) / K
-            collision += weight * hits
-            proximity += weight * (np.maximum(cfg.comfort - c, 0.0) ** 2).sum(axis=1)
-            if h <= cfg.near_steps:
-                near += alive[:, h - 1] * hits / (K * h)
+            if mode_w is None:  # counts of colliding modes, each weighted 1/K
+                hits = (c < cfg.ped_margin).sum(axis=1)
+                weight = alive[:, h - 1] * cfg.discount ** (h - 1) / K
+                collision += weight * hits
+                proximity += weight * (np.maximum(cfg.comfort - c, 0.0) ** 2).sum(axis=1)
+                if h <= cfg.near_steps:
+                    near += alive[:, h - 1] * hits / (K * h)
+            else:  # each mode weighted by its likelihood
+                w = mode_w[cols]
+                hits = (c < cfg.ped_margin) @ w
+                weight = alive[:, h - 1] * cfg.discount ** (h - 1)
+                collision += weight * hits
+                proximity += weight * ((np.maximum(cfg.comfort - c, 0.0) ** 2) @ w)
+                if h <= cfg.near_steps:
+                    near += alive[:, h - 1] * hits / h
         return collision, proximity, near
 
     def _costs(self, X: np.ndarray, V: np.ndarray, vel: np.ndarray, goal: np.ndarray, field: NavigationField,

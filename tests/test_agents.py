@@ -3,6 +3,7 @@ brute-force reference, determinism and decision time."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -99,10 +100,10 @@ def _closest_approach(x0, x1, p0, p1):
     return np.linalg.norm((1 - a) * (x0 - p0) + a * (x1 - p1), axis=1).min()
 
 
-@pytest.mark.parametrize("substeps", [0, 3])
-def test_people_cost_matches_a_brute_force_loop(substeps):
+@pytest.mark.parametrize("substeps,mode_weights", [(0, "uniform"), (3, "uniform"), (0, "density")])
+def test_people_cost_matches_a_brute_force_loop(substeps, mode_weights):
     rng = np.random.default_rng(3)
-    cfg = MPCConfig(horizon=5, substeps=substeps, near_steps=2)
+    cfg = MPCConfig(horizon=5, substeps=substeps, near_steps=2, mode_weights=mode_weights)
     mpc = PredictiveMPC(RobotModel(), cfg)
     S, n, K, H = 7, 4, 3, cfg.horizon
     steps = rng.normal(0, 0.4, (S, H, 2))
@@ -112,12 +113,19 @@ def test_people_cost_matches_a_brute_force_loop(substeps):
     radii = rng.uniform(0.2, 0.3, n)
     alive = rng.random((S, H)) > 0.2
     col, prox, near = mpc._people_costs(X, alive, people, radii)
+    like = np.full((n, K), 1.0 / K)  # each mode's share of a person's expected collisions
+    if mode_weights == "density":  # Gaussian kernel density of each mode among the person's K modes
+        for i in range(n):
+            dens = [sum(np.exp(-0.5 * (np.mean([np.linalg.norm(people[i, k, t] - people[i, j, t])
+                                                for t in range(1, H + 1)]) / cfg.mode_bandwidth) ** 2)
+                        for j in range(K)) for k in range(K)]
+            like[i] = np.asarray(dens) / sum(dens)
     ref_c, ref_p, ref_n = np.zeros(S), np.zeros(S), np.zeros(S)
     for s in range(S):
         for h in range(1, H + 1):
-            w = alive[s, h - 1] * cfg.discount ** (h - 1) / K
             for i in range(n):
                 for k in range(K):
+                    w = alive[s, h - 1] * cfg.discount ** (h - 1) * like[i, k]
                     if substeps == 0:
                         d = _closest_approach(X[s, h - 1], X[s, h], people[i, k, h - 1], people[i, k, h])
                     else:
@@ -132,11 +140,31 @@ def test_people_cost_matches_a_brute_force_loop(substeps):
                     ref_c[s] += w * (c < cfg.ped_margin)
                     ref_p[s] += w * max(cfg.comfort - c, 0.0) ** 2
                     if h <= cfg.near_steps:
-                        ref_n[s] += alive[s, h - 1] * (c < cfg.ped_margin) / (K * h)
+                        ref_n[s] += alive[s, h - 1] * (c < cfg.ped_margin) * like[i, k] / h
     # the vectorised version skips (person, mode) pairs out of reach: they cost nothing in the loop either
     np.testing.assert_allclose(col, ref_c, atol=1e-9)
     np.testing.assert_allclose(prox, ref_p, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(near, ref_n, atol=1e-9)
+
+
+def test_density_weights_discount_an_outlying_mode():
+    """One of 20 modes crosses a standing robot, the other 19 agree on walking away: uniform weights
+    count 1/20 of a collision, density weights less; a cluster crossing the robot counts more."""
+    cfg = MPCConfig(horizon=4, near_steps=2)
+    H = cfg.horizon
+    X = np.zeros((1, H + 1, 2))  # the robot stands at the origin
+    t = np.arange(H + 1)[:, None]
+    away = np.array([3.0, 0.0]) + t * np.array([0.5, 0.0])  # (H+1, 2) walking away
+    cross = np.array([-1.0, 0.0]) + t * np.array([0.5, 0.0])  # walks through the origin
+    def costs(mode_weights, n_cross):
+        people = np.stack([cross] * n_cross + [away] * (20 - n_cross))[None]  # (1, 20, H+1, 2)
+        mpc = PredictiveMPC(RobotModel(), dataclasses.replace(cfg, mode_weights=mode_weights))
+        return mpc._people_costs(X, np.ones((1, H), bool), people, np.array([0.25]))[0][0]
+    assert costs("uniform", 1) > 0
+    assert costs("density", 1) < 0.1 * costs("uniform", 1)
+    assert costs("density", 15) > costs("uniform", 15)
+    with pytest.raises(ValueError, match="mode_weights"):
+        MPCConfig(mode_weights="softmax")
 
 
 def test_search_finds_the_fewest_collisions_of_a_brute_force_enumeration(room):

@@ -106,7 +106,7 @@ class EnvRenderer:
         from matplotlib.figure import Figure
 
         from testbed.viz import meshes
-        from testbed.viz.viewer import mode_likelihoods
+        from testbed.predict.modes import mode_likelihoods
 
         H, W = self.size
         if self._fig is None:

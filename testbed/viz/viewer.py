@@ -37,6 +37,7 @@ import numpy as np
 
 from testbed import K_MODES, T_OBS
 from testbed.data.recording import Frame, RobotSpec
+from testbed.predict.modes import mode_likelihoods  # re-exported: part of the viewer API
 from testbed.viz import meshes
 
 __all__ = ["ViewerConfig", "EpisodeViewer", "mode_likelihoods", "prediction_segments", "pick_pedestrian",
@@ -459,17 +460,6 @@ class EpisodeViewer:
         _, ia, ib = np.intersect1d(ids, frame.ids, return_indices=True)
         out[ia] = self.pedestrian_colors(frame)[ib]
         return out
-
-
-def mode_likelihoods(modes: np.ndarray, bandwidth: float = 0.5) -> np.ndarray:
-    """Relative likelihood ``(P, K)`` (each row sums to 1) of each person's K predicted modes
-    ``(P, K, T, 2)`` [m]: a Gaussian kernel density over the modes, exp(-d^2 / (2 bandwidth^2))
-    summed over the K modes, d the mean distance [m] between two modes over the horizon. The
-    predictors return K equally weighted hypotheses; where many of them agree, the future is likely."""
-    m = np.asarray(modes, np.float64)
-    d = np.linalg.norm(m[:, :, None] - m[:, None, :], axis=-1).mean(axis=-1)  # (P, K, K)
-    dens = np.exp(-0.5 * (d / bandwidth) ** 2).sum(axis=-1)
-    return dens / dens.sum(axis=1, keepdims=True)
 
 
 def prediction_segments(modes: np.ndarray, now: np.ndarray, base: np.ndarray, selected: np.ndarray, *,
