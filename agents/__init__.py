@@ -81,15 +81,13 @@ class AgentSpec:
     description: str = ""
 
 
-def _mpc(use_predictions: bool):
-    def build(robot, map_knowledge, **kw) -> Agent:
-        return PredictiveMPC(robot, map_knowledge=map_knowledge, use_predictions=use_predictions, **kw)
+def _mpc(use_predictions: bool, **config_fields):
+    """Factory of a PredictiveMPC; ``config_fields`` replace fields of the (given or default) MPCConfig."""
+    def build(robot, map_knowledge, config: MPCConfig | None = None, **kw) -> Agent:
+        if config_fields:
+            config = dataclasses.replace(config or MPCConfig(), **config_fields)
+        return PredictiveMPC(robot, config, map_knowledge=map_knowledge, use_predictions=use_predictions, **kw)
     return build
-
-
-def _mpc_density(robot, map_knowledge, config: MPCConfig | None = None, **kw) -> Agent:
-    config = dataclasses.replace(config or MPCConfig(), mode_weights="density")
-    return PredictiveMPC(robot, map_knowledge=map_knowledge, use_predictions=True, config=config, **kw)
 
 
 AGENTS: dict[str, AgentSpec] = {
@@ -105,7 +103,7 @@ AGENTS: dict[str, AgentSpec] = {
                                 description="sampling MPC on TrajICL zero-shot"),
     "mpc_trajicl": AgentSpec(_mpc(True), "trajicl", {"selection": "pg_es"},
                              description="sampling MPC on TrajICL with online in-context examples (PG-ES)"),
-    "mpc_trajicl_density": AgentSpec(_mpc_density, "trajicl", {"selection": "pg_es"},
+    "mpc_trajicl_density": AgentSpec(_mpc(True, mode_weights="density"), "trajicl", {"selection": "pg_es"},
                                      description="mpc_trajicl with each mode weighted by its kernel density among the K"),
     "mpc_oracle": AgentSpec(_mpc(True), "oracle", privileged_future=True,
                             description="sampling MPC on the true future (invisible robot only)"),

@@ -182,9 +182,10 @@ class PredictiveMPC(Agent):
         pos, vel, heading, goal = self._robot_state(observation)
         field = self._field(observation, pos, goal)
         people, radii = self._people(observation, pos)
+        mode_w = self._mode_weights(people)  # once per decision: both scorings below use it
         controls, track = self._samples(pos, people, radii)
         X, V, U = self._rollout(controls, track, pos, heading, goal, field)
-        terms = self._costs(X, V, vel, goal, field, people, radii)
+        terms = self._costs(X, V, vel, goal, field, people, radii, mode_w)
         total = sum(terms.values())
         best = int(np.argmin(total))
         if (self.config.search_beam and robot.kinematics == "holonomic" and len(people)
@@ -192,7 +193,7 @@ class PredictiveMPC(Agent):
             # the best sample expects a collision somewhere in the horizon: search for a way round
             more, more_track = self._search_samples(pos, people, radii, field)
             X2, V2, U2 = self._rollout(more, more_track, pos, heading, goal, field)
-            terms2 = self._costs(X2, V2, vel, goal, field, people, radii)
+            terms2 = self._costs(X2, V2, vel, goal, field, people, radii, mode_w)
             X, V, U = np.concatenate([X, X2]), np.concatenate([V, V2]), np.concatenate([U, U2])
             terms = {name: np.concatenate([t, terms2[name]]) for name, t in terms.items()}
             total = sum(terms.values())
@@ -410,8 +411,18 @@ class PredictiveMPC(Agent):
         keep = (gap < reach + cfg.comfort + robot.v_max * robot.dt).any(axis=(1, 2))
         return P[keep], radii[keep]
 
+    def _mode_weights(self, people: np.ndarray) -> np.ndarray | None:
+        """Each (person, mode)'s share ``(n * K,)`` of its person's expected collisions for
+        ``mode_weights="density"`` (sums to 1 per person); None for 1/K each."""
+        n, K = people.shape[:2]
+        if self.config.mode_weights != "density" or K == 1:
+            return None
+        from testbed.predict.modes import mode_likelihoods
+
+        return mode_likelihoods(people[:, :, 1:], self.config.mode_bandwidth).reshape(n * K)
+
     def _people_costs(self, X: np.ndarray, alive: np.ndarray, people: np.ndarray,
-                      radii: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      radii: np.ndarray, mode_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(discounted expected collisions ``(S,)``, discounted proximity ``(S,)``, near-term expected
         collisions ``(S,)``: steps h <= ``near_steps`` weighted 1/h) of the samples.
 
@@ -428,11 +439,8 @@ class PredictiveMPC(Agent):
         P = people.reshape(n * K, H1, 2)  # (M, H+1, 2)
         rr = np.repeat(radii + robot.radius, K)  # (M,)
         in_reach = _ReachFilter(P, rr, x0)
-        mode_w = None  # None: 1/K each (the uniform path keeps its integer counts)
-        if cfg.mode_weights == "density" and K > 1:
-            from testbed.predict.modes import mode_likelihoods
-
-            mode_w = mode_likelihoods(people[:, :, 1:], cfg.mode_bandwidth).reshape(n * K)  # (M,), sums to 1 per person
+        if mode_w is None:  # not handed over by act(): None again for uniform weights
+            mode_w = self._mode_weights(people)
         collision = np.zeros(S)
         proximity = np.zeros(S)
         near = np.zeros(S)
@@ -453,26 +461,21 @@ class PredictiveMPC(Agent):
                     d2 = (x * x).sum(1)[:, None] + (p * p).sum(1)[None, :] - 2.0 * (x @ p.T)  # (S, m)
                     dmin = d2 if dmin is None else np.minimum(dmin, d2)
                 c = np.sqrt(np.maximum(dmin, 0.0)) - r  # (S, m) clearance [m]
-            if mode_w is None:  # counts of colliding modes, each weighted 1/K
-                hits = (c < cfg.ped_margin).sum(axis=1)
-                weight = alive[:, h - 1] * cfg.discount ** (h - 1) / K
-                collision += weight * hits
-                proximity += weight * (np.maximum(cfg.comfort - c, 0.0) ** 2).sum(axis=1)
-                if h <= cfg.near_steps:
-                    near += alive[:, h - 1] * hits / (K * h)
-            else:  # each mode weighted by its likelihood
-                w = mode_w[cols]
-                hits = (c < cfg.ped_margin) @ w
-                weight = alive[:, h - 1] * cfg.discount ** (h - 1)
-                collision += weight * hits
-                proximity += weight * ((np.maximum(cfg.comfort - c, 0.0) ** 2) @ w)
-                if h <= cfg.near_steps:
-                    near += alive[:, h - 1] * hits / h
+            close = np.maximum(cfg.comfort - c, 0.0) ** 2
+            if mode_w is None:  # counts of colliding modes, divided by K below
+                hits, close, per = (c < cfg.ped_margin).sum(axis=1), close.sum(axis=1), K
+            else:  # shares of the modes' likelihoods
+                hits, close, per = (c < cfg.ped_margin) @ mode_w[cols], close @ mode_w[cols], 1
+            weight = alive[:, h - 1] * cfg.discount ** (h - 1) / per
+            collision += weight * hits
+            proximity += weight * close
+            if h <= cfg.near_steps:
+                near += alive[:, h - 1] * hits / (per * h)
         return collision, proximity, near
 
     def _costs(self, X: np.ndarray, V: np.ndarray, vel: np.ndarray, goal: np.ndarray, field: NavigationField,
-               people: np.ndarray, radii: np.ndarray) -> dict[str, np.ndarray]:
-        """Cost terms ``(S,)`` each (see the module docstring)."""
+               people: np.ndarray, radii: np.ndarray, mode_w: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Cost terms ``(S,)`` each (see the module docstring); mode_w: :meth:`_mode_weights` of ``people``."""
         cfg, robot = self.config, self.robot
         S, H1, _ = X.shape
         H = H1 - 1
@@ -497,7 +500,7 @@ class PredictiveMPC(Agent):
         proximity = np.zeros(S)
         near = np.zeros(S)
         if len(people):
-            collision, proximity, near = self._people_costs(X, alive, people, radii)
+            collision, proximity, near = self._people_costs(X, alive, people, radii, mode_w)
         # smoothness
         dv = np.concatenate([V[:, :1] - vel, np.diff(V, axis=1)], axis=1)
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
