@@ -23,9 +23,10 @@ from testbed import K_MODES, T_OBS, T_PRED
 from testbed.config import config_from_mapping
 from testbed.errors import UserError
 
-__all__ = ["TrajICLConfig", "PRESETS", "preset", "ACTIVATIONS"]
+__all__ = ["TrajICLConfig", "PRESETS", "preset", "ACTIVATIONS", "TEMPORAL_FRAMES"]
 
 ACTIVATIONS = ("leaky_relu", "relu", "gelu")
+TEMPORAL_FRAMES = ("primary", "agent")
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,15 @@ class TrajICLConfig:
         21: the last one only). Each encoded token has already attended to the example's whole
         window, so fewer tokens keep most of its content and shorten the predictor's sequence
         (T + M * T tokens at s = 1, the largest attention of a call with examples).
+    temporal_frame: where the temporal layers see an agent's positions from. ``"primary"`` (the
+        paper): every agent centred on the primary's last observed position. ``"agent"``: each agent
+        centred on its OWN last observed position, and an MLP of each token's position in the
+        primary's frame (divided by coord_scale_m) added to the encoded tokens before the social
+        layers (:class:`~testbed.predict.trajicl.model.SocialPositionEncoding`). The same information;
+        but an agent's temporal encoding no longer depends on whose window it is in, so a batch of
+        queries from one instant encodes each person once instead of once per window that holds
+        them (``encode_query(..., agents=...)``): 50 people at 8 agents per window, 8x fewer
+        temporal sequences. The primary's tokens are the same in both frames.
     k_modes, t_obs, t_pred: output modes and window lengths (the paper's 20, 9, 12).
     """
 
@@ -72,6 +82,7 @@ class TrajICLConfig:
     use_srpe: bool = True
     max_agents: int = 16
     example_token_stride: int = 1
+    temporal_frame: str = "primary"
     k_modes: int = K_MODES
     t_obs: int = T_OBS
     t_pred: int = T_PRED
@@ -93,6 +104,8 @@ class TrajICLConfig:
             raise UserError(f"TrajICLConfig.d_model must be even (sinusoidal SRPE), got {self.d_model}")
         if self.activation not in ACTIVATIONS:
             raise UserError(f"TrajICLConfig.activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        if self.temporal_frame not in TEMPORAL_FRAMES:
+            raise UserError(f"TrajICLConfig.temporal_frame must be one of {TEMPORAL_FRAMES}, got {self.temporal_frame!r}")
         if not 0.0 <= self.dropout < 1.0:
             raise UserError(f"TrajICLConfig.dropout must be in [0, 1), got {self.dropout!r}")
         if not self.coord_scale_m > 0:

@@ -4,6 +4,8 @@ query window ──embed──encoder──┐
                                 ├─ in-context predictor ── K heads ── (B, K, T_PRED, 2) centred [m]
 examples ──embed──encoder──(+RCPE +SRPE)┘
 
+encoder = temporal layers per agent ── (+ positions in the primary's frame, ``temporal_frame = "agent"``) ── social layers
+
 The examples go through the same embedding and encoder as the query. Encoder features of examples
 depend only on the example window, so a caller may compute them once (``encode_examples``) and pass
 them in ``TrajICLBatch.ex_feat``; RCPE and SRPE depend on the query and are added afterwards.
@@ -33,7 +35,8 @@ from testbed.predict.trajicl.config import TrajICLConfig
 __all__ = [
     "TrajICL", "TrajICLOutput", "winner_takes_all_loss", "count_parameters", "TransformerLayer",
     "TransformerStack", "RelativeContextPositionEncoding", "similarity_rank_encoding", "slot_ranks",
-    "TrajectoryEmbedding", "last_observed", "TrajectoryEncoder", "InContextPredictor", "MultiModalDecoder",
+    "TrajectoryEmbedding", "last_observed", "SocialPositionEncoding", "first_slots", "TrajectoryEncoder",
+    "InContextPredictor", "MultiModalDecoder",
 ]
 
 
@@ -255,14 +258,19 @@ class TrajectoryEmbedding(nn.Module):
         Returns tokens ``(B, N, T, D)`` and token mask ``(B, N, T)`` (future tokens are valid for every
         agent observed at least once).
         """
-        last, present = last_observed(past, past_mask)  # (B, N, 2), (B, N)
-        past = torch.where(past_mask[..., None], past, 0.0)
-        future = last[..., None, :].expand(*last.shape[:-1], self.t_pred, 2)  # (B, N, T_PRED, 2)
-        tokens = self.position(torch.cat([past, future], dim=-2) / self.scale)  # (B, N, T, D)
+        present = past_mask.any(dim=-1)  # (B, N)
+        tokens = self.position(self.query_positions(past, past_mask) / self.scale)  # (B, N, T, D)
         is_future = torch.arange(self.t_obs + self.t_pred, device=past.device) >= self.t_obs  # (T,)
         tokens = tokens + is_future[:, None] * self.query_token + self.temporal_position  # (B, N, T, D)
         future_mask = present[..., None].expand(*present.shape, self.t_pred)  # (B, N, T_PRED)
         return tokens, torch.cat([past_mask, future_mask], dim=-1)
+
+    def query_positions(self, past: torch.Tensor, past_mask: torch.Tensor) -> torch.Tensor:
+        """The position ``(B, N, T, 2)`` [m] each token of a query window embeds: the observed past (0
+        where masked), then the agent's last observed position at every future step."""
+        last, _ = last_observed(past, past_mask)  # (B, N, 2)
+        past = torch.where(past_mask[..., None], past, 0.0)
+        return torch.cat([past, last[..., None, :].expand(*last.shape[:-1], self.t_pred, 2)], dim=-2)
 
     def embed_full(self, traj: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Tokens of complete windows (in-context examples): past and ground-truth future.
@@ -279,36 +287,87 @@ class TrajectoryEmbedding(nn.Module):
 # Tokens ``(B, N, T, D)`` -> the primary agent's T tokens ``(B, T, D)``:
 #
 # 1. temporal transformer per agent over its T tokens (agents with no valid token are skipped);
-# 2. social transformer over all agents' tokens of a window (N * T tokens); only the primary's T
+# 2. (``temporal_frame = "agent"``) each token's position in the primary's frame, encoded, added;
+# 3. social transformer over all agents' tokens of a window (N * T tokens); only the primary's T
 #    outputs are computed in its last layer, since only those are kept.
 #
 # Agents beyond the last one present anywhere in the batch are cut before attention.
 
 
+class SocialPositionEncoding(nn.Module):
+    """positions ``(..., 2)`` [m] of tokens in the primary's frame -> ``(..., D)``: Linear -> LeakyReLU
+    -> Linear of position / coord_scale_m (``temporal_frame = "agent"``: what the social layers learn
+    of where each agent is, step by step, once the temporal layers saw it in its own frame)."""
+
+    def __init__(self, config: TrajICLConfig) -> None:
+        super().__init__()
+        self.scale = config.coord_scale_m
+        self.hidden = nn.Linear(2, config.rcpe_hidden)
+        self.out = nn.Linear(config.rcpe_hidden, config.d_model)
+
+    def forward(self, positions: torch.Tensor) -> torch.Tensor:
+        return self.out(F.leaky_relu(self.hidden(positions / self.scale)))
+
+
+def first_slots(ids: torch.Tensor) -> torch.Tensor:
+    """For agent ids ``(S,)`` (-1 = none), the index ``(S,)`` of the first slot holding the same id
+    (a slot's own index when it is the first, or holds -1)."""
+    S = ids.shape[0]
+    slot = torch.arange(S, device=ids.device)
+    key = torch.where(ids >= 0, ids, -1 - slot)  # every empty slot its own key
+    _, inverse = torch.unique(key, return_inverse=True)
+    first = torch.full((int(inverse.max()) + 1 if S else 0,), S, dtype=slot.dtype, device=ids.device)
+    first = first.scatter_reduce(0, inverse, slot, reduce="amin")
+    return first[inverse]
+
+
 class TrajectoryEncoder(nn.Module):
-    """forward(tokens ``(B, N, T, D)``, token_mask ``(B, N, T)`` bool) -> primary tokens ``(B, T, D)``."""
+    """forward(tokens ``(B, N, T, D)``, token_mask ``(B, N, T)`` bool, positions, agents) -> primary
+    tokens ``(B, T, D)``.
+
+    positions ``(B, N, T, 2)`` [m]: the tokens' positions in the primary's frame (what the primary-frame
+    embedding reads), encoded and added after the temporal layers (required when
+    ``temporal_frame = "agent"``, ignored otherwise).
+    agents ``(B, N)`` int64 (-1 = none): who fills each slot; slots holding the same agent share its
+    temporal encoding (computed once, for the first such slot). Only for ``temporal_frame = "agent"``,
+    where an agent's tokens do not depend on the window; the caller vouches that they are the same
+    (equal up to float rounding) wherever an id repeats.
+    """
 
     def __init__(self, config: TrajICLConfig) -> None:
         super().__init__()
         self.temporal = TransformerStack(config, config.n_temporal_layers)
         self.social = TransformerStack(config, config.n_social_layers)
+        self.position = SocialPositionEncoding(config) if config.temporal_frame == "agent" else None
 
-    def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor, positions: torch.Tensor | None = None,
+                agents: torch.Tensor | None = None) -> torch.Tensor:
         B, N, T, D = tokens.shape
         if B == 0:
             return tokens.new_zeros(0, T, D)
+        if self.position is not None and positions is None:
+            raise ValueError("TrajectoryEncoder: temporal_frame='agent' needs the tokens' positions")
         agent_present = token_mask.any(dim=-1)  # (B, N)
         agent_present[:, 0] = True  # the primary always keeps its slot
         n_used = int(torch.nonzero(agent_present.any(dim=0)).max()) + 1
         tokens, token_mask, agent_present = tokens[:, :n_used], token_mask[:, :n_used], agent_present[:, :n_used]
         N = n_used
 
-        # temporal: one sequence per present agent
+        # temporal: one sequence per present agent (per distinct agent when they are shared)
         flat = tokens.reshape(B * N, T, D)  # (B*N, T, D)
         flat_mask = token_mask.reshape(B * N, T)  # (B*N, T)
-        rows = torch.nonzero(agent_present.reshape(-1)).squeeze(-1)  # (A,)
+        compute = agent_present.reshape(-1)  # (B*N,)
+        share = None
+        if agents is not None and self.position is not None:
+            share = first_slots(agents[:, :N].reshape(-1))  # (B*N,)
+            compute = compute & (share == torch.arange(B * N, device=share.device))
+        rows = torch.nonzero(compute).squeeze(-1)  # (A,)
         encoded = self.temporal(flat[rows], flat_mask[rows])  # (A, T, D)
         flat = torch.zeros_like(flat).index_copy(0, rows, encoded)  # (B*N, T, D), absent agents 0
+        if share is not None:
+            flat = flat[share]
+        if self.position is not None:
+            flat = flat + self.position(positions[:, :N].reshape(B * N, T, 2))
 
         # social: all agents' tokens of one window; the primary's tokens come first
         social_in = flat.view(B, N * T, D)  # (B, N*T, D), agent-major
@@ -409,12 +468,21 @@ class TrajICL(nn.Module):
         self.icl = InContextPredictor(config)
         self.decoder = MultiModalDecoder(config)
 
-    def encode_query(self, query: torch.Tensor, query_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode_query(self, query: torch.Tensor, query_mask: torch.Tensor,
+                     agents: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """query ``(B, N, T_OBS, 2)`` centred, mask ``(B, N, T_OBS)`` -> target tokens ``(B, T, D)`` and
-        their validity ``(B, T)``."""
+        their validity ``(B, T)``. agents ``(B, N)`` int64 (-1 = none): who fills each slot, for queries
+        of one instant (``QueryBatch.agents``); with ``temporal_frame = "agent"`` each agent is then
+        encoded once for the whole batch (results equal to float rounding), otherwise it is unused."""
         n = self.config.max_agents
-        tokens, token_mask = self.embedding.embed_query(query[:, :n], query_mask[:, :n])
-        return self.encoder(tokens, token_mask), token_mask[:, 0]
+        query, query_mask = query[:, :n], query_mask[:, :n]
+        positions = None
+        if self.config.temporal_frame == "agent":
+            positions = self.embedding.query_positions(query, query_mask)  # the primary's frame
+            query = self._to_agent_frame(query, query_mask)
+        tokens, token_mask = self.embedding.embed_query(query, query_mask)
+        agents = None if agents is None else agents[:, :n]
+        return self.encoder(tokens, token_mask, positions, agents), token_mask[:, 0]
 
     def encode_examples(self, ex_traj: torch.Tensor, ex_mask: torch.Tensor) -> torch.Tensor:
         """Complete windows ``(E, N, T, 2)`` centred on their primaries, mask ``(E, N, T)`` -> primary
@@ -425,9 +493,21 @@ class TrajICL(nn.Module):
         n = self.config.max_agents
         if ex_traj.shape[-2] != self.config.t_total:
             raise UserError(f"encode_examples: windows have {ex_traj.shape[-2]} steps, expected {self.config.t_total}")
+        ex_traj = ex_traj[:, :n]
         ex_mask = mask_neighbour_futures(ex_mask[:, :n], self.config.t_obs)
-        tokens, token_mask = self.embedding.embed_full(ex_traj[:, :n], ex_mask)
-        return self.encoder(tokens, token_mask)
+        positions = None
+        if self.config.temporal_frame == "agent":
+            positions = torch.where(ex_mask[..., None], ex_traj, 0.0)  # the primary's frame
+            ex_traj = self._to_agent_frame(ex_traj, ex_mask)
+        tokens, token_mask = self.embedding.embed_full(ex_traj, ex_mask)
+        return self.encoder(tokens, token_mask, positions)
+
+    def _to_agent_frame(self, traj: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Positions ``(B, N, T', 2)`` centred on the primary -> each agent centred on its own last
+        observed position (over the first T_OBS steps)."""
+        t_obs = self.config.t_obs
+        last, _ = last_observed(traj[:, :, :t_obs], mask[:, :, :t_obs])  # (B, N, 2), 0 if never observed
+        return traj - last[:, :, None]
 
     def example_features(self, batch: TrajICLBatch) -> torch.Tensor:
         """Encoder features ``(B, M, T, D)`` of the valid example slots (zeros elsewhere)."""

@@ -213,8 +213,8 @@ class TrajICLPredictor:
         for s in range(0, len(targets), self.batch_size):
             sl = slice(s, s + self.batch_size)
             parts = batch_parts(len(targets[sl]), threads)
-            args = [(queries.query[sl][p], queries.query_mask[sl][p], queries.origin[sl][p], filled[sl][p], m, index)
-                    for p in parts]
+            args = [(queries.query[sl][p], queries.query_mask[sl][p], queries.agents[sl][p], queries.origin[sl][p],
+                     filled[sl][p], m, index) for p in parts]
             if len(parts) == 1:
                 results = [self._predict_queries(*args[0])]
             else:
@@ -226,17 +226,19 @@ class TrajICLPredictor:
         return out
 
     # -- internals -------------------------------------------------------------------------------
-    def _predict_queries(self, query: np.ndarray, query_mask: np.ndarray, origin: np.ndarray,
+    def _predict_queries(self, query: np.ndarray, query_mask: np.ndarray, agents: np.ndarray, origin: np.ndarray,
                          filled: np.ndarray, m: int, index, one_thread: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """One part of a batch -> (``(B, K, T_PRED, 2)`` world [m], the examples of its last pass
-        ``(B, M)``). m: examples per query (0: zero-shot); index: the pool's STESIndex for STES /
-        PG-ES; one_thread: run torch on one thread (a worker thread of a split batch)."""
+        ``(B, M)``). agents: ``QueryBatch.agents`` of the part (who fills each slot); m: examples per
+        query (0: zero-shot); index: the pool's STESIndex for STES / PG-ES; one_thread: run torch on
+        one thread (a worker thread of a split batch)."""
         if one_thread:
             torch.set_num_threads(1)  # this thread's own count: the caller's is unchanged
         with torch.inference_mode(), self._precision():
             q = torch.from_numpy(np.ascontiguousarray(query, np.float32)).to(self.device)
             qm = torch.from_numpy(np.ascontiguousarray(query_mask)).to(self.device)
-            q_feat, q_tok_mask = self.model.encode_query(q, qm)
+            who = torch.from_numpy(np.ascontiguousarray(agents, np.int64)).to(self.device)
+            q_feat, q_tok_mask = self.model.encode_query(q, qm, who)
             if m == 0:
                 return self._run(q_feat, q_tok_mask, np.full((len(query), 0), -1, np.int64), origin)
             if self.selection == "random":
