@@ -98,11 +98,16 @@ def pg_es_loop(q, pred, cp, cf, reduce):
             sv = norm_loop([1 / (1 + mse(np.diff(x, axis=0), np.diff(y, axis=0))) for y in ys])
             per_k.append([a + b for a, b in zip(sp, sv)])
         per_k = np.array(per_k)
+        if reduce == "likely_similarity":  # the mode with the most kernel mass among the K, by loops
+            dens = [sum(np.exp(-0.5 * (np.linalg.norm(pred[i, k] - pred[i, j], axis=-1).mean() / 0.5) ** 2)
+                        for j in range(pred.shape[1])) for k in range(pred.shape[1])]
+            out[i] = per_k[int(np.argmax(dens))]
+            continue
         out[i] = {"min_similarity": per_k.min(0), "max_similarity": per_k.max(0), "mean_similarity": per_k.mean(0)}[reduce]
     return out
 
 
-@pytest.mark.parametrize("reduce", ["min_similarity", "max_similarity", "mean_similarity"])
+@pytest.mark.parametrize("reduce", ["min_similarity", "max_similarity", "mean_similarity", "likely_similarity"])
 def test_pgs_against_loops(reduce):
     rng = np.random.default_rng(3)
     full = trajs(rng, 2 + 2 * 7, t=21)

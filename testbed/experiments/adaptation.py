@@ -133,6 +133,7 @@ def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods, seed: in
         "pg_es_min": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity"),
         "pg_es_max": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity"),
         "pg_es_mean": lambda: _trajicl(model, "pg_es", m, seed, "mean_similarity"),
+        "pg_es_likely": lambda: _trajicl(model, "pg_es", m, seed, "likely_similarity"),
         "pg_es_min_pool2": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity", 0, 2),
         "pg_es_max_pool2": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity", 0, 2),
         "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed,

@@ -13,7 +13,9 @@ PG-ES compares ``[past, predicted_k]`` of the query with ``[past, future]`` of e
 same S (normalised over the candidates, separately for each mode k) and aggregates over the K modes:
 ``"min_similarity"`` takes the least similar mode (the paper's literal "minimum over K"),
 ``"max_similarity"`` the closest mode, ``"mean_similarity"`` the mean over the modes (a reading of
-our own: no single outlying mode decides).
+our own: no single outlying mode decides), ``"likely_similarity"`` the most likely mode's (the mode
+of highest kernel density among the K, :func:`testbed.predict.modes.mode_likelihoods`; ours too:
+the guide is the prediction's consensus rather than any one hypothesis).
 
 Selections are ordered LEAST similar first, most similar LAST (the model puts the most similar next
 to the query). Ties at equal score keep lower pool indices as more similar.
@@ -37,7 +39,7 @@ __all__ = [
     "top_m",
 ]
 
-PG_ES_REDUCTIONS = ("min_similarity", "max_similarity", "mean_similarity")
+PG_ES_REDUCTIONS = ("min_similarity", "max_similarity", "mean_similarity", "likely_similarity")
 CHUNK_ELEMS = 8_000_000  # bound on temporary elements per block of work
 _SMALL_PRODUCT = 1 << 22
 """Matrix products up to this many multiply-adds use numpy's own loops instead of OpenBLAS: above a
@@ -157,7 +159,8 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
     cand_past: ``(Q, C, T_OBS, 2)``; cand_future: ``(Q, C, T_PRED, 2)`` world [m];
     cand_valid: ``(Q, C)`` bool, False = empty slot (excluded from normalisation, score -inf).
     For each mode k, S_k = norm(S_p) + norm(S_v) of [past, pred_k] vs [past_e, future_e] over the 21
-    steps (normalised over the valid candidates of that query and mode); then min, max or mean over K.
+    steps (normalised over the valid candidates of that query and mode); then min, max or mean over K,
+    or the most likely mode's.
     Returns ``(Q, C)`` float64.
     """
     if reduce not in PG_ES_REDUCTIONS:
@@ -188,6 +191,11 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
           + minmax_normalise(1.0 / (1.0 + _batched_mse(qv, cvel)), valid))  # (Q, K, C)
     if reduce == "mean_similarity":
         return sk.mean(axis=1)
+    if reduce == "likely_similarity":
+        from testbed.predict.modes import mode_likelihoods
+
+        likely = np.argmax(mode_likelihoods(y), axis=1)  # (Q,)
+        return sk[np.arange(Q), likely]
     return sk.min(axis=1) if reduce == "min_similarity" else sk.max(axis=1)
 
 
