@@ -19,9 +19,12 @@ predict(past, mask) for everyone observed now:
    encoding reused by the STES pass and every PG-ES pass). The queries of a call go through the
    network in batches of up to ``batch_size``, under ``torch.inference_mode``.
 
-Threads: with ``threads`` > 1 (default: the caller's torch thread count) a batch of at least
+Threads: the queries of a batch are encoded in one call on the caller's torch threads (an
+agent-frame network, ``TrajICLConfig.temporal_frame = "agent"``, then encodes each person once for
+the whole batch; encoded per part, the parts would encode the people they share twice). Then, with
+``threads`` > 1 (default: the caller's torch thread count), a batch of at least
 ``2 * MIN_QUERIES_PER_THREAD`` queries is cut into that many contiguous parts, each predicted
-(encoding, selection, network) on its own thread with one torch thread. At these sizes (50 people,
+(selection, in-context network) on its own thread with one torch thread. At these sizes (50 people,
 tokens of width 64) one call on 2 intra-op threads reaches about half of the 2-thread matmul
 throughput. Two parts side by side gain less than the network alone would (the network alone: 1.4x
 in a micro-benchmark), because selection, gathering and the Python between the operators hold the
@@ -212,9 +215,9 @@ class TrajICLPredictor:
         chosen = []
         for s in range(0, len(targets), self.batch_size):
             sl = slice(s, s + self.batch_size)
+            q_feat, q_tok_mask = self._encode_queries(queries.query[sl], queries.query_mask[sl], queries.agents[sl])
             parts = batch_parts(len(targets[sl]), threads)
-            args = [(queries.query[sl][p], queries.query_mask[sl][p], queries.agents[sl][p], queries.origin[sl][p],
-                     filled[sl][p], m, index) for p in parts]
+            args = [(q_feat[p], q_tok_mask[p], queries.origin[sl][p], filled[sl][p], m, index) for p in parts]
             if len(parts) == 1:
                 results = [self._predict_queries(*args[0])]
             else:
@@ -226,23 +229,29 @@ class TrajICLPredictor:
         return out
 
     # -- internals -------------------------------------------------------------------------------
-    def _predict_queries(self, query: np.ndarray, query_mask: np.ndarray, agents: np.ndarray, origin: np.ndarray,
-                         filled: np.ndarray, m: int, index, one_thread: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """One part of a batch -> (``(B, K, T_PRED, 2)`` world [m], the examples of its last pass
-        ``(B, M)``). agents: ``QueryBatch.agents`` of the part (who fills each slot); m: examples per
-        query (0: zero-shot); index: the pool's STESIndex for STES / PG-ES; one_thread: run torch on
-        one thread (a worker thread of a split batch)."""
-        if one_thread:
-            torch.set_num_threads(1)  # this thread's own count: the caller's is unchanged
+    def _encode_queries(self, query: np.ndarray, query_mask: np.ndarray,
+                        agents: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encoded queries ``(B, T, D)`` and token masks of a whole batch, on the caller's torch
+        threads: in one call, so that an agent-frame network encodes each person once for all of
+        them (``QueryBatch.agents``: who fills each slot)."""
         with torch.inference_mode(), self._precision():
             q = torch.from_numpy(np.ascontiguousarray(query, np.float32)).to(self.device)
             qm = torch.from_numpy(np.ascontiguousarray(query_mask)).to(self.device)
             who = torch.from_numpy(np.ascontiguousarray(agents, np.int64)).to(self.device)
-            q_feat, q_tok_mask = self.model.encode_query(q, qm, who)
+            return self.model.encode_query(q, qm, who)
+
+    def _predict_queries(self, q_feat: torch.Tensor, q_tok_mask: torch.Tensor, origin: np.ndarray,
+                         filled: np.ndarray, m: int, index, one_thread: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """One part of an encoded batch -> (``(B, K, T_PRED, 2)`` world [m], the examples of its last
+        pass ``(B, M)``). m: examples per query (0: zero-shot); index: the pool's STESIndex for STES /
+        PG-ES; one_thread: run torch on one thread (a worker thread of a split batch)."""
+        if one_thread:
+            torch.set_num_threads(1)  # this thread's own count: the caller's is unchanged
+        with torch.inference_mode(), self._precision():
             if m == 0:
-                return self._run(q_feat, q_tok_mask, np.full((len(query), 0), -1, np.int64), origin)
+                return self._run(q_feat, q_tok_mask, np.full((len(origin), 0), -1, np.int64), origin)
             if self.selection == "random":
-                return self._run(q_feat, q_tok_mask, random_select(self._rng, len(self.pool), len(query), m), origin)
+                return self._run(q_feat, q_tok_mask, random_select(self._rng, len(self.pool), len(origin), m), origin)
             c = self.pg_candidates if self.selection == "pg_es" else m
             c = len(self.pool) if c == 0 else c
             cand = index.select(filled, c)  # (B, <=c) least..most similar
