@@ -208,7 +208,7 @@ def test_bench_predict_fields_and_medium_shape(tmp_path):
     split = run_bench_predict(pool_sizes=(300,), n_peds=16, repeats=1, preset_name="tiny", threads=2,
                               progress=False, int8=False, bf16=False)["results"][0]
     for m in ("zero-shot", "stes", "pg_es"):  # beside it: the same call as one part on 2 intra-op threads
-        assert split[f"{m}_one_part_ms"] > 0 and split[f"{m}_parts"] == 2
+        assert split[f"{m}_one_part_ms"] > 0 and split[f"{m}_parts"] == (1 if m == "zero-shot" else 2)
         assert split[f"{m}_of_limit"] == pytest.approx(split[f"{m}_limit_2t_ms"] / split[f"{m}_ms"])
     with pytest.raises(UserError, match="nope.toml"):
         model_config(config_path=tmp_path / "nope.toml")

@@ -107,7 +107,9 @@ def test_a_batch_split_over_threads_predicts_what_one_thread_does(model, windows
     results = []
     for threads in (1, 3, 3):
         pred = TrajICLPredictor(model=model, selection=selection, num_examples=4, pg_candidates=8, threads=threads)
+        assert len(pred.batch_split(40)) == 1  # empty pool: zero-shot, one part
         pred.observe(windows.subset(np.arange(60)))
+        assert len(pred.batch_split(40)) == (1 if selection == "none" else threads)  # zero-shot stays one part
         results.append((pred.predict(past, mask), pred.last_examples))
     (one, ex_one), (split, ex_split), (again, _) = results
     np.testing.assert_allclose(split, one, atol=1e-5)

@@ -318,7 +318,7 @@ def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed,
     from testbed.predict.baselines import fill_past
     from testbed.predict.pool import ExamplePool
     from testbed.predict.selection import stes_scores, top_m
-    from testbed.predict.trajicl.predictor import TrajICLPredictor, batch_parts
+    from testbed.predict.trajicl.predictor import TrajICLPredictor
 
     pool_sizes = tuple(int(p) for p in pool_sizes)
     if not pool_sizes or min(pool_sizes) < 1 or n_peds < 1 or m < 1 or repeats < 1:
@@ -352,7 +352,7 @@ def _bench_model(model, model_note, pool_sizes, n_peds, m, repeats, scene, seed,
                                        pg_iterations=1, pg_reduce="min_similarity", threads=1)
                 one_cost = _metered_call(one, past, mask, repeats, threads)
                 cost = {**cost, **{k: one_cost[k] for k in _LIMIT_KEYS}, "one_part_ms": one_cost["ms"],
-                        "one_part_network_ms": one_cost["network_ms"], "parts": len(batch_parts(n_peds, threads))}
+                        "one_part_network_ms": one_cost["network_ms"], "parts": len(predictor.batch_split(n_peds))}
                 cost["of_limit"] = cost["limit_2t_ms"] / cost["ms"]
             row.update({f"{method}_{k}": v for k, v in cost.items()})
             say(f"  pool {size}: {method} {cost['ms']:.1f} ms, {cost['gflop']:.2f} GFLOP, {cost['gflops']:.1f} "

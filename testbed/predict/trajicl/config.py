@@ -105,7 +105,8 @@ class TrajICLConfig:
         if self.activation not in ACTIVATIONS:
             raise UserError(f"TrajICLConfig.activation must be one of {ACTIVATIONS}, got {self.activation!r}")
         if self.temporal_frame not in TEMPORAL_FRAMES:
-            raise UserError(f"TrajICLConfig.temporal_frame must be one of {TEMPORAL_FRAMES}, got {self.temporal_frame!r}")
+            raise UserError(f"TrajICLConfig.temporal_frame must be one of {TEMPORAL_FRAMES}, "
+                            f"got {self.temporal_frame!r}")
         if not 0.0 <= self.dropout < 1.0:
             raise UserError(f"TrajICLConfig.dropout must be in [0, 1), got {self.dropout!r}")
         if not self.coord_scale_m > 0:

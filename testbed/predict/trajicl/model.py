@@ -4,7 +4,8 @@ query window ──embed──encoder──┐
                                 ├─ in-context predictor ── K heads ── (B, K, T_PRED, 2) centred [m]
 examples ──embed──encoder──(+RCPE +SRPE)┘
 
-encoder = temporal layers per agent ── (+ positions in the primary's frame, ``temporal_frame = "agent"``) ── social layers
+encoder = temporal layers per agent ── (+ token positions in the primary's frame, if
+          ``temporal_frame = "agent"``) ── social layers
 
 The examples go through the same embedding and encoder as the query. Encoder features of examples
 depend only on the example window, so a caller may compute them once (``encode_examples``) and pass

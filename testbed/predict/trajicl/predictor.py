@@ -24,7 +24,9 @@ agent-frame network, ``TrajICLConfig.temporal_frame = "agent"``, then encodes ea
 the whole batch; encoded per part, the parts would encode the people they share twice). Then, with
 ``threads`` > 1 (default: the caller's torch thread count), a batch of at least
 ``2 * MIN_QUERIES_PER_THREAD`` queries is cut into that many contiguous parts, each predicted
-(selection, in-context network) on its own thread with one torch thread. At these sizes (50 people,
+(selection, in-context network) on its own thread with one torch thread. Zero-shot calls (no
+examples) stay one part: what is left after the encoding is too small to gain from threads
+(split / one part 0.67-0.88x in ``bench predict``, ``docs/results/realtime.md`` section 7). At these sizes (50 people,
 tokens of width 64) one call on 2 intra-op threads reaches about half of the 2-thread matmul
 throughput. Two parts side by side gain less than the network alone would (the network alone: 1.4x
 in a micro-benchmark), because selection, gathering and the Python between the operators hold the
@@ -210,13 +212,11 @@ class TrajICLPredictor:
         filled = fill_past(past[targets], mask[targets])  # (B, T_OBS, 2) world, for similarity
         m = self.num_examples if (self.selection != "none" and len(self.pool)) else 0
         index = self.pool.stes_index() if m and self.selection in ("stes", "pg_es") else None
-        split = self.selection != "random" and self.device.type == "cpu"
-        threads = (self.threads or torch.get_num_threads()) if split else 1
         chosen = []
         for s in range(0, len(targets), self.batch_size):
             sl = slice(s, s + self.batch_size)
             q_feat, q_tok_mask = self._encode_queries(queries.query[sl], queries.query_mask[sl], queries.agents[sl])
-            parts = batch_parts(len(targets[sl]), threads)
+            parts = self.batch_split(len(targets[sl]))
             args = [(q_feat[p], q_tok_mask[p], queries.origin[sl][p], filled[sl][p], m, index) for p in parts]
             if len(parts) == 1:
                 results = [self._predict_queries(*args[0])]
@@ -227,6 +227,14 @@ class TrajICLPredictor:
             chosen.extend(idx for _, idx in results)
         self.last_examples = (targets, np.concatenate(chosen))
         return out
+
+    def batch_split(self, n: int) -> list[slice]:
+        """The parts a batch of ``n`` queries is predicted in now, one thread each (module docstring):
+        one part for zero-shot calls (no examples: none selected or an empty pool), for ``"random"``
+        selection (one random stream) and off the CPU."""
+        examples = self.selection != "none" and self.num_examples > 0 and len(self.pool) > 0
+        split = examples and self.selection != "random" and self.device.type == "cpu"
+        return batch_parts(n, (self.threads or torch.get_num_threads()) if split else 1)
 
     # -- internals -------------------------------------------------------------------------------
     def _encode_queries(self, query: np.ndarray, query_mask: np.ndarray,
