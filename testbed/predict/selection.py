@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from testbed.predict.modes import mode_likelihoods
+
 __all__ = [
     "PG_ES_REDUCTIONS",
     "mse_matrix",
@@ -192,8 +194,6 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
     if reduce == "mean_similarity":
         return sk.mean(axis=1)
     if reduce == "likely_similarity":
-        from testbed.predict.modes import mode_likelihoods
-
         likely = np.argmax(mode_likelihoods(y), axis=1)  # (Q,)
         return sk[np.arange(Q), likely]
     return sk.min(axis=1) if reduce == "min_similarity" else sk.max(axis=1)

@@ -1,10 +1,15 @@
-"""Paired v7 - v7c (control) per identity, from two compare_checkpoints runs on the same layouts."""
-import json, sys
-sys.path.insert(0, "/work/main/scripts")
-import numpy as np
+"""Paired v7 - v7c (control) per identity, from two compare_checkpoints runs on the same layouts.
+
+    python docs/results/v7_agent_frame/pair_v7_control.py RUN_V6_V7/compare.json RUN_V6_V7C/compare.json
+
+(the runs' full compare.json, with their per-query rows; here /work/runs/cmp_v7_val and cmp_v7c_val)."""
+import json
+import sys
+
 from testbed.experiments.stats import paired_difference
-a = json.load(open("/work/runs/cmp_v7_val/compare.json"))["per_query"]
-b = json.load(open("/work/runs/cmp_v7c_val/compare.json"))["per_query"]
+
+a = json.load(open(sys.argv[1]))["per_query"]
+b = json.load(open(sys.argv[2]))["per_query"]
 assert sorted(a) == sorted(b), "layouts differ"
 for i, lay in enumerate(sorted(a)):  # same queries: v6 identical in both runs
     assert a[lay]["v6:stes"]["fde"] == b[lay]["v6:stes"]["fde"], lay

@@ -35,7 +35,7 @@ from testbed.predict.trajicl.config import TrajICLConfig
 
 __all__ = [
     "TrajICL", "TrajICLOutput", "winner_takes_all_loss", "count_parameters", "TransformerLayer",
-    "TransformerStack", "RelativeContextPositionEncoding", "similarity_rank_encoding", "slot_ranks",
+    "TransformerStack", "PositionMLP", "RelativeContextPositionEncoding", "similarity_rank_encoding", "slot_ranks",
     "TrajectoryEmbedding", "last_observed", "SocialPositionEncoding", "first_slots", "TrajectoryEncoder",
     "InContextPredictor", "MultiModalDecoder",
 ]
@@ -188,17 +188,24 @@ class TransformerStack(nn.Module):
 # example's similarity rank, 0 for the most similar (the slot next to the query).
 
 
-class RelativeContextPositionEncoding(nn.Module):
-    """ex_rel ``(B, M, 2)`` [m] -> ``(B, M, D)`` (Linear -> LeakyReLU -> Linear of ex_rel / scale)."""
+class PositionMLP(nn.Module):
+    """A 2-D position ``(..., 2)`` [m] -> ``(..., D)``: Linear -> LeakyReLU -> Linear of position / scale."""
+
+    def __init__(self, scale_m: float, hidden: int, d_model: int) -> None:
+        super().__init__()
+        self.scale = scale_m
+        self.hidden = nn.Linear(2, hidden)
+        self.out = nn.Linear(hidden, d_model)
+
+    def forward(self, position: torch.Tensor) -> torch.Tensor:
+        return self.out(F.leaky_relu(self.hidden(position / self.scale)))
+
+
+class RelativeContextPositionEncoding(PositionMLP):
+    """ex_rel ``(B, M, 2)`` [m] -> ``(B, M, D)``, ex_rel divided by rcpe_scale_m."""
 
     def __init__(self, config: TrajICLConfig) -> None:
-        super().__init__()
-        self.scale = config.rcpe_scale_m
-        self.hidden = nn.Linear(2, config.rcpe_hidden)
-        self.out = nn.Linear(config.rcpe_hidden, config.d_model)
-
-    def forward(self, ex_rel: torch.Tensor) -> torch.Tensor:
-        return self.out(F.leaky_relu(self.hidden(ex_rel / self.scale)))
+        super().__init__(config.rcpe_scale_m, config.rcpe_hidden, config.d_model)
 
 
 def similarity_rank_encoding(rank: torch.Tensor, d_model: int) -> torch.Tensor:
@@ -295,19 +302,13 @@ class TrajectoryEmbedding(nn.Module):
 # Agents beyond the last one present anywhere in the batch are cut before attention.
 
 
-class SocialPositionEncoding(nn.Module):
-    """positions ``(..., 2)`` [m] of tokens in the primary's frame -> ``(..., D)``: Linear -> LeakyReLU
-    -> Linear of position / coord_scale_m (``temporal_frame = "agent"``: what the social layers learn
-    of where each agent is, step by step, once the temporal layers saw it in its own frame)."""
+class SocialPositionEncoding(PositionMLP):
+    """positions ``(..., 2)`` [m] of tokens in the primary's frame -> ``(..., D)``, divided by
+    coord_scale_m (``temporal_frame = "agent"``: what the social layers learn of where each agent is,
+    step by step, once the temporal layers saw it in its own frame)."""
 
     def __init__(self, config: TrajICLConfig) -> None:
-        super().__init__()
-        self.scale = config.coord_scale_m
-        self.hidden = nn.Linear(2, config.rcpe_hidden)
-        self.out = nn.Linear(config.rcpe_hidden, config.d_model)
-
-    def forward(self, positions: torch.Tensor) -> torch.Tensor:
-        return self.out(F.leaky_relu(self.hidden(positions / self.scale)))
+        super().__init__(config.coord_scale_m, config.rcpe_hidden, config.d_model)
 
 
 def first_slots(ids: torch.Tensor) -> torch.Tensor:
@@ -480,7 +481,7 @@ class TrajICL(nn.Module):
         positions = None
         if self.config.temporal_frame == "agent":
             positions = self.embedding.query_positions(query, query_mask)  # the primary's frame
-            query = self._to_agent_frame(query, query_mask)
+            query = query - positions[:, :, -1:]  # future steps hold each agent's last observed position
         tokens, token_mask = self.embedding.embed_query(query, query_mask)
         agents = None if agents is None else agents[:, :n]
         return self.encoder(tokens, token_mask, positions, agents), token_mask[:, 0]

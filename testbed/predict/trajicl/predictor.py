@@ -210,7 +210,7 @@ class TrajICLPredictor:
         queries = observed_batch(past, mask, n_max=self.model.config.max_agents, radius=self.radius,
                                  targets=targets)
         filled = fill_past(past[targets], mask[targets])  # (B, T_OBS, 2) world, for similarity
-        m = self.num_examples if (self.selection != "none" and len(self.pool)) else 0
+        m = self._examples_per_query()
         index = self.pool.stes_index() if m and self.selection in ("stes", "pg_es") else None
         chosen = []
         for s in range(0, len(targets), self.batch_size):
@@ -232,9 +232,12 @@ class TrajICLPredictor:
         """The parts a batch of ``n`` queries is predicted in now, one thread each (module docstring):
         one part for zero-shot calls (no examples: none selected or an empty pool), for ``"random"``
         selection (one random stream) and off the CPU."""
-        examples = self.selection != "none" and self.num_examples > 0 and len(self.pool) > 0
-        split = examples and self.selection != "random" and self.device.type == "cpu"
+        split = self._examples_per_query() > 0 and self.selection != "random" and self.device.type == "cpu"
         return batch_parts(n, (self.threads or torch.get_num_threads()) if split else 1)
+
+    def _examples_per_query(self) -> int:
+        """M of a call now: 0 when nothing is selected or the pool is empty (a zero-shot call)."""
+        return self.num_examples if (self.selection != "none" and len(self.pool)) else 0
 
     # -- internals -------------------------------------------------------------------------------
     def _encode_queries(self, query: np.ndarray, query_mask: np.ndarray,
