@@ -13,7 +13,7 @@ from testbed.env import CrowdNavEnv, PredictionWrapper
 from testbed.env.relevance import RelevanceConfig, constant_velocity_modes, relevant_people
 from testbed.errors import UserError
 from testbed.predict.pool import ExamplePool
-from testbed.predict.trajicl import TrajICL
+from testbed.predict.trajicl import TrajICL, preset
 from testbed.predict.trajicl.flops import NetworkMeter, matmul_limit_ms
 from testbed.predict.trajicl.predictor import TrajICLPredictor, weights_fingerprint
 
@@ -276,3 +276,26 @@ def test_closed_loop_benchmark_fast_and_full_agree_on_relevant_people():
     if fast["online_scored_relevant"] and full["online_scored_relevant"]:
         # same robot, same crowd, the same TrajICL rows: the relevant people's errors agree
         assert fast["online_min_fde_relevant"] == pytest.approx(full["online_min_fde_relevant"], rel=0.02)
+
+
+def test_feature_cache_keeps_only_the_example_tokens_read(windows):
+    """At example_token_stride 3 the pool's cache holds 7 of each entry's 21 tokens, and the
+    predictions equal a predictor fed every step's features (the network reads the same 7)."""
+    torch.manual_seed(0)
+    strided = TrajICL(preset("tiny", example_token_stride=3)).eval()
+    pool = ExamplePool(capacity=500, n_agents=strided.config.max_agents)
+    pool.add(windows)
+    pred = TrajICLPredictor(model=strided, selection="stes", pool=pool)
+    past, mask = _crowd()
+    out = pred.predict(past, mask)
+    S, D = len(strided.config.example_token_steps), strided.config.d_model
+    assert pred._pool_features(np.arange(4)).shape == (4, S, D) and S == 7
+    full = pred.model.encode_examples
+    _, used = pred.last_examples
+    ex = pool.gather(used.ravel())
+    with torch.no_grad():
+        every = full(torch.from_numpy(ex.ex_traj), torch.from_numpy(ex.ex_mask)).numpy()
+    assert (used >= 0).all()
+    np.testing.assert_allclose(pred._pool_features(used.ravel()), every[:, list(strided.config.example_token_steps)],
+                               atol=1e-5)  # encoded in batches of another size: float rounding
+    assert np.isfinite(out).all()

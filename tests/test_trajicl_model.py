@@ -125,6 +125,27 @@ def test_precomputed_example_features_equal_the_full_path():
     assert torch.allclose(model(cached).pred, model(batch).pred, atol=1e-5)
 
 
+def test_read_tokens_of_examples_give_the_same_prediction_as_every_step():
+    """A cache may keep only the example tokens the in-context predictor reads
+    (``example_read_tokens``): the prediction is the same bits as from all T steps."""
+    model = TrajICL(dataclasses.replace(_model().config, example_token_stride=3)).eval()
+    batch = random_batch()
+    batch.ex_valid[0, 0] = False
+    B, M, N, T, _ = batch.ex_traj.shape
+    S = len(model.config.example_token_steps)
+    with torch.no_grad():
+        feat = model.encode_examples(batch.ex_traj.reshape(B * M, N, T, 2), batch.ex_mask.reshape(B * M, N, T))
+        read = model.example_read_tokens(feat)
+        assert read.shape == (B * M, S, feat.shape[-1]) and S < T
+        assert torch.equal(read, feat[:, list(model.config.example_token_steps)])
+        q, qm = model.encode_query(batch.query, batch.query_mask)
+        every = model.predict_from_features(q, qm, feat.view(B, M, T, -1), batch.ex_rel, batch.ex_valid)
+        only = model.predict_from_features(q, qm, read.view(B, M, S, -1), batch.ex_rel, batch.ex_valid)
+        assert torch.equal(every, only)
+        with pytest.raises(ValueError, match="examples have 5 tokens"):
+            model.predict_from_features(q, qm, feat.view(B, M, T, -1)[:, :, :5], batch.ex_rel, batch.ex_valid)
+
+
 def test_example_token_stride_reads_every_sth_step_counted_from_the_end():
     assert preset("tiny").example_token_steps == tuple(range(21))
     assert preset("tiny", example_token_stride=3).example_token_steps == (2, 5, 8, 11, 14, 17, 20)

@@ -389,7 +389,9 @@ class TrajectoryEncoder(nn.Module):
 class InContextPredictor(nn.Module):
     """forward(query ``(B, T, D)``, query_mask ``(B, T)``, examples ``(B, M, T, D)``, example_mask
     ``(B, M, T)``) -> the query's future tokens ``(B, T_PRED, D)`` after attending to the examples
-    (to the S = len(config.example_token_steps) tokens of each it reads)."""
+    (to the S = len(config.example_token_steps) tokens of each it reads). Examples and their mask
+    may also come as ``(B, M, S, D)`` / ``(B, M, S)``: the read steps only
+    (:meth:`TrajICL.example_read_tokens`)."""
 
     def __init__(self, config: TrajICLConfig) -> None:
         super().__init__()
@@ -401,7 +403,7 @@ class InContextPredictor(nn.Module):
     def forward(self, query: torch.Tensor, query_mask: torch.Tensor,
                 examples: torch.Tensor, example_mask: torch.Tensor) -> torch.Tensor:
         B, T, D = query.shape
-        if self.example_steps is not None:  # config.example_token_stride > 1
+        if self.example_steps is not None and examples.shape[2] == T:  # stride > 1, every step given
             examples, example_mask = examples[:, :, self.example_steps], example_mask[:, :, self.example_steps]
         M, S = examples.shape[1], examples.shape[2]
         t_pred = T - self.t_obs
@@ -504,6 +506,13 @@ class TrajICL(nn.Module):
         tokens, token_mask = self.embedding.embed_full(ex_traj, ex_mask)
         return self.encoder(tokens, token_mask, positions)
 
+    def example_read_tokens(self, features: torch.Tensor) -> torch.Tensor:
+        """Example features ``(E, T, D)`` -> the S tokens the in-context predictor reads ``(E, S, D)``
+        (``config.example_token_steps``; all T at stride 1): what a cache of example features needs
+        to keep, and what :meth:`predict_from_features` accepts in place of all T."""
+        steps = self.icl.example_steps
+        return features if steps is None else features[:, steps]
+
     def _to_agent_frame(self, traj: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Positions ``(B, N, T', 2)`` centred on the primary -> each agent centred on its own last
         observed position (over the first T_OBS steps)."""
@@ -526,10 +535,16 @@ class TrajICL(nn.Module):
 
     def predict_from_features(self, query_feat: torch.Tensor, query_token_mask: torch.Tensor,
                               ex_feat: torch.Tensor, ex_rel: torch.Tensor, ex_valid: torch.Tensor) -> torch.Tensor:
-        """Encoded query ``(B, T, D)`` + mask ``(B, T)``, example features ``(B, M, T, D)``, ex_rel
-        ``(B, M, 2)`` [m], ex_valid ``(B, M)`` -> futures ``(B, K, T_PRED, 2)`` centred [m]."""
+        """Encoded query ``(B, T, D)`` + mask ``(B, T)``, example features ``(B, M, T, D)`` (or only the
+        S read steps, ``(B, M, S, D)``: :meth:`example_read_tokens`), ex_rel ``(B, M, 2)`` [m], ex_valid
+        ``(B, M)`` -> futures ``(B, K, T_PRED, 2)`` centred [m]."""
         B, M = ex_valid.shape
-        T = query_feat.shape[1]
+        S = len(self.config.example_token_steps)
+        if ex_feat.shape[2] == query_feat.shape[1]:
+            ex_feat = self.example_read_tokens(ex_feat.flatten(0, 1)).unflatten(0, (B, M))  # (B, M, S, D)
+        elif ex_feat.shape[2] != S:
+            raise ValueError(f"predict_from_features: examples have {ex_feat.shape[2]} tokens, expected "
+                             f"{query_feat.shape[1]} (every step) or {S} (the read steps)")
         if M:
             offset = torch.zeros_like(ex_feat[:, :, 0])  # (B, M, D)
             if self.rcpe is not None:
@@ -537,7 +552,7 @@ class TrajICL(nn.Module):
             if self.config.use_srpe:
                 offset = offset + similarity_rank_encoding(slot_ranks(M, ex_valid.device), self.config.d_model)
             ex_feat = ex_feat + offset[:, :, None]
-        ex_token_mask = ex_valid[:, :, None].expand(B, M, T)  # (B, M, T)
+        ex_token_mask = ex_valid[:, :, None].expand(B, M, S)  # (B, M, S)
         future = self.icl(query_feat, query_token_mask, ex_feat, ex_token_mask)  # (B, T_PRED, D)
         return self.decoder(future)
 

@@ -12,11 +12,12 @@ predict(past, mask) for everyone observed now:
      ``pg_iterations`` times (1-3);
    - ``"random"``: M uniform pool windows (a baseline);
    - ``"none"``, or an empty pool: zero-shot (no examples);
-3. the network, with encoder features of pool windows cached in the pool (computed once per entry
-   and model, keyed by a fingerprint of the weights; ``encode_pool()`` computes them all ahead, and
-   the predictor remembers features by window content, so a pool emptied and refilled with the same
-   windows, as at every episode of ``eval-nav``, is not encoded again; the query is encoded once per call and its
-   encoding reused by the STES pass and every PG-ES pass). The queries of a call go through the
+3. the network, with encoder features of pool windows cached in the pool (only the tokens the
+   in-context predictor reads, 7 of 21 at the shipped stride; computed once per entry and model,
+   keyed by a fingerprint of the weights; ``encode_pool()`` computes them all ahead, and the
+   predictor remembers features by window content, so a pool emptied and refilled with the same
+   windows, as at every episode of ``eval-nav``, is not encoded again; the query is encoded once
+   per call and its encoding reused by the STES pass and every PG-ES pass). The queries of a call go through the
    network in batches of up to ``batch_size``, under ``torch.inference_mode``.
 
 Threads: the queries of a batch are encoded in one call on the caller's torch threads (an
@@ -286,13 +287,13 @@ class TrajICLPredictor:
         if index.shape[1] < M:  # pool smaller than M: empty slots go first (least similar end)
             index = np.concatenate([np.full((B, M - index.shape[1]), -1, np.int64), index], axis=1)
         valid = index >= 0
-        T, D = q_feat.shape[1], q_feat.shape[2]
+        S, D = len(self.model.config.example_token_steps), q_feat.shape[2]
         ex_rel = np.zeros((B, M, 2), np.float32)
-        feat = None if valid.size and valid.all() else np.zeros((B, M, T, D), np.float32)
+        feat = None if valid.size and valid.all() else np.zeros((B, M, S, D), np.float32)
         if valid.any():
-            rows = self._pool_features(index[valid])  # (n, T, D), valid slots in row-major order
+            rows = self._pool_features(index[valid])  # (n, S, D), valid slots in row-major order
             if feat is None:  # every slot filled (the usual case): the gather is the batch
-                feat = rows.reshape(B, M, T, D)
+                feat = rows.reshape(B, M, S, D)
             else:
                 feat[valid] = rows
             # primaries' last observed positions of the used entries only (pool.origin copies them all)
@@ -314,7 +315,9 @@ class TrajICLPredictor:
         return int(len(missing))
 
     def _pool_features(self, index: np.ndarray) -> np.ndarray:
-        """Encoder features ``(n, T, D)`` of pool entries ``index`` ``(n,)``, computed once per entry."""
+        """Encoder features ``(n, S, D)`` of pool entries ``index`` ``(n,)``, computed once per entry: the
+        S tokens the in-context predictor reads (``TrajICL.example_read_tokens``; 7 of 21 at the
+        shipped stride 3), all that the cache keeps."""
         with self._cache_lock:
             cached, have = self.pool.cached_features(self._feature_key, index)
             if not have.all():
@@ -336,7 +339,7 @@ class TrajICLPredictor:
             traj = torch.from_numpy(ex.ex_traj[rows]).to(self.device)
             emask = torch.from_numpy(ex.ex_mask[rows]).to(self.device)
             with torch.inference_mode(), self._precision():
-                out = self.model.encode_examples(traj, emask).float().cpu().numpy()
+                out = self.model.example_read_tokens(self.model.encode_examples(traj, emask)).float().cpu().numpy()
             for r, f in zip(rows, out):
                 feats[r] = f
                 self._remember(digests[r], f)
