@@ -17,8 +17,8 @@ predict(past, mask) for everyone observed now:
    keyed by a fingerprint of the weights; ``encode_pool()`` computes them all ahead, and the
    predictor remembers features by window content, so a pool emptied and refilled with the same
    windows, as at every episode of ``eval-nav``, is not encoded again; the query is encoded once
-   per call and its encoding reused by the STES pass and every PG-ES pass). The queries of a call go through the
-   network in batches of up to ``batch_size``, under ``torch.inference_mode``.
+   per call and its encoding reused by the STES pass and every PG-ES pass). The queries of a call
+   go through the network in batches of up to ``batch_size``, under ``torch.inference_mode``.
 
 Threads: the queries of a batch are encoded in one call on the caller's torch threads (an
 agent-frame network, ``TrajICLConfig.temporal_frame = "agent"``, then encodes each person once for
