@@ -109,14 +109,21 @@ def score_layout(checkpoints: dict[str, str], layout: EvalScene, cfg: Adaptation
     return {"per_query": out, "seconds": time.perf_counter() - t0}
 
 
-def compare(parts: list[dict], labels: list[str], methods: tuple[str, ...]) -> dict:
+def merge_layouts(per_query: list[dict]) -> dict[str, dict]:
+    """Per-query rows of several layouts (each ``{"checkpoint:method": {"ids", "ade", "fde"}}``, in
+    the given order) -> one row set per ``checkpoint:method``, identities made unique per layout."""
     merged: dict[str, dict] = {}
-    for i, part in enumerate(parts):
-        for key, q in part["per_query"].items():
+    for i, rows in enumerate(per_query):
+        for key, q in rows.items():
             m = merged.setdefault(key, {"ids": [], "ade": [], "fde": []})
             m["ids"].extend(i * 10_000_000 + x for x in q["ids"])
             m["ade"].extend(q["ade"])
             m["fde"].extend(q["fde"])
+    return merged
+
+
+def compare(parts: list[dict], labels: list[str], methods: tuple[str, ...]) -> dict:
+    merged = merge_layouts([part["per_query"] for part in parts])
     identity = {k: {"min_ade": summarise_errors(v["ade"], v["ids"]), "min_fde": summarise_errors(v["fde"], v["ids"])}
                 for k, v in merged.items()}
     pairs = [(f"{b}:{m}", f"{labels[0]}:{m}") for b in labels[1:] for m in methods]  # each against the first

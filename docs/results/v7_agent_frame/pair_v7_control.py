@@ -5,18 +5,20 @@
 (the runs' full compare.json, with their per-query rows; here /work/runs/cmp_v7_val and cmp_v7c_val)."""
 import json
 import sys
+from pathlib import Path
 
-from testbed.experiments.stats import paired_difference
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "scripts"))
+
+from compare_checkpoints import merge_layouts  # noqa: E402
+from testbed.experiments.stats import paired_difference  # noqa: E402
 
 a = json.load(open(sys.argv[1]))["per_query"]
 b = json.load(open(sys.argv[2]))["per_query"]
 assert sorted(a) == sorted(b), "layouts differ"
-for i, lay in enumerate(sorted(a)):  # same queries: v6 identical in both runs
+for lay in sorted(a):  # same queries: v6 identical in both runs
     assert a[lay]["v6:stes"]["fde"] == b[lay]["v6:stes"]["fde"], lay
+ma, mb = (merge_layouts([run[lay] for lay in sorted(run)]) for run in (a, b))
 for m in ("zero_shot", "stes", "pg_es_min"):
-    fa, fb, ids = [], [], []
-    for i, lay in enumerate(sorted(a)):
-        qa, qb = a[lay][f"v7:{m}"], b[lay][f"v7c:{m}"]
-        assert qa["ids"] == qb["ids"]
-        fa += qa["fde"]; fb += qb["fde"]; ids += [i * 10_000_000 + x for x in qa["ids"]]
-    print(m, "v7 - v7c:", paired_difference(fa, fb, ids))
+    qa, qb = ma[f"v7:{m}"], mb[f"v7c:{m}"]
+    assert qa["ids"] == qb["ids"]
+    print(m, "v7 - v7c:", paired_difference(qa["fde"], qb["fde"], qa["ids"]))

@@ -5,19 +5,20 @@ with the per-query rows), for checkpoint pairs the run's own table leaves out.
 """
 import json
 import sys
+from pathlib import Path
 
-from testbed.experiments.stats import paired_difference
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "scripts"))
+
+from compare_checkpoints import merge_layouts  # noqa: E402
+from testbed.experiments.stats import paired_difference  # noqa: E402
 
 per_query = json.load(open(sys.argv[1]))["per_query"]
 a_name, b_name = sys.argv[2], sys.argv[3]
-methods = sorted({key.split(":", 1)[1] for lay in per_query.values() for key in lay})
-for m in methods:
-    fa, fb, ids = [], [], []
-    for i, lay in enumerate(sorted(per_query)):
-        qa, qb = per_query[lay][f"{a_name}:{m}"], per_query[lay][f"{b_name}:{m}"]
-        assert qa["ids"] == qb["ids"], lay
-        fa += qa["fde"]; fb += qb["fde"]; ids += [i * 10_000_000 + x for x in qa["ids"]]
-    d = paired_difference(fa, fb, ids)
+merged = merge_layouts([per_query[lay] for lay in sorted(per_query)])
+for m in sorted({key.split(":", 1)[1] for key in merged}):
+    qa, qb = merged[f"{a_name}:{m}"], merged[f"{b_name}:{m}"]
+    assert qa["ids"] == qb["ids"], m
+    d = paired_difference(qa["fde"], qb["fde"], qa["ids"])
     lo, hi = d["ci95"]
     print(f"{m}: {a_name} - {b_name}, minFDE per identity {d['per_identity']:+.4f} [{lo:+.4f}, {hi:+.4f}] m "
           f"({100 * d['relative']:+.1f} %, {d['verdict']}), per window {d['per_window']:+.4f}, "

@@ -507,11 +507,11 @@ class TrajICL(nn.Module):
         return self.encoder(tokens, token_mask, positions)
 
     def example_read_tokens(self, features: torch.Tensor) -> torch.Tensor:
-        """Example features ``(E, T, D)`` -> the S tokens the in-context predictor reads ``(E, S, D)``
+        """Example features ``(..., T, D)`` -> the S tokens the in-context predictor reads ``(..., S, D)``
         (``config.example_token_steps``; all T at stride 1): what a cache of example features needs
         to keep, and what :meth:`predict_from_features` accepts in place of all T."""
         steps = self.icl.example_steps
-        return features if steps is None else features[:, steps]
+        return features if steps is None else features[..., steps, :]
 
     def _to_agent_frame(self, traj: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Positions ``(B, N, T', 2)`` centred on the primary -> each agent centred on its own last
@@ -541,7 +541,7 @@ class TrajICL(nn.Module):
         B, M = ex_valid.shape
         S = len(self.config.example_token_steps)
         if ex_feat.shape[2] == query_feat.shape[1]:
-            ex_feat = self.example_read_tokens(ex_feat.flatten(0, 1)).unflatten(0, (B, M))  # (B, M, S, D)
+            ex_feat = self.example_read_tokens(ex_feat)  # (B, M, S, D)
         elif ex_feat.shape[2] != S:
             raise ValueError(f"predict_from_features: examples have {ex_feat.shape[2]} tokens, expected "
                              f"{query_feat.shape[1]} (every step) or {S} (the read steps)")
