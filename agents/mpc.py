@@ -64,7 +64,6 @@ from testbed import T_PRED, compiled_kernels
 __all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS"]
 
 MODE_WEIGHTS = ("uniform", "density")
-SEARCH_PICKS = ("first", "likely")
 
 
 @dataclass(frozen=True)
@@ -103,7 +102,6 @@ class MPCConfig:
     perturbed: int = 32
     perturb_std: float = 0.25
     ped_margin: float = 0.05
-    margin_growth: float = 0.0
     comfort: float = 0.5
     obstacle_margin: float = 0.05
     obstacle_comfort: float = 0.3
@@ -122,7 +120,6 @@ class MPCConfig:
     search_steps: int = 12
     search_headings: int = 8
     search_modes: int = 4
-    search_pick: str = "first"
     max_modes: int = 20
     mode_weights: str = "uniform"
     mode_bandwidth: float = 0.5
@@ -147,8 +144,6 @@ class MPCConfig:
                              f"{self.substeps}, {self.near_steps}, {self.evade_people}")
         if not 0 < self.discount <= 1:
             raise ValueError(f"MPCConfig.discount: expected a value in (0, 1], got {self.discount!r}")
-        if self.search_pick not in SEARCH_PICKS:
-            raise ValueError(f"MPCConfig.search_pick: expected one of {SEARCH_PICKS}, got {self.search_pick!r}")
         if self.mode_weights not in MODE_WEIGHTS:
             raise ValueError(f"MPCConfig.mode_weights: expected one of {MODE_WEIGHTS}, got {self.mode_weights!r}")
         if not self.mode_bandwidth > 0:
@@ -293,15 +288,7 @@ class PredictiveMPC(Agent):
         speeds = robot.v_max * np.array([1 / 3, 2 / 3, 1.0])
         acts = np.concatenate([np.zeros((1, 2)), (speeds[:, None, None] * dirs[None]).reshape(-1, 2)])  # (A, 2)
         A = len(acts)
-        if people.shape[1] > cfg.search_modes:
-            if cfg.search_pick == "likely":  # each person's most likely modes (kernel density among the K)
-                from testbed.predict.modes import mode_likelihoods
-
-                top = np.argsort(-mode_likelihoods(people[:, :, 1:], cfg.mode_bandwidth), axis=1,
-                                 kind="stable")[:, :cfg.search_modes]
-                people = np.take_along_axis(people, top[:, :, None, None], axis=1)
-            else:
-                people = people[:, :cfg.search_modes]
+        people = people[:, :cfg.search_modes]
         n, K = people.shape[:2]
         P = people.reshape(n * K, people.shape[2], 2)
         rr = np.repeat(radii + robot.radius, K)
@@ -313,11 +300,10 @@ class PredictiveMPC(Agent):
             x0 = np.repeat(x, A, axis=0)
             x1 = x0 + np.tile(acts, (len(x), 1)) * dt
             h_new = np.repeat(hits, A)
-            margin = self._margin(h)
-            cols = in_reach(h, robot.v_max * dt * h + margin)
+            cols = in_reach(h, robot.v_max * dt * h + cfg.ped_margin)
             if len(cols):
-                c = _clearances(x0, x1, P[cols, h - 1], P[cols, h], rr[cols], margin)
-                h_new = h_new + (c < margin).sum(axis=1) / K
+                c = _clearances(x0, x1, P[cols, h - 1], P[cols, h], rr[cols], cfg.ped_margin)
+                h_new = h_new + (c < cfg.ped_margin).sum(axis=1) / K
             ends_mids = field.clearance(np.concatenate([x1, 0.5 * (x0 + x1)]))  # one lookup for both
             ok = np.minimum(ends_mids[:len(x1)], ends_mids[len(x1):]) - robot.radius >= cfg.obstacle_margin
             if not ok.any():
@@ -425,12 +411,6 @@ class PredictiveMPC(Agent):
         keep = (gap < reach + cfg.comfort + robot.v_max * robot.dt).any(axis=(1, 2))
         return P[keep], radii[keep]
 
-    def _margin(self, h: int) -> float:
-        """Clearance [m] below which a (person, mode) counts as a collision at step ``h`` (1-based):
-        ``ped_margin`` grown by ``margin_growth`` per second of lead time."""
-        cfg = self.config
-        return cfg.ped_margin + cfg.margin_growth * self.robot.dt * h
-
     def _mode_weights(self, people: np.ndarray) -> np.ndarray | None:
         """Each (person, mode)'s share ``(n * K,)`` of its person's expected collisions for
         ``mode_weights="density"`` (sums to 1 per person); None for 1/K each."""
@@ -466,14 +446,13 @@ class PredictiveMPC(Agent):
         near = np.zeros(S)
         subs = (np.arange(1, cfg.substeps + 1) / cfg.substeps)
         for h in range(1, H1):
-            margin = self._margin(h)
-            reach = robot.v_max * robot.dt * h + max(cfg.comfort, margin)
+            reach = robot.v_max * robot.dt * h + cfg.comfort
             cols = in_reach(h, reach)
             if len(cols) == 0:
                 continue
             p0, p1, r = P[cols, h - 1], P[cols, h], rr[cols]
             if cfg.substeps == 0:
-                c = _clearances(X[:, h - 1], X[:, h], p0, p1, r, max(cfg.comfort, margin))  # (S, m) [m]
+                c = _clearances(X[:, h - 1], X[:, h], p0, p1, r, max(cfg.comfort, cfg.ped_margin))  # (S, m) [m]
             else:
                 dmin = None
                 for a in subs:
@@ -484,9 +463,9 @@ class PredictiveMPC(Agent):
                 c = np.sqrt(np.maximum(dmin, 0.0)) - r  # (S, m) clearance [m]
             close = np.maximum(cfg.comfort - c, 0.0) ** 2
             if mode_w is None:  # counts of colliding modes, divided by K below
-                hits, close, per = (c < margin).sum(axis=1), close.sum(axis=1), K
+                hits, close, per = (c < cfg.ped_margin).sum(axis=1), close.sum(axis=1), K
             else:  # shares of the modes' likelihoods
-                hits, close, per = (c < margin) @ mode_w[cols], close @ mode_w[cols], 1
+                hits, close, per = (c < cfg.ped_margin) @ mode_w[cols], close @ mode_w[cols], 1
             weight = alive[:, h - 1] * cfg.discount ** (h - 1) / per
             collision += weight * hits
             proximity += weight * close

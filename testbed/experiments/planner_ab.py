@@ -38,9 +38,6 @@ def variant_config(which: str):
         if not sep or name not in fields:
             raise ValueError(f"planner_ab: variant item {item!r}: expected field=value with a field of "
                              f"MPCConfig ({', '.join(fields)})")
-        if fields[name] in (str, "str"):
-            changes[name] = value
-            continue
         try:
             changes[name] = float(value) if fields[name] in (float, "float") else int(value)
         except ValueError:
