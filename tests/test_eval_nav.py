@@ -155,3 +155,20 @@ def test_planner_variants_parse_fields_and_name_bad_ones():
         variant_config("nearsteps=3")
     with pytest.raises(ValueError, match="'x' is not a number"):
         variant_config("near_steps=x")
+    assert variant_config("mode_weights=density").mode_weights == "density"
+    with pytest.raises(ValueError, match="mode_weights"):
+        variant_config("mode_weights=dense")
+
+
+def test_planner_ab_takes_the_standard_presets_settings():
+    from testbed.experiments.nav_compare import STANDARD
+    from testbed.experiments.planner_ab import episode_settings
+
+    assert episode_settings(None, 16) == {"n_max": 16, "checkpoint": None}
+    s = episode_settings("standard")
+    assert (s["n_max"], s["fast_path"], s["pool_warmup_s"], s["time_limit"]) == (
+        STANDARD.n_max, STANDARD.fast_path, STANDARD.pool_warmup_s, STANDARD.time_limit)
+    assert s["env_overrides"] == {"avoid_sources": True} and s["checkpoint"] is None
+    assert episode_settings("standard", checkpoint="x.safetensors")["checkpoint"] == "x.safetensors"
+    with pytest.raises(ValueError, match="PLANNER_AB_PRESET='fast'"):
+        episode_settings("fast")

@@ -5,8 +5,12 @@ collision / spawned-onto-robot / success / timeout counts, the mean time to goal
 of (layout, seed, outcome, appeared, time_to_goal) per episode. VARIANT: ``old`` is
 :class:`agents.MPCConfig` as it was before issue 13 (2 sampled instants per step, 16 headings, no
 near-term tier, no evasive samples); ``new`` the current defaults; ``field=value[,field=value]``
-the current defaults with those fields changed (e.g. ``near_steps=12,discount=0.95``). The robot
-observes the ``PLANNER_AB_N_MAX`` (default 16) nearest people.
+the current defaults with those fields changed (e.g. ``near_steps=12,discount=0.95`` or
+``mode_weights=density``). The robot observes the ``PLANNER_AB_N_MAX`` (default 16) nearest people;
+with ``PLANNER_AB_PRESET=standard`` every episode setting is the standard preset's instead
+(:data:`testbed.experiments.nav_compare.STANDARD`: people observed, fast path, pool warm-up, time
+limit, starts and goals off the sources). ``PLANNER_AB_CHECKPOINT``: the TrajICL checkpoint of a
+TrajICL agent (default: the shipped one).
 Tune planner settings on training layouts (``procedural:<family>?seed=<i>``, i below
 ``scenes.splits.HELD_OUT_SEED_BASE``), never on the layouts the standard sweep reports.
 """
@@ -38,6 +42,9 @@ def variant_config(which: str):
         if not sep or name not in fields:
             raise ValueError(f"planner_ab: variant item {item!r}: expected field=value with a field of "
                              f"MPCConfig ({', '.join(fields)})")
+        if fields[name] in (str, "str"):
+            changes[name] = value
+            continue
         try:
             changes[name] = float(value) if fields[name] in (float, "float") else int(value)
         except ValueError:
@@ -45,14 +52,31 @@ def variant_config(which: str):
     return MPCConfig(**changes)
 
 
-def run(agent: str, layouts: list[str], density: float, seeds: int, which: str, n_max: int = 16) -> list[tuple]:
+def episode_settings(preset: str | None, n_max: int = 16, checkpoint: str | None = None) -> dict:
+    """Keyword arguments of :func:`~testbed.experiments.eval_nav.make_episode_env` for every episode:
+    ``n_max`` people observed and the env's defaults (None), or the named preset's settings; and
+    the TrajICL ``checkpoint`` (None: the shipped one)."""
+    if preset is None:
+        return {"n_max": n_max, "checkpoint": checkpoint}
+    from testbed.experiments.nav_compare import PRESETS
+
+    if preset not in PRESETS:
+        raise ValueError(f"planner_ab: PLANNER_AB_PRESET={preset!r}; known: {', '.join(PRESETS)}")
+    p = PRESETS[preset]
+    return {"n_max": p.n_max, "time_limit": p.time_limit, "pool_warmup_s": p.pool_warmup_s,
+            "fast_path": p.fast_path, "env_overrides": dict(p.env), "checkpoint": checkpoint}
+
+
+def run(agent: str, layouts: list[str], density: float, seeds: int, which: str, n_max: int = 16,
+        preset: str | None = None, checkpoint: str | None = None) -> list[tuple]:
     from testbed.experiments.eval_nav import make_episode_env
 
     config = variant_config(which)
+    settings = episode_settings(preset, n_max, checkpoint)
     out = []
     for layout in layouts:
         for seed in range(seeds):
-            env, ag = make_episode_env(layout, density, agent, visible=False, n_max=n_max)
+            env, ag = make_episode_env(layout, density, agent, visible=False, **settings)
             ag.config = config
             obs, info = env.reset(seed=seed)
             ag.reset(seed)
@@ -74,13 +98,16 @@ def main(argv=None) -> int:
         return 2
     agent, layouts, density, seeds, which = argv[0], argv[1].split(","), float(argv[2]), int(argv[3]), argv[4]
     n_max = int(os.environ.get("PLANNER_AB_N_MAX", "16"))
+    preset = os.environ.get("PLANNER_AB_PRESET") or None
+    checkpoint = os.environ.get("PLANNER_AB_CHECKPOINT") or None
     try:
         variant_config(which)
+        n_max = episode_settings(preset, n_max)["n_max"]
     except (ValueError, TypeError) as e:
         print(e, file=sys.stderr)
         return 2
     t0 = time.time()
-    res = run(agent, layouts, density, seeds, which, n_max)
+    res = run(agent, layouts, density, seeds, which, n_max, preset, checkpoint)
     col = sum(r[2] == "collision" for r in res)
     ttg = [r[4] for r in res if r[4] is not None]
     print(agent, which, density, "n_max", n_max, "n", len(res), "collisions", col, "appeared",
