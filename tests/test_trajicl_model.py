@@ -80,6 +80,25 @@ def test_wta_gradient_only_reaches_the_best_mode():
     assert (moved[:, 1] > 0).all() and (moved[:, [0, 2]] == 0).all()
 
 
+def test_relaxed_wta_matches_a_brute_force_reference_and_reaches_every_mode():
+    g = torch.Generator().manual_seed(0)
+    pred = torch.randn(5, 4, 6, 2, generator=g, requires_grad=True)
+    target = torch.randn(5, 6, 2, generator=g)
+    relax = 0.2
+    loss = winner_takes_all_loss(pred, target, relax)
+    ref = 0.0
+    for b in range(5):  # per sample: (1 - relax) x the best mode's error + relax x the others' mean
+        err = [float(torch.linalg.vector_norm(pred[b, k] - target[b], dim=-1).mean()) for k in range(4)]
+        best = min(range(4), key=err.__getitem__)
+        ref += (1 - relax) * err[best] + relax * sum(e for k, e in enumerate(err) if k != best) / 3
+    assert abs(float(loss) - ref / 5) < 1e-5
+    loss.backward()
+    assert (pred.grad.abs().sum(dim=(2, 3)) > 0).all()
+    assert torch.equal(winner_takes_all_loss(pred, target, 0.0), winner_takes_all_loss(pred, target))
+    one = pred[:, :1]
+    assert torch.equal(winner_takes_all_loss(one, target, relax), winner_takes_all_loss(one, target))
+
+
 def test_masked_values_do_not_change_the_output():
     model = _model()
     batch = random_batch()

@@ -447,13 +447,20 @@ class TrajICLOutput:
     loss: torch.Tensor | None = None
 
 
-def winner_takes_all_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def winner_takes_all_loss(pred: torch.Tensor, target: torch.Tensor, relax: float = 0.0) -> torch.Tensor:
     """Mean over samples of the best mode's mean L2 error over the steps [m].
 
-    pred: ``(B, K, T, 2)``; target: ``(B, T, 2)``. Only the best mode of each sample gets a gradient.
+    pred: ``(B, K, T, 2)``; target: ``(B, T, 2)``. Only the best mode of each sample gets a gradient,
+    unless ``relax`` > 0 (relaxed winner-takes-all, Rupprecht et al. 2017): then the loss is
+    ``(1 - relax)`` x the best mode's error + ``relax`` x the mean error of the other K - 1 modes,
+    which keeps every mode near the data instead of only the winner.
     """
     error = torch.linalg.vector_norm(pred - target[:, None], dim=-1).mean(dim=-1)  # (B, K)
-    return error.min(dim=1).values.mean()
+    best = error.min(dim=1).values
+    if relax == 0.0 or error.shape[1] == 1:
+        return best.mean()
+    others = (error.sum(dim=1) - best) / (error.shape[1] - 1)
+    return ((1.0 - relax) * best + relax * others).mean()
 
 
 def count_parameters(module: nn.Module) -> int:

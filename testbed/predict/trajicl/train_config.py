@@ -42,6 +42,10 @@ class StageConfig:
         examples of a block do not depend on when the block is loaded, and a resumed run reads the same
         ones). It predicts each query from its STES top-M, as PG-ES does at run time, so warm-start the
         stage from a checkpoint already trained with examples. The queries are drawn per block, seeded.
+    wta_relax: share of the loss spread evenly over the modes that did not win (relaxed
+        winner-takes-all, :func:`~testbed.predict.trajicl.model.winner_takes_all_loss`; 0: plain WTA).
+        With plain WTA only the best of the K modes learns, and the typical mode can be worse than
+        constant velocity (docs/navigation.md, round 5).
     """
 
     steps: int
@@ -55,10 +59,13 @@ class StageConfig:
     pg_es_fraction: float = 0.0
     pg_es_candidates: int = 32
     pg_es_reduce: str = "min_similarity"
+    wta_relax: float = 0.0
 
     def __post_init__(self) -> None:
         from testbed.predict.selection import PG_ES_REDUCTIONS
 
+        if not 0.0 <= self.wta_relax < 1.0:
+            raise UserError(f"StageConfig.wta_relax must be in [0, 1), got {self.wta_relax}")
         if not 0.0 <= self.pg_es_fraction <= 1.0:
             raise UserError(f"StageConfig.pg_es_fraction must be in [0, 1], got {self.pg_es_fraction}")
         if self.pg_es_fraction > 0 and self.pg_es_candidates < self.num_examples:
