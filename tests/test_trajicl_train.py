@@ -132,6 +132,25 @@ def test_examples_without_gradient_change_only_what_the_encoder_learns(data, tmp
     assert any(encoder_moved)
 
 
+def test_relaxed_wta_stage_trains_the_losing_modes_too(data, tmp_path):
+    """With wta_relax the stage's loss reaches every decoder head; plain WTA leaves heads that never
+    win in a batch where they were. Out-of-range settings are refused."""
+    def heads(relax, out):
+        cfg = _config(stage1=StageConfig(steps=3, batch_size=8, warmup_steps=1),
+                      stage2=StageConfig(steps=1, batch_size=8, warmup_steps=0, num_examples=3, wta_relax=relax),
+                      val_groups=0, grad_clip=1e9, weight_decay=0.0)
+        result = train(cfg, data, out)
+        before = load_checkpoint(result.stage_checkpoints[1])[0].state_dict()["decoder.heads.weight"]
+        after = load_checkpoint(result.stage_checkpoints[2])[0].state_dict()["decoder.heads.weight"]
+        return (after != before).any(dim=1).view(-1, 2).any(dim=1)  # (K,) heads that moved
+
+    assert heads(0.5, tmp_path / "relaxed").all()
+    assert not heads(0.0, tmp_path / "plain").all()
+    for bad in (-0.1, 1.0):
+        with pytest.raises(UserError, match="wta_relax"):
+            StageConfig(steps=1, wta_relax=bad)
+
+
 def test_bad_train_config_file_names_the_field(tmp_path):
     path = tmp_path / "train.toml"
     path.write_text('seed = 3\nmodel = "tiny"\n[stage1]\nsteps = 10\nbatchsize = 4\n')
