@@ -25,6 +25,7 @@ def test_constant_velocity_rows_agree():
     """mpc_cv's K identical modes are constant velocity from the same observation: every error
     row equals the cv row, and errors grow with the lead time."""
     r = lead_time_errors([LAYOUT], 1.0, 1, agent="mpc_cv", steps=4)
+    assert r["checkpoint_sha256"] is None  # no TrajICL in it
     cv = np.asarray(r["rows"]["cv"])
     for name in ("min", "median", "mean_of_modes"):
         assert np.allclose(r["rows"][name], cv, atol=1e-6), name
@@ -49,3 +50,5 @@ def test_cli_writes_json(tmp_path, capsys):
     assert len(r["rows"]["min"]) == T_PRED and r["agent"] == "mpc_cv"
     assert format_table(r).splitlines()[0].startswith("| measure |")
     assert main(["--agent", "nobody", "--layouts", LAYOUT]) == 2
+    assert main(["--agent", "mpc_cv", "--layouts", "no_such_scene", "--seeds", "1", "--steps", "1"]) == 2
+    assert "no_such_scene" in capsys.readouterr().err

@@ -15,7 +15,7 @@ complete true future. Per lead step h = 1..T_PRED (0.4 s each) it reports the me
 - ``covered``: the share of person-steps with some mode within ``cover_radius`` [m] of the truth;
 
 and the share of person-steps each mode index wins (lowest ADE), with its entropy [bits].
-Prints a table and writes JSON (``--json``). Written to tell a planner's failures apart: a spread
+Writes JSON (``--json``, with the checkpoint's SHA-256 for a TrajICL agent) and prints a table. Written to tell a planner's failures apart: a spread
 of modes that covers the truth but whose typical mode is worse than constant velocity makes an
 expected-collision planner wait (docs/navigation.md, round 5).
 """
@@ -62,10 +62,8 @@ def lead_time_errors(layouts, density: float, seeds: int, agent: str = "mpc_traj
     n = 0
     for layout in layouts:
         for seed in range(seeds):
-            env, ag = make_episode_env(layout, density, agent, visible=False, time_limit=STANDARD.time_limit,
-                                       n_max=STANDARD.n_max, pool_warmup_s=STANDARD.pool_warmup_s,
-                                       checkpoint=checkpoint, env_overrides=dict(STANDARD.env),
-                                       fast_path=STANDARD.fast_path)
+            env, ag = make_episode_env(layout, density, agent, visible=False, checkpoint=checkpoint,
+                                       **STANDARD.episode_settings())
             obs, info = env.reset(seed=seed)
             ag.reset(seed)
             for _ in range(steps):
@@ -90,10 +88,17 @@ def lead_time_errors(layouts, density: float, seeds: int, agent: str = "mpc_traj
                 obs, _, terminated, truncated, info = env.step(ag.act(obs))
                 if terminated or truncated:
                     break
+    sha = None
+    if AGENTS[agent].predictor == "trajicl":
+        from testbed.experiments.stats import sha256_file
+        from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
+
+        sha = sha256_file(checkpoint or DEFAULT_CHECKPOINT)
     share = (wins / max(n, 1)) if wins is not None else np.zeros(0)
     entropy = float(-(share[share > 0] * np.log2(share[share > 0])).sum()) + 0.0 if n else math.nan  # no -0.0
     return {"agent": agent, "layouts": list(layouts), "density": float(density), "seeds": int(seeds),
             "steps": int(steps), "cover_radius_m": float(cover_radius), "checkpoint": checkpoint,
+            "checkpoint_sha256": sha,
             "person_steps": int(n), "rows": {k: (v / n).tolist() if n else [math.nan] * T_PRED for k, v in sums.items()},
             "winner_share": share.tolist(), "winner_entropy_bits": entropy,
             "winner_entropy_max_bits": float(np.log2(len(share))) if len(share) else math.nan}
@@ -132,10 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(format_table(result))
-    if args.json:
+    if args.json:  # first: a closed pipe on stdout must not lose the result
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=1))
+    print(format_table(result))
     return 0
 
 

@@ -65,6 +65,12 @@ class Preset:
     fast_path: bool = False
     env: dict = field(default_factory=dict)
 
+    def episode_settings(self) -> dict:
+        """The keyword arguments of :func:`~testbed.experiments.eval_nav.make_episode_env` that make an
+        episode this preset's (people observed, time limit, pool warm-up, fast path, env settings)."""
+        return {"n_max": self.n_max, "time_limit": self.time_limit, "pool_warmup_s": self.pool_warmup_s,
+                "fast_path": self.fast_path, "env_overrides": dict(self.env)}
+
 
 STANDARD_N_MAX = 64
 """People the robot observes in the standard preset (the nearest, within the 10 m sensor range): at

@@ -62,9 +62,7 @@ def episode_settings(preset: str | None, n_max: int = 16, checkpoint: str | None
 
     if preset not in PRESETS:
         raise ValueError(f"planner_ab: PLANNER_AB_PRESET={preset!r}; known: {', '.join(PRESETS)}")
-    p = PRESETS[preset]
-    return {"n_max": p.n_max, "time_limit": p.time_limit, "pool_warmup_s": p.pool_warmup_s,
-            "fast_path": p.fast_path, "env_overrides": dict(p.env), "checkpoint": checkpoint}
+    return {**PRESETS[preset].episode_settings(), "checkpoint": checkpoint}
 
 
 def run(agent: str, layouts: list[str], density: float, seeds: int, which: str, n_max: int = 16,

@@ -8,13 +8,13 @@ import json, sys, time
 import numpy as np
 from testbed.experiments.eval_nav import make_episode_env
 from agents import MPCConfig
-from testbed.experiments.planner_ab import episode_settings
+from testbed.experiments.nav_compare import STANDARD
 
 layouts, density, seeds, sigma = sys.argv[1].split(","), float(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
 for lay in layouts:
     for seed in range(seeds):
         t0 = time.perf_counter()
-        env, ag = make_episode_env(lay, density, "mpc_trajicl", visible=False, **episode_settings("standard"))
+        env, ag = make_episode_env(lay, density, "mpc_trajicl", visible=False, **STANDARD.episode_settings())
         ag.config = MPCConfig(mode_weights="density")
         state = {}
         def weights(people, ag=ag, state=state):
