@@ -62,6 +62,8 @@ class MapKnowledge:
         grid, occupied = occupancy_grid(static_map.scene, clearance_resolution, 0.0)
         occupied = np.pad(occupied, 1, constant_values=True)  # a ring of wall cells around the bounds
         res = clearance_resolution
+        self.resolution = float(res)
+        """Cell [m] of the clearance raster (its lookups are within about a cell of the exact value)."""
         self._clear_grid = Grid((grid.origin[0] - res, grid.origin[1] - res), res, occupied.shape)
         self._clear = signed_clearance(occupied, res)
         self._goal: np.ndarray | None = None
@@ -83,6 +85,11 @@ class MapKnowledge:
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Clearance [m] ``(n,)`` of ``points`` ``(n, 2)`` (see :class:`NavigationField`)."""
         return self._clear_grid.sample(self._clear, points)
+
+    def segment_clearances(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """Exact clearance [m] ``(n,)`` along the straight motions ``starts`` -> ``ends`` ``(n, 2)``
+        [m] (the env's own collision geometry, :meth:`~testbed.env.StaticMap.segment_clearances`)."""
+        return self.static_map.segment_clearances(starts, ends)
 
 
 class PatchField:

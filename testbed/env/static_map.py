@@ -95,12 +95,24 @@ class StaticMap:
         """Smallest distance [m] to an obstacle or wall surface along the straight motion from
         ``start`` to ``end`` ``(2,)`` [m] (0 when it touches an obstacle; the bounds are convex, so
         their part is the smaller of the two endpoints')."""
-        start = np.asarray(start, dtype=float).reshape(2)
-        end = np.asarray(end, dtype=float).reshape(2)
-        d = float(self.clearance(np.stack([start, end])).min())
-        if self._union is not None:
-            seg = shapely.linestrings([start, end]) if np.any(start != end) else shapely.points(start)
-            d = min(d, float(shapely.distance(self._union, seg)))
+        start = np.asarray(start, dtype=float).reshape(1, 2)
+        end = np.asarray(end, dtype=float).reshape(1, 2)
+        return float(self.segment_clearances(start, end)[0])
+
+    def segment_clearances(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """:meth:`segment_clearance` of many motions at once: ``starts``, ``ends`` ``(n, 2)`` [m] ->
+        ``(n,)`` [m] (one vectorised shapely call)."""
+        starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+        ends = np.asarray(ends, dtype=float).reshape(-1, 2)
+        d = np.minimum(self.clearance(starts), self.clearance(ends)) if len(starts) else np.zeros(0)
+        if self._union is not None and len(starts):
+            moving = np.any(starts != ends, axis=1)
+            geoms = np.empty(len(starts), dtype=object)
+            if moving.any():
+                geoms[moving] = shapely.linestrings(np.stack([starts[moving], ends[moving]], axis=1))
+            if (~moving).any():
+                geoms[~moving] = shapely.points(starts[~moving])
+            d = np.minimum(d, shapely.distance(self._union, geoms))
         return d
 
     def rays(self, origin: np.ndarray, n_rays: int, max_range: float) -> np.ndarray:
