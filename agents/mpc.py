@@ -26,7 +26,8 @@ Every decision step (:meth:`PredictiveMPC.act`):
      x_{h-1} -> x_h and the person moving p_{n,k,h-1} -> p_{n,k,h} (both linearly; the smallest
      centre distance at ``substeps`` instants of the step, minus both radii). ``w_collision`` x
      (the fraction of modes with c < ``ped_margin``, summed over people: an expected number of
-     collisions, the K modes weighted equally, or by their likelihood with ``mode_weights="density"``) +
+     collisions, the K modes weighted equally, or by their likelihood with ``mode_weights="density"``;
+     with ``wall_modes="drop"`` modes that run into a wall get no weight) +
      ``w_proximity`` x (mean over modes of max(0, ``comfort`` - c)^2, summed over people), each
      step weighted ``discount``^(h-1) and only while the goal has not been reached; plus the
      safety tier ``w_near`` x (the same expected collisions over the first ``near_steps`` steps,
@@ -35,9 +36,13 @@ Every decision step (:meth:`PredictiveMPC.act`):
      standing-still sample and the evasive samples below, chosen by this tier when everything else
      collides). With ``substeps=0`` (default) c is exact: the closest approach of the two linear
      motions within the step (the env's own collision check), for every mode of every person;
-   - obstacles: clearance to static obstacles at each step's midpoint and end: ``w_obstacle``
-     per step closer than ``radius + obstacle_margin``, ``w_obstacle_soft`` x max(0, radius +
-     ``obstacle_comfort`` - clearance)^2;
+   - obstacles: clearance to static obstacles at each step's midpoint and end (with map knowledge
+     the first step, the one executed, along its whole motion by the env's own exact test where it
+     comes near one): ``w_obstacle`` per step closer than ``radius + obstacle_margin``,
+     ``w_obstacle_soft`` x max(0, radius + ``obstacle_comfort`` - clearance)^2; and, since touching
+     an obstacle ends the episode as a collision with a person does, the first such step counts as
+     one certain collision in the people terms below (``collision`` and the near-term tier), so no
+     plan trades a wall for a person who might hit the robot;
    - smoothness: ``w_smooth`` x (|v_0 - v_prev|^2 + sum_h |v_h - v_{h-1}|^2) / v_max^2 (world
      velocities).
 
@@ -61,9 +66,10 @@ from agents.base import Agent, RobotModel
 from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
 from testbed import T_PRED, compiled_kernels
 
-__all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS"]
+__all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS", "WALL_MODES"]
 
 MODE_WEIGHTS = ("uniform", "density")
+WALL_MODES = ("keep", "drop")
 
 
 @dataclass(frozen=True)
@@ -89,6 +95,11 @@ class MPCConfig:
     share its expected collisions and proximity: ``"uniform"`` (1/K each, the default) or
     ``"density"`` (each mode's kernel density among the K, :func:`testbed.predict.modes.mode_likelihoods`
     with ``mode_bandwidth`` [m]: a mode that many others agree with counts more than an outlier).
+    wall_modes: ``"keep"`` (default) or ``"drop"``: with ``"drop"``, a mode whose centre comes within
+    ``mode_wall_clearance`` [m] of an obstacle or wall within the horizon (a body inside it: no one
+    walks there) gets no share of its person's expected collisions and proximity; the person's other
+    modes share them (their uniform or density weights renormalised); a person whose every mode does
+    so keeps them all.
     patch_resolution: cell [m] of the
     observation's occupancy patch (for the observation-only field). substeps: instants per step at
     which clearance to people is checked (0: exact closest approach along the step).
@@ -123,6 +134,8 @@ class MPCConfig:
     max_modes: int = 20
     mode_weights: str = "uniform"
     mode_bandwidth: float = 0.5
+    wall_modes: str = "keep"
+    mode_wall_clearance: float = 0.1
     substeps: int = 0
     patch_resolution: float = 0.25
 
@@ -146,6 +159,8 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.discount: expected a value in (0, 1], got {self.discount!r}")
         if self.mode_weights not in MODE_WEIGHTS:
             raise ValueError(f"MPCConfig.mode_weights: expected one of {MODE_WEIGHTS}, got {self.mode_weights!r}")
+        if self.wall_modes not in WALL_MODES:
+            raise ValueError(f"MPCConfig.wall_modes: expected one of {WALL_MODES}, got {self.wall_modes!r}")
         if not self.mode_bandwidth > 0:
             raise ValueError(f"MPCConfig.mode_bandwidth: expected a value > 0 [m], got {self.mode_bandwidth!r}")
 
@@ -182,7 +197,7 @@ class PredictiveMPC(Agent):
         pos, vel, heading, goal = self._robot_state(observation)
         field = self._field(observation, pos, goal)
         people, radii = self._people(observation, pos)
-        mode_w = self._mode_weights(people)  # once per decision: both scorings below use it
+        mode_w = self._mode_weights(people, field)  # once per decision: both scorings below use it
         controls, track = self._samples(pos, people, radii)
         X, V, U = self._rollout(controls, track, pos, heading, goal, field)
         terms = self._costs(X, V, vel, goal, field, people, radii, mode_w)
@@ -411,15 +426,28 @@ class PredictiveMPC(Agent):
         keep = (gap < reach + cfg.comfort + robot.v_max * robot.dt).any(axis=(1, 2))
         return P[keep], radii[keep]
 
-    def _mode_weights(self, people: np.ndarray) -> np.ndarray | None:
-        """Each (person, mode)'s share ``(n * K,)`` of its person's expected collisions for
-        ``mode_weights="density"`` (sums to 1 per person); None for 1/K each."""
+    def _mode_weights(self, people: np.ndarray, field: NavigationField | None = None) -> np.ndarray | None:
+        """Each (person, mode)'s share ``(n * K,)`` of its person's expected collisions (sums to 1 per
+        person) for ``mode_weights="density"`` and / or ``wall_modes="drop"`` (with the static
+        ``field``); None for 1/K each."""
+        cfg = self.config
         n, K = people.shape[:2]
-        if self.config.mode_weights != "density" or K == 1:
+        drop = cfg.wall_modes == "drop" and field is not None and K > 1 and n > 0
+        if (cfg.mode_weights != "density" and not drop) or K == 1:
             return None
-        from testbed.predict.modes import mode_likelihoods
+        if cfg.mode_weights == "density":
+            from testbed.predict.modes import mode_likelihoods
 
-        return mode_likelihoods(people[:, :, 1:], self.config.mode_bandwidth).reshape(n * K)
+            w = mode_likelihoods(people[:, :, 1:], cfg.mode_bandwidth)  # (n, K)
+        else:
+            w = np.full((n, K), 1.0 / K)
+        if drop:
+            clear = field.clearance(people[:, :, 1:].reshape(-1, 2)).reshape(n, K, -1)
+            ok = (clear >= cfg.mode_wall_clearance).all(axis=2)  # (n, K)
+            ok[~ok.any(axis=1)] = True  # every mode runs into a wall: keep them all
+            w = w * ok
+            w = w / w.sum(axis=1, keepdims=True)
+        return w.reshape(n * K)
 
     def _people_costs(self, X: np.ndarray, alive: np.ndarray, people: np.ndarray,
                       radii: np.ndarray, mode_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -487,13 +515,27 @@ class PredictiveMPC(Agent):
         alive = np.concatenate([np.ones((S, 1), bool), ~reached[:, :-1]], axis=1)  # (S, H) still going at h
         goal_cost = cfg.w_goal * togo.mean(axis=1) + cfg.w_terminal * togo[:, -1]
 
-        # static obstacles: midpoint and end of every step
+        # static obstacles: midpoint and end of every step; the first step (the one executed) exactly
         mid = 0.5 * (X[:, 1:] + X[:, :-1])
         both = field.clearance(np.concatenate([mid.reshape(-1, 2), flat]))  # midpoints, then ends: one lookup
         clear = np.minimum(both[:S * H], both[S * H:]).reshape(S, H) - robot.radius
-        obstacle = (cfg.w_obstacle * (clear < cfg.obstacle_margin)
+        if self.map is not None:
+            # the raster and the two instants can miss a corner by about a cell plus a quarter step:
+            # only first steps that come that close are checked along the whole segment
+            close = np.flatnonzero(clear[:, 0] < cfg.obstacle_margin + self.map.resolution
+                                   + 0.5 * robot.v_max * robot.dt)
+            if len(close):
+                clear[close, 0] = self.map.segment_clearances(X[close, 0], X[close, 1]) - robot.radius
+        contact = (clear < cfg.obstacle_margin) & alive
+        obstacle = (cfg.w_obstacle * contact
                     + cfg.w_obstacle_soft * np.maximum(cfg.obstacle_comfort - clear, 0.0) ** 2)
         obstacle_cost = (obstacle * alive).sum(axis=1)
+        # touching an obstacle ends the episode like a collision with a person: its first step counts
+        # as one certain collision in the collision and near-term terms (a wall is never the way out)
+        hit = contact.any(axis=1)
+        first = np.argmax(contact, axis=1)  # 0-based step of the first contact
+        wall_collision = np.where(hit, cfg.discount ** first, 0.0)
+        wall_near = np.where(hit & (first < cfg.near_steps), 1.0 / (first + 1), 0.0)
 
         # people: clearance at `substeps` instants per step, per person and mode (pruned to those in reach)
         collision = np.zeros(S)
@@ -501,6 +543,7 @@ class PredictiveMPC(Agent):
         near = np.zeros(S)
         if len(people):
             collision, proximity, near = self._people_costs(X, alive, people, radii, mode_w)
+        collision, near = collision + wall_collision, near + wall_near
         # smoothness
         dv = np.concatenate([V[:, :1] - vel, np.diff(V, axis=1)], axis=1)
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2

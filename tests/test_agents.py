@@ -202,6 +202,57 @@ def test_search_finds_the_fewest_collisions_of_a_brute_force_enumeration(room):
     assert found == pytest.approx(best, abs=1e-9)
 
 
+def test_an_obstacle_contact_counts_as_a_certain_collision_checked_exactly_in_the_first_step(room):
+    """Touching an obstacle ends the episode like hitting a person: the planner counts a plan's first
+    contact as one certain collision (near-term tier included), and its first step, the one executed,
+    by the env's own exact segment test rather than the raster (no people here: every collision and
+    near-term cost below is a wall's)."""
+    env = CrowdNavEnv(scene=room)
+    env.reset(seed=0)
+    cfg = MPCConfig(horizon=4)
+    mpc = PredictiveMPC(RobotModel(), cfg, map_knowledge=MapKnowledge.from_env(env))
+    pos = np.array([8.0, 4.62])  # just below the end of the thin wall x = 7.9..8.1, y >= 5
+    goal = np.array([8.0, 2.0])
+    field = mpc.map.field(goal)
+    ang = np.linspace(0.0, 2 * np.pi, 180, endpoint=False)
+    u = 1.0 * np.stack([np.cos(ang), np.sin(ang)], -1)  # every direction at full speed, held
+    X = pos + np.cumsum(np.repeat(u[:, None] * 0.4, cfg.horizon, axis=1), axis=1)
+    X = np.concatenate([np.broadcast_to(pos, (len(u), 1, 2)), X], axis=1)
+    V = np.repeat(u[:, None], cfg.horizon, axis=1)
+    terms = mpc._costs(X, V, np.zeros(2), goal, field, np.zeros((0, 1, cfg.horizon + 1, 2)), np.zeros(0))
+    exact = env.static_map.segment_clearances(X[:, 0], X[:, 1]) - mpc.robot.radius
+    first_hit = exact < cfg.obstacle_margin
+    assert first_hit.any() and (~first_hit).any()
+    np.testing.assert_allclose(terms["near"][first_hit], cfg.w_near)  # weight 1 at step 1
+    np.testing.assert_allclose(terms["collision"][first_hit], cfg.w_collision)
+    assert (terms["near"][~first_hit] <= cfg.w_near / 2 + 1e-9).all()  # later contacts weigh 1/h
+    away = u[:, 1] < -0.5  # straight down, away from the wall: never touches it
+    assert (terms["near"][away] == 0).all() and (terms["collision"][away] == 0).all()
+
+
+def test_modes_through_a_wall_can_be_dropped_from_the_risk(room):
+    """wall_modes="drop": a mode whose path crosses the pillar gets no share of its person's risk, the
+    others share it; a person whose every mode crosses keeps them all; the default keeps 1/K each."""
+    env = CrowdNavEnv(scene=room)
+    env.reset(seed=0)
+    H = 4
+    field = MapKnowledge.from_env(env).field(np.array([1.0, 1.0]))
+    t = np.arange(H + 1)[:, None] * 0.4
+    through = np.array([3.8, 4.0]) + t * [1.0, 0.0]  # walks into the pillar at (5, 4), r 0.5
+    free = np.array([3.8, 2.0]) + t * [1.0, 0.0]  # parallel, 2 m below it
+    people = np.stack([np.stack([through, free, free + [0, 0.3]]),  # person 0: one mode of 3 in the pillar
+                       np.stack([through, through + [0, 0.1], through - [0, 0.1]])])  # person 1: all three
+    drop = PredictiveMPC(RobotModel(), MPCConfig(horizon=H, wall_modes="drop"))
+    w = drop._mode_weights(people, field).reshape(2, 3)
+    np.testing.assert_allclose(w, [[0.0, 0.5, 0.5], [1 / 3, 1 / 3, 1 / 3]])
+    assert PredictiveMPC(RobotModel(), MPCConfig(horizon=H))._mode_weights(people, field) is None
+    dens = PredictiveMPC(RobotModel(), MPCConfig(horizon=H, wall_modes="drop", mode_weights="density"))
+    wd = dens._mode_weights(people, field).reshape(2, 3)
+    assert wd[0, 0] == 0 and wd[0, 1:].sum() == pytest.approx(1.0) and wd[1].sum() == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="wall_modes"):
+        MPCConfig(wall_modes="ignore")
+
+
 def test_mpc_steps_aside_when_a_person_walks_into_a_standing_robot():
     """A person 1.4 m ahead walks straight at the robot (which is invisible to them) at 1.3 m/s:
     standing still collides in the second step; the plan must keep clear along every step's motion."""
