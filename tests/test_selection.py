@@ -98,6 +98,10 @@ def pg_es_loop(q, pred, cp, cf, reduce):
             sv = norm_loop([1 / (1 + mse(np.diff(x, axis=0), np.diff(y, axis=0))) for y in ys])
             per_k.append([a + b for a, b in zip(sp, sv)])
         per_k = np.array(per_k)
+        if reduce == "centroid_similarity":  # one guide: the mean of the modes, by a loop over them
+            guide = sum(pred[i, k] for k in range(pred.shape[1])) / pred.shape[1]
+            out[i] = pg_es_loop(q[i:i + 1], guide[None, None], cp[i:i + 1], cf[i:i + 1], "min_similarity")[0]
+            continue
         if reduce == "likely_similarity":  # the mode with the most kernel mass among the K, by loops
             dens = [sum(np.exp(-0.5 * (np.linalg.norm(pred[i, k] - pred[i, j], axis=-1).mean() / 0.5) ** 2)
                         for j in range(pred.shape[1])) for k in range(pred.shape[1])]
@@ -107,7 +111,8 @@ def pg_es_loop(q, pred, cp, cf, reduce):
     return out
 
 
-@pytest.mark.parametrize("reduce", ["min_similarity", "max_similarity", "mean_similarity", "likely_similarity"])
+@pytest.mark.parametrize("reduce", ["min_similarity", "max_similarity", "mean_similarity", "likely_similarity",
+                                    "centroid_similarity"])
 def test_pgs_against_loops(reduce):
     rng = np.random.default_rng(3)
     full = trajs(rng, 2 + 2 * 7, t=21)

@@ -11,6 +11,7 @@ the latest 20% are queries; examples are causal and hold no neighbour's future:
     zero_shot                              TrajICL without examples
     random, stes, pg_es_min, pg_es_max     TrajICL with M examples chosen from the pool
     pg_es_mean                             PG-ES with the mean similarity over the K modes
+    pg_es_centroid                         PG-ES guided by the mean of the K modes
     pg_es_min_pool2, pg_es_max_pool2       PG-ES over the whole pool, two iterations
     finetune_full, finetune_head           TrajICL's weights tuned on the same pool, then zero-shot
 
@@ -48,11 +49,11 @@ GROUP_SEEDS, GROUP_FAMILIES, GROUP_GIVEN = "unseen seeds", "unseen families", "g
 
 STOCHASTIC = ("cvm_s", "knn_stes", "mix", "random")
 """Methods that sample: scored at ``AdaptationConfig.seeds`` seeds, per-query errors averaged."""
-PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max", "pg_es_mean", "pg_es_min_pool2", "pg_es_max_pool2")
+PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max", "pg_es_mean", "pg_es_centroid", "pg_es_min_pool2", "pg_es_max_pool2")
          for b in ("stes", "zero_shot", "random", "mix", "finetune_full", "finetune_head")]
 """Paired per-identity differences reported (A minus B), where both were run."""
 METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max", "pg_es_mean",
-           "pg_es_min_pool2", "pg_es_max_pool2", "finetune_full", "finetune_head")
+           "pg_es_centroid", "pg_es_min_pool2", "pg_es_max_pool2", "finetune_full", "finetune_head")
 """``pg_es_{min,max}``: the STES top-32 re-ranked once; ``pg_es_{min,max}_pool2``: the whole pool
 re-ranked, two iterations (the paper's ablation); min / max = the two readings of "minimum over K"
 (least similar mode / closest mode)."""
@@ -134,6 +135,7 @@ def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods, seed: in
         "pg_es_max": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity"),
         "pg_es_mean": lambda: _trajicl(model, "pg_es", m, seed, "mean_similarity"),
         "pg_es_likely": lambda: _trajicl(model, "pg_es", m, seed, "likely_similarity"),
+        "pg_es_centroid": lambda: _trajicl(model, "pg_es", m, seed, "centroid_similarity"),
         "pg_es_min_pool2": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity", 0, 2),
         "pg_es_max_pool2": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity", 0, 2),
         "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed,

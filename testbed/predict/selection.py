@@ -15,7 +15,9 @@ same S (normalised over the candidates, separately for each mode k) and aggregat
 ``"max_similarity"`` the closest mode, ``"mean_similarity"`` the mean over the modes (a reading of
 our own: no single outlying mode decides), ``"likely_similarity"`` the most likely mode's (the mode
 of highest kernel density among the K, :func:`testbed.predict.modes.mode_likelihoods`; ours too:
-the guide is the prediction's consensus rather than any one hypothesis).
+the guide is the prediction's consensus rather than any one hypothesis), ``"centroid_similarity"``
+the similarity to the mean of the K modes (ours: one point guide, the prediction's expected
+future, which in the closed loop is closer to the truth than the typical mode).
 
 Selections are ordered LEAST similar first, most similar LAST (the model puts the most similar next
 to the query). Ties at equal score keep lower pool indices as more similar.
@@ -41,7 +43,7 @@ __all__ = [
     "top_m",
 ]
 
-PG_ES_REDUCTIONS = ("min_similarity", "max_similarity", "mean_similarity", "likely_similarity")
+PG_ES_REDUCTIONS = ("min_similarity", "max_similarity", "mean_similarity", "likely_similarity", "centroid_similarity")
 CHUNK_ELEMS = 8_000_000  # bound on temporary elements per block of work
 _SMALL_PRODUCT = 1 << 22
 """Matrix products up to this many multiply-adds use numpy's own loops instead of OpenBLAS: above a
@@ -162,7 +164,7 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
     cand_valid: ``(Q, C)`` bool, False = empty slot (excluded from normalisation, score -inf).
     For each mode k, S_k = norm(S_p) + norm(S_v) of [past, pred_k] vs [past_e, future_e] over the 21
     steps (normalised over the valid candidates of that query and mode); then min, max or mean over K,
-    or the most likely mode's.
+    or the most likely mode's; or S of the mean of the K modes (``"centroid_similarity"``).
     Returns ``(Q, C)`` float64.
     """
     if reduce not in PG_ES_REDUCTIONS:
@@ -182,6 +184,8 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
         cand_valid = np.asarray(cand_valid, dtype=bool)
         if cand_valid.shape != (Q, C):
             raise ValueError(f"pg_es_scores: cand_valid has shape {cand_valid.shape}, expected {(Q, C)}")
+    if reduce == "centroid_similarity":
+        y, K = y.mean(axis=1, keepdims=True), 1  # one guide: the mean of the modes
     ref = q[:, None, -1:, :]  # (Q, 1, 1, 2): MSEs are translation invariant; small coordinates keep
     # the |a|^2 + |b|^2 - 2 a.b expansion below accurate to ~1e-12 m^2
     full_q = np.concatenate([np.broadcast_to(q[:, None] - ref, (Q, K) + q.shape[1:]), y - ref], axis=2)  # (Q, K, T, 2)
@@ -191,7 +195,7 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
     valid = None if cand_valid is None else cand_valid[:, None, :]
     sk = (minmax_normalise(1.0 / (1.0 + _batched_mse(qp, cpos)), valid)
           + minmax_normalise(1.0 / (1.0 + _batched_mse(qv, cvel)), valid))  # (Q, K, C)
-    if reduce == "mean_similarity":
+    if reduce in ("mean_similarity", "centroid_similarity"):
         return sk.mean(axis=1)
     if reduce == "likely_similarity":
         likely = np.argmax(mode_likelihoods(y), axis=1)  # (Q,)
