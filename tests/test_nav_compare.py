@@ -89,6 +89,31 @@ def test_cli_slice_of_the_preset_then_merge(tmp_path, capsys):
     assert "episodes.jsonl" in capsys.readouterr().err
 
 
+def test_a_sweep_split_by_seed_and_merged_equals_the_whole(tmp_path, capsys):
+    """--seed-start slices (seeds 0-1 and 2) joined by --merge hold the same episodes as one run of
+    seeds 0-2, and the merged summary says which seeds it covers."""
+    corridor = write_scene(tmp_path, CORRIDOR)
+    common = ["eval-nav", "--layouts", corridor, "--densities", "1.0", "--agents", "goal_seeker",
+              "--workers", "1", "--time-limit", "4", "--no-progress"]
+    assert main(common + ["--seeds", "3", "--out", str(tmp_path / "all")]) == 0
+    assert main(common + ["--seeds", "2", "--out", str(tmp_path / "a")]) == 0
+    assert main(common + ["--seeds", "1", "--seed-start", "2", "--out", str(tmp_path / "b")]) == 0
+    assert main(["eval-nav", "--merge", f"{tmp_path / 'a'},{tmp_path / 'b'}", "--out", str(tmp_path / "m")]) == 0
+
+    def episodes(folder):
+        rows = [json.loads(line) for line in (tmp_path / folder / "episodes.jsonl").read_text().splitlines()]
+        return sorted((r["seed"], r["outcome"], r["steps"]) for r in rows)
+
+    assert [e[0] for e in episodes("b")] == [2]
+    assert episodes("m") == episodes("all")
+    res = json.loads((tmp_path / "m" / "results.json").read_text())
+    assert (res["config"]["seed_start"], res["config"]["seeds"]) == (0, 3)
+    assert "3 seeds per cell (0-2)" in (tmp_path / "m" / "summary.md").read_text()
+    with pytest.raises(SystemExit):
+        main(common + ["--seeds", "1", "--seed-start", "-1", "--out", str(tmp_path / "c")])
+    assert "--seed-start: must be an integer >= 0" in capsys.readouterr().err
+
+
 def test_cli_pool_study_runs_end_to_end(tmp_path, capsys):
     from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
 

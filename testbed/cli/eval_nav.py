@@ -57,6 +57,9 @@ def register(sub) -> None:
     p.add_argument("--densities", type=comma_list, default=None,
                    help="comma-separated density multipliers (default 0.5,1.0,2.0; 1.0 is 'medium')")
     p.add_argument("--seeds", type=count(1), default=None, help="episodes per layout x density x agent (default 100)")
+    p.add_argument("--seed-start", type=count(0), default=0, metavar="SEED",
+                   help="first seed (default 0): --seed-start 20 --seeds 40 runs seeds 20-59, a slice to join "
+                        "with the others by --merge")
     p.add_argument("--agents", type=comma_list, default=None, help="comma-separated agent names (default: %s)"
                    % ",".join(DEFAULT_AGENTS))
     p.add_argument("--visibility", choices=VISIBILITY, default=None,
@@ -156,7 +159,7 @@ def sweep_config(args):
     except ValueError:
         raise UserError(f"--densities: expected comma-separated numbers, got {','.join(args.densities)!r}") from None
     return eval_nav.EvalNavConfig(layouts=tuple(pick(args.layouts, base.layouts)), densities=densities,
-                                  seeds=pick(args.seeds, base.seeds), agents=tuple(pick(args.agents, base.agents)),
+                                  seeds=pick(args.seeds, base.seeds), seed_start=args.seed_start, agents=tuple(pick(args.agents, base.agents)),
                                   visibility=pick(args.visibility, base.visibility),
                                   pool_warmup_s=pick(args.pool_warmup, base.pool_warmup_s),
                                   checkpoint=args.checkpoint, time_limit=pick(args.time_limit, base.time_limit),

@@ -73,7 +73,9 @@ MEDIUM_DENSITY = 1.0
 class EvalNavConfig:
     """Settings of the sweep (see the module docstring).
 
-    layouts: scene specs; densities: multipliers; seeds: episodes per cell (seeds 0..seeds-1);
+    layouts: scene specs; densities: multipliers; seeds: episodes per cell (seeds
+    ``seed_start .. seed_start + seeds - 1``; a sweep split by seed into slices, run apart and joined
+    with :func:`merge_runs`, gives the records of the whole);
     agents: names in :data:`agents.AGENTS`; visibility: one of :data:`VISIBILITY`;
     pool_warmup_s: seconds of prefilled pool history [s] (0: the pool starts empty);
     checkpoint: TrajICL checkpoint (None: the shipped one); time_limit [s]; n_max: people observed;
@@ -86,6 +88,7 @@ class EvalNavConfig:
     layouts: tuple[str, ...] = DEFAULT_LAYOUTS
     densities: tuple[float, ...] = DEFAULT_DENSITIES
     seeds: int = 100
+    seed_start: int = 0
     agents: tuple[str, ...] = DEFAULT_AGENTS
     visibility: str = "auto"
     pool_warmup_s: float = 60.0
@@ -106,6 +109,8 @@ class EvalNavConfig:
             raise UserError(f"eval-nav: visibility must be one of {VISIBILITY}, got {self.visibility!r}")
         if self.seeds < 1 or not self.layouts or not self.densities or not self.agents:
             raise UserError("eval-nav: need seeds >= 1 and at least one layout, density and agent")
+        if isinstance(self.seed_start, bool) or not isinstance(self.seed_start, int) or self.seed_start < 0:
+            raise UserError(f"eval-nav: the first seed must be an integer >= 0, got {self.seed_start!r}")
         if any(not d > 0 for d in self.densities):
             raise UserError(f"eval-nav: densities must be > 0, got {list(self.densities)}")
         if self.pool_warmup_s < 0:
@@ -132,7 +137,7 @@ class EvalNavConfig:
             for visible in modes:
                 for layout in self.layouts:
                     for density in self.densities:
-                        for seed in range(self.seeds):
+                        for seed in range(self.seed_start, self.seed_start + self.seeds):
                             out.append({"layout": layout, "density": float(density), "seed": seed,
                                         "agent": agent, "visible": visible})
         return out
@@ -440,7 +445,7 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
             w.writerow({"layout": r.get("layout", "all"), **r})
     md = ["# Navigation safety sweep", "",
           f"layouts: {', '.join(cfg.layouts)}; densities: {', '.join(f'{d:g}' for d in cfg.densities)}; "
-          f"{cfg.seeds} seeds per cell; visibility: {cfg.visibility} (robot "
+          f"{cfg.seeds} seeds per cell ({cfg.seed_start}-{cfg.seed_start + cfg.seeds - 1}); visibility: {cfg.visibility} (robot "
           f"{'/'.join(sorted({'visible' if r['visible'] else 'invisible' for r in records}))}); "
           f"pool warm-up {cfg.pool_warmup_s:g} s; the {cfg.n_max} nearest people observed"
           f"{'; fast path (TrajICL for the people in reach, constant velocity for the rest)' if cfg.fast_path else ''}. "
@@ -486,7 +491,8 @@ def merge_records(folders: list[str | Path]) -> tuple[list[dict], EvalNavConfig]
     vis = {r["visible"] for r in records if not AGENTS.get(r["agent"], AGENTS["goal_seeker"]).privileged_future}
     cfg = EvalNavConfig(layouts=tuple(dict.fromkeys(r["layout"] for r in records)),
                         densities=tuple(sorted({r["density"] for r in records})),
-                        seeds=max(r["seed"] for r in records) + 1,
+                        seeds=max(r["seed"] for r in records) - min(r["seed"] for r in records) + 1,
+                        seed_start=min(r["seed"] for r in records),
                         agents=tuple(dict.fromkeys(r["agent"] for r in records)),
                         visibility="both" if len(vis) > 1 else "auto",
                         pool_warmup_s=float(records[0].get("pool_warmup_s", 60.0)),
