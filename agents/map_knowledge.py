@@ -21,6 +21,7 @@ from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
+import shapely
 from scipy.sparse.csgraph import dijkstra
 
 from testbed.geometry import Grid, occupancy_grid, signed_clearance
@@ -67,6 +68,7 @@ class MapKnowledge:
         self._clear_grid = Grid((grid.origin[0] - res, grid.origin[1] - res), res, occupied.shape)
         self._clear = signed_clearance(occupied, res)
         self._goal: np.ndarray | None = None
+        self._source = None  # raster of source_distance, built on first use (False: no sources)
         self._field: _GridField | None = None
 
     @classmethod
@@ -85,6 +87,22 @@ class MapKnowledge:
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Clearance [m] ``(n,)`` of ``points`` ``(n, 2)`` (see :class:`NavigationField`)."""
         return self._clear_grid.sample(self._clear, points)
+
+    def source_distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance [m] ``(n,)`` from ``points`` ``(n, 2)`` to the regions people spawn in (0 inside;
+        +inf when no flow spawns anyone), from a raster on the clearance grid built at the first call
+        (:meth:`~testbed.env.StaticMap.source_regions`: the scene's entrances, part of its floor plan)."""
+        if self._source is None:
+            regions = self.static_map.source_regions()
+            if regions is None:
+                self._source = False
+            else:
+                shapely.prepare(regions)
+                centers = self._clear_grid.cell_centers().reshape(-1, 2)
+                self._source = shapely.distance(regions, shapely.points(centers)).reshape(self._clear.shape)
+        if self._source is False:
+            return np.full(len(np.asarray(points).reshape(-1, 2)), np.inf)
+        return self._clear_grid.sample(self._source, points)
 
     def segment_clearances(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
         """Exact clearance [m] ``(n,)`` along the straight motions ``starts`` -> ``ends`` ``(n, 2)``

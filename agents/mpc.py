@@ -43,6 +43,9 @@ Every decision step (:meth:`PredictiveMPC.act`):
      an obstacle ends the episode as a collision with a person does, the first such step counts as
      one certain collision in the people terms below (``collision`` and the near-term tier), so no
      plan trades a wall for a person who might hit the robot;
+   - entrances (``w_spawn`` > 0, map knowledge): ``w_spawn`` per step (discounted) at which the
+     robot stands within ``spawn_margin`` of a region people spawn in, where someone may appear on
+     top of it that no prediction could show;
    - smoothness: ``w_smooth`` x (|v_0 - v_prev|^2 + sum_h |v_h - v_{h-1}|^2) / v_max^2 (world
      velocities).
 
@@ -84,6 +87,11 @@ class MPCConfig:
     ped_margin / comfort [m]: clearance counted as a collision / below which proximity costs.
     obstacle_margin / obstacle_comfort [m]: the same for static obstacles (beyond the robot radius).
     discount: weight decay per step of the people costs (later predictions are less certain).
+    w_spawn / spawn_margin [m]: with map knowledge, cost per step (discounted like the people costs)
+    at which the robot's disc comes within ``spawn_margin`` of a region where people spawn (an
+    entrance: :meth:`~agents.map_knowledge.MapKnowledge.source_distance`), where someone may appear
+    on top of it with no warning; 0: none (the default 1 was fixed before its one test, on the
+    standard layouts: docs/navigation.md, round 6).
     near_steps / w_near: the safety tier (expected collisions in the first steps, see the module
     docstring). evade_people: people whose threat generates evasive samples (0: none).
     search_beam / search_steps / search_headings: the beam search (holonomic; 0: none), run when the
@@ -124,6 +132,8 @@ class MPCConfig:
     w_obstacle_soft: float = 10.0
     w_smooth: float = 0.1
     discount: float = 0.85
+    w_spawn: float = 1.0
+    spawn_margin: float = 0.3
     near_steps: int = 3
     w_near: float = 300.0
     evade_people: int = 3
@@ -155,6 +165,8 @@ class MPCConfig:
         if self.substeps < 0 or self.near_steps < 0 or self.evade_people < 0:
             raise ValueError(f"MPCConfig: substeps, near_steps and evade_people must be >= 0, got "
                              f"{self.substeps}, {self.near_steps}, {self.evade_people}")
+        if self.w_spawn < 0 or self.spawn_margin < 0:
+            raise ValueError(f"MPCConfig: w_spawn and spawn_margin must be >= 0, got {self.w_spawn}, {self.spawn_margin}")
         if not 0 < self.discount <= 1:
             raise ValueError(f"MPCConfig.discount: expected a value in (0, 1], got {self.discount!r}")
         if self.mode_weights not in MODE_WEIGHTS:
@@ -537,6 +549,12 @@ class PredictiveMPC(Agent):
         wall_collision = np.where(hit, cfg.discount ** first, 0.0)
         wall_near = np.where(hit & (first < cfg.near_steps), 1.0 / (first + 1), 0.0)
 
+        # entrances: people may appear on a robot standing in a source region
+        spawn_cost = np.zeros(S)
+        if cfg.w_spawn and self.map is not None:
+            inside = (self.map.source_distance(flat).reshape(S, H) < robot.radius + cfg.spawn_margin) & alive
+            spawn_cost = cfg.w_spawn * (inside * cfg.discount ** np.arange(H)).sum(axis=1)
+
         # people: clearance at `substeps` instants per step, per person and mode (pruned to those in reach)
         collision = np.zeros(S)
         proximity = np.zeros(S)
@@ -547,7 +565,7 @@ class PredictiveMPC(Agent):
         # smoothness
         dv = np.concatenate([V[:, :1] - vel, np.diff(V, axis=1)], axis=1)
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
-        return {"goal": goal_cost, "obstacle": obstacle_cost, "collision": cfg.w_collision * collision,
+        return {"goal": goal_cost, "obstacle": obstacle_cost, "spawn": spawn_cost, "collision": cfg.w_collision * collision,
                 "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near}
 
 

@@ -15,7 +15,7 @@ from testbed import T_OBS, T_PRED
 from testbed.env import CrowdNavEnv, PredictionWrapper
 from testbed.errors import UserError
 from testbed.predict import ConstantVelocity
-from env_scenes import EMPTY_ROOM, write_scene
+from env_scenes import CORRIDOR, EMPTY_ROOM, write_scene
 
 AROUND_PILLAR = {"start": [2.0, 4.0], "goal": [8.5, 3.0]}  # the straight line grazes the pillar at (5, 4)
 
@@ -251,6 +251,30 @@ def test_modes_through_a_wall_can_be_dropped_from_the_risk(room):
     assert wd[0, 0] == 0 and wd[0, 1:].sum() == pytest.approx(1.0) and wd[1].sum() == pytest.approx(1.0)
     with pytest.raises(ValueError, match="wall_modes"):
         MPCConfig(wall_modes="ignore")
+
+
+def test_standing_in_an_entrance_costs_w_spawn_per_step(tmp_path):
+    """The corridor's people spawn in its west and east regions (x < 1.4, x > 12.6): the map's
+    source distance is 0 inside them and the exact distance outside (within a raster cell), and a
+    plan pays w_spawn (discounted) for each step its disc comes within spawn_margin of one."""
+    env = CrowdNavEnv(scene=write_scene(tmp_path, CORRIDOR))
+    env.reset(seed=0)
+    knowledge = MapKnowledge.from_env(env)
+    pts = np.array([[0.8, 2.0], [2.0, 2.0], [7.0, 2.0], [13.0, 1.0]])
+    np.testing.assert_allclose(knowledge.source_distance(pts), [0.0, 0.6, 5.6, 0.0], atol=0.1)
+    cfg = MPCConfig(horizon=3, w_spawn=2.0)
+    mpc = PredictiveMPC(RobotModel(), cfg, map_knowledge=knowledge)
+    goal = np.array([7.0, 2.0])
+    X = np.array([[[2.5, 2.0], [2.1, 2.0], [1.7, 2.0], [1.3, 2.0]],  # into the west entrance
+                  [[2.4, 2.0], [2.8, 2.0], [3.2, 2.0], [3.6, 2.0]]])  # away from it
+    V = np.diff(X, axis=1) / mpc.robot.dt
+    terms = mpc._costs(X, V, np.zeros(2), goal, knowledge.field(goal), np.zeros((0, 1, 4, 2)), np.zeros(0))
+    # within 0.3 + 0.3 m of x = 1.4 from the second step on: x = 2.1 (0.7 away), then 1.7 and 1.3
+    assert terms["spawn"][0] == pytest.approx(2.0 * (0.85 + 0.85 ** 2))
+    assert terms["spawn"][1] == 0.0
+    assert "spawn" not in {k for k, v in PredictiveMPC(RobotModel(), MPCConfig(horizon=3, w_spawn=0.0), map_knowledge=knowledge)
+                           ._costs(X, V, np.zeros(2), goal, knowledge.field(goal), np.zeros((0, 1, 4, 2)),
+                                   np.zeros(0)).items() if v.any()}
 
 
 def test_mpc_steps_aside_when_a_person_walks_into_a_standing_robot():

@@ -230,11 +230,17 @@ class StaticMap:
         if self._near_sources is None:
             centers = self.cell_centers(np.arange(len(self._cells)))
             margin = self.robot_radius + self.grid.resolution / np.sqrt(2)
-            names = {f.source for f in self.scene.flows}
-            zones = [r.to_shapely().buffer(margin) for r in self.scene.regions if r.name in names]
-            self._near_sources = (shapely.contains_xy(shapely.union_all(zones), centers[:, 0], centers[:, 1])
-                                  if zones else np.zeros(len(centers), bool))
+            sources = self.source_regions()
+            self._near_sources = (shapely.contains_xy(sources.buffer(margin), centers[:, 0], centers[:, 1])
+                                  if sources is not None else np.zeros(len(centers), bool))
         return self._near_sources
+
+    def source_regions(self):
+        """The union (shapely) of the regions flows spawn people in, None when no flow does: where
+        people appear out of nowhere (an entrance of the scene)."""
+        names = {f.source for f in self.scene.flows}
+        zones = [r.to_shapely() for r in self.scene.regions if r.name in names]
+        return shapely.union_all(zones) if zones else None
 
     def goal_field(self, goal: np.ndarray, near: float = 1.0) -> GoalField:
         """Geodesic distance field to ``goal`` ``(2,)`` [m]: Dijkstra from the free cells within

@@ -22,7 +22,7 @@ import os
 import sys
 import time
 
-OLD = dict(substeps=2, headings=16, w_near=0.0, evade_people=0)
+OLD = dict(substeps=2, headings=16, w_near=0.0, evade_people=0, w_spawn=0.0)
 
 
 def variant_config(which: str):
