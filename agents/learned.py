@@ -50,9 +50,9 @@ def feature_size(n_people: int = N_PEOPLE, n_rays: int = N_RAYS) -> int:
 
 def _path_direction(field, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """Unit direction ``(2,)`` down the geodesic field at ``pos`` (straight at the goal when near/flat)."""
-    from agents.mpc import _descent_direction
+    from agents.motion import descent_direction
 
-    return _descent_direction(field, pos[None], goal)[0]
+    return descent_direction(field, pos[None], goal)[0]
 
 
 def features(observation: dict, robot: RobotModel, field, ray_range: float = 6.0,

@@ -67,7 +67,8 @@ import numpy as np
 
 from agents.base import Agent, RobotModel
 from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
-from testbed import T_PRED, compiled_kernels
+from agents.motion import ReachFilter, clearances, descent_direction
+from testbed import T_PRED
 
 __all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS", "WALL_MODES"]
 
@@ -319,7 +320,7 @@ class PredictiveMPC(Agent):
         n, K = people.shape[:2]
         P = people.reshape(n * K, people.shape[2], 2)
         rr = np.repeat(radii + robot.radius, K)
-        in_reach = _ReachFilter(P, rr, pos)
+        in_reach = ReachFilter(P, rr, pos)
         x = pos[None].astype(np.float64)  # (b, 2) ends of the kept sequences
         seq = np.zeros((1, 0, 2))
         hits = np.zeros(1)
@@ -329,7 +330,7 @@ class PredictiveMPC(Agent):
             h_new = np.repeat(hits, A)
             cols = in_reach(h, robot.v_max * dt * h + cfg.ped_margin)
             if len(cols):
-                c = _clearances(x0, x1, P[cols, h - 1], P[cols, h], rr[cols], cfg.ped_margin)
+                c = clearances(x0, x1, P[cols, h - 1], P[cols, h], rr[cols], cfg.ped_margin)
                 h_new = h_new + (c < cfg.ped_margin).sum(axis=1) / K
             ends_mids = field.clearance(np.concatenate([x1, 0.5 * (x0 + x1)]))  # one lookup for both
             ok = np.minimum(ends_mids[:len(x1)], ends_mids[len(x1):]) - robot.radius >= cfg.obstacle_margin
@@ -384,7 +385,7 @@ class PredictiveMPC(Agent):
         for h in range(H):
             f = track[:, h]
             if f.any():
-                d = _descent_direction(field, X[f, h], goal)
+                d = descent_direction(field, X[f, h], goal)
                 speed = np.minimum(U[f, h, 0], np.linalg.norm(goal - X[f, h], axis=1) / dt)
                 if holo:
                     U[f, h] = d * speed[:, None]
@@ -478,7 +479,7 @@ class PredictiveMPC(Agent):
         x0 = X[0, 0]
         P = people.reshape(n * K, H1, 2)  # (M, H+1, 2)
         rr = np.repeat(radii + robot.radius, K)  # (M,)
-        in_reach = _ReachFilter(P, rr, x0)
+        in_reach = ReachFilter(P, rr, x0)
         if mode_w is None:  # not handed over by act(): None again for uniform weights
             mode_w = self._mode_weights(people)
         collision = np.zeros(S)
@@ -492,7 +493,7 @@ class PredictiveMPC(Agent):
                 continue
             p0, p1, r = P[cols, h - 1], P[cols, h], rr[cols]
             if cfg.substeps == 0:
-                c = _clearances(X[:, h - 1], X[:, h], p0, p1, r, max(cfg.comfort, cfg.ped_margin))  # (S, m) [m]
+                c = clearances(X[:, h - 1], X[:, h], p0, p1, r, max(cfg.comfort, cfg.ped_margin))  # (S, m) [m]
             else:
                 dmin = None
                 for a in subs:
@@ -567,58 +568,3 @@ class PredictiveMPC(Agent):
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
         return {"goal": goal_cost, "obstacle": obstacle_cost, "spawn": spawn_cost, "collision": cfg.w_collision * collision,
                 "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near}
-
-
-class _ReachFilter:
-    """Which (person, mode) tracks ``P`` ``(M, H+1, 2)`` (contact radii ``rr`` ``(M,)``) can come within
-    ``reach`` [m] of ``start`` ``(2,)`` during step h: a point of a step's segment is within half its
-    length of an end, so tracks whose nearer end, less half the stride, stays beyond ``reach`` are
-    out (a conservative bound: nothing in reach is dropped)."""
-
-    def __init__(self, P: np.ndarray, rr: np.ndarray, start: np.ndarray):
-        self.gap = np.linalg.norm(P - start, axis=-1) - rr[:, None]  # (M, H+1) surface gap to start
-        self.half_stride = 0.5 * np.linalg.norm(np.diff(P, axis=1), axis=-1)  # (M, H)
-
-    def __call__(self, h: int, reach: float) -> np.ndarray:
-        """Indices of the tracks that may come within ``reach`` during step ``h`` (1-based)."""
-        g = self.gap
-        return np.flatnonzero(np.minimum(g[:, h - 1], g[:, h]) - self.half_stride[:, h - 1] < reach)
-
-
-def _clearances(x0: np.ndarray, x1: np.ndarray, p0: np.ndarray, p1: np.ndarray, r: np.ndarray,
-                far: float = np.inf) -> np.ndarray:
-    """Clearances ``(S, m)`` [m]: the smallest centre distance between robots moving x0 -> x1 ``(S, 2)``
-    and people moving p0 -> p1 ``(m, 2)``, both linearly over the same interval (exact closest
-    approach), less the contact distances ``r`` ``(m,)``. Compiled with numba (the same doubles) when
-    available (:mod:`testbed.compiled_kernels`, switch ``TESTBED_MPC_NUMBA``); there, pairs whose
-    clearance is certainly above ``far`` [m] may come back as +inf (callers only compare clearances
-    with thresholds up to ``far``, so their costs are the same bytes either way)."""
-    kernels = compiled_kernels.load("agents.mpc_kernels", "TESTBED_MPC_NUMBA")
-    if kernels is not None:
-        out = np.empty((len(x0), len(p0)))
-        kernels.clearances(x0, x1, p0, p1, np.asarray(r, np.float64), float(far), out)
-        return out
-    # relative position rel = x0 - p0 and its change u = dx - dp over the step; the closest approach
-    # is at t in [0, 1] minimising |rel + t u|^2 = rr + t (2 rd + t dd)
-    dx, dp = x1 - x0, p1 - p0
-    rx, ry = x0[:, 0, None] - p0[None, :, 0], x0[:, 1, None] - p0[None, :, 1]
-    ux, uy = dx[:, 0, None] - dp[None, :, 0], dx[:, 1, None] - dp[None, :, 1]
-    rr = rx * rx + ry * ry
-    rd = rx * ux + ry * uy
-    dd = ux * ux + uy * uy
-    t = np.minimum(np.maximum(-rd / np.maximum(dd, 1e-12), 0.0), 1.0)
-    return np.sqrt(np.maximum(rr + t * (2.0 * rd + t * dd), 0.0)) - r
-
-
-def _descent_direction(field: NavigationField, points: np.ndarray, goal: np.ndarray, h: float = 0.1) -> np.ndarray:
-    """Unit directions ``(n, 2)`` down the goal-distance field at ``points`` ``(n, 2)`` (central
-    differences of step ``h`` [m]); straight at the goal where the field is flat or the goal is near."""
-    n = len(points)
-    probes = np.concatenate([points + [h, 0], points - [h, 0], points + [0, h], points - [0, h]])
-    d = field.goal_distance(probes).reshape(4, n)
-    grad = np.stack([d[0] - d[1], d[2] - d[3]], -1) / (2 * h)
-    norm = np.linalg.norm(grad, axis=1, keepdims=True)
-    straight = goal - points
-    sd = np.linalg.norm(straight, axis=1, keepdims=True)
-    out = np.where(norm > 1e-6, -grad / np.maximum(norm, 1e-12), straight / np.maximum(sd, 1e-12))
-    return np.where(sd < 1.0, straight / np.maximum(sd, 1e-12), out)

@@ -1,4 +1,4 @@
-"""The numba kernel behind :func:`agents.mpc._clearances` (imported only when numba is installed;
+"""The numba kernel behind :func:`agents.motion.clearances` (imported only when numba is installed;
 see :mod:`testbed.compiled_kernels`): the same IEEE operations, in the same order, as the numpy
 code, so the same doubles (numba contracts nothing into fused multiply-adds unless asked to)."""
 
@@ -11,7 +11,7 @@ __all__ = ["clearances"]
 @numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
 def clearances(x0, x1, p0, p1, r, far, out):
     """``out[i, j]``: the exact closest approach of robot i (x0 -> x1) and person j (p0 -> p1), both
-    moving linearly over the step, less ``r[j]`` [m]; see :func:`agents.mpc._clearances`. Pairs whose
+    moving linearly over the step, less ``r[j]`` [m]; see :func:`agents.motion.clearances`. Pairs whose
     clearance is certainly above ``far`` (their start distance exceeds both strides plus
     ``r[j] + far``) get +inf without the exact test."""
     S, m = x0.shape[0], p0.shape[0]

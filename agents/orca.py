@@ -70,12 +70,12 @@ class ORCARobot(Agent):
         return sim
 
     def goal_direction(self, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        from agents.mpc import _descent_direction
+        from agents.motion import descent_direction
 
         if self.map is None:
             d = goal - pos
             return d / max(float(np.hypot(*d)), 1e-9)
-        return _descent_direction(self.map.field(goal), pos[None], goal)[0]
+        return descent_direction(self.map.field(goal), pos[None], goal)[0]
 
     def act(self, observation: dict) -> np.ndarray:
         robot, cfg = self.robot, self.config

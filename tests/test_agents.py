@@ -361,7 +361,7 @@ def test_compiled_clearances_are_the_numpy_bytes(monkeypatch):
     """The MPC's clearance test compiled (numba) gives exactly the numpy code's doubles, degenerate
     motions included (robot and person moving alike, standing still, touching)."""
     from testbed import compiled_kernels
-    from agents.mpc import _clearances
+    from agents.motion import clearances
 
     if compiled_kernels.load("agents.mpc_kernels") is None:
         pytest.skip("numba missing or switched off")
@@ -374,14 +374,14 @@ def test_compiled_clearances_are_the_numpy_bytes(monkeypatch):
     p1[:10] = p0[:10]  # people standing still (dd = 0 against the still robots)
     p0[10:20], p1[10:20] = x0[:10], x1[:10]  # moving exactly with a robot: distance 0 throughout
     r = rng.uniform(0.4, 0.6, 90)
-    compiled, pruned = _clearances(x0, x1, p0, p1, r), _clearances(x0, x1, p0, p1, r, far=0.3)
+    compiled, pruned = clearances(x0, x1, p0, p1, r), clearances(x0, x1, p0, p1, r, far=0.3)
     mpc = PredictiveMPC(RobotModel(), MPCConfig(horizon=5))
     X = np.cumsum(np.concatenate([np.zeros((40, 1, 2)), rng.normal(0, 0.3, (40, 5, 2))], axis=1), axis=1)
     people = rng.uniform(-2, 2, (12, 1, 1, 2)) + np.cumsum(rng.normal(0, 0.3, (12, 3, 6, 2)), axis=2)
     alive, radii = rng.random((40, 5)) > 0.1, rng.uniform(0.2, 0.3, 12)
     costs = mpc._people_costs(X, alive, people, radii)
     monkeypatch.setitem(compiled_kernels._LOADED, "agents.mpc_kernels", None)
-    reference = _clearances(x0, x1, p0, p1, r)
+    reference = clearances(x0, x1, p0, p1, r)
     assert compiled.tobytes() == reference.tobytes()
     far = np.isinf(pruned)  # pairs certainly beyond `far` skip the exact test
     assert 0 < far.sum() < far.size and (reference[far] > 0.3).all()
