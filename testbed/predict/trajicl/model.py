@@ -563,9 +563,11 @@ class TrajICL(nn.Module):
         future = self.icl(query_feat, query_token_mask, ex_feat, ex_token_mask)  # (B, T_PRED, D)
         return self.decoder(future)
 
-    def forward(self, batch: TrajICLBatch) -> TrajICLOutput:
+    def forward(self, batch: TrajICLBatch, wta_relax: float = 0.0) -> TrajICLOutput:
+        """Predictions of a batch, and its :func:`winner_takes_all_loss` (relaxed by ``wta_relax``)
+        when the batch has targets."""
         query_feat, query_token_mask = self.encode_query(batch.query, batch.query_mask)
         pred = self.predict_from_features(query_feat, query_token_mask, self.example_features(batch),
                                           batch.ex_rel, batch.ex_valid)
-        loss = None if batch.target is None else winner_takes_all_loss(pred, batch.target)
+        loss = None if batch.target is None else winner_takes_all_loss(pred, batch.target, wta_relax)
         return TrajICLOutput(pred=pred, loss=loss)

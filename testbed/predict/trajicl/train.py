@@ -64,7 +64,7 @@ from testbed.predict.trajicl.batch import AugmentConfig, TrajICLBatch, collate_w
 from testbed.predict.trajicl.checkpoint import load_checkpoint, load_tensors, save_checkpoint, save_tensors
 from testbed.config import config_from_mapping
 from testbed.predict.trajicl.config import TrajICLConfig
-from testbed.predict.trajicl.model import TrajICL, count_parameters, winner_takes_all_loss
+from testbed.predict.trajicl.model import TrajICL, count_parameters
 from testbed.predict.trajicl.train_config import EXAMPLE_RULES, StageConfig, TrainConfig, load_train_config, lr_at
 from testbed.predict.trajicl.train_data import (Block, Corpus, pg_es_training_examples, select_training_examples,
                                                 training_data)
@@ -331,8 +331,7 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
         lr = lr_at(stage, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        out = model(batch)
-        loss = out.loss if stage.wta_relax == 0.0 else winner_takes_all_loss(out.pred, batch.target, stage.wta_relax)
+        loss = model(batch, wta_relax=stage.wta_relax).loss
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable if stage.freeze_encoder else model.parameters(),
