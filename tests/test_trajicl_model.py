@@ -51,7 +51,7 @@ def test_output_shape_and_loss_matches_brute_force():
 
 
 def test_inference_attention_of_short_sequences_equals_sdpa():
-    """Inference runs attention of few query tokens as plain products (faster on CPU); the outputs
+    """Inference runs attention over few key tokens as plain products (faster on CPU); the outputs
     are SDPA's up to rounding, for both layouts, with padded agents and examples (masks)."""
     from testbed.predict.trajicl import model as model_module
 
@@ -59,13 +59,13 @@ def test_inference_attention_of_short_sequences_equals_sdpa():
         model, batch = _model(norm_first=norm_first), random_batch()
         with torch.inference_mode():
             fast = model(batch).pred
-        old = model_module._SHORT_QUERIES
-        model_module._SHORT_QUERIES = 0  # every attention through SDPA
+        old = model_module._SHORT_KEYS
+        model_module._SHORT_KEYS = 0  # every attention through SDPA
         try:
             with torch.inference_mode():
                 fused = model(batch).pred
         finally:
-            model_module._SHORT_QUERIES = old
+            model_module._SHORT_KEYS = old
         torch.testing.assert_close(fast, fused, rtol=1e-5, atol=1e-5)
         assert not torch.equal(fast, fused) or old == 0  # the plain path did run
 

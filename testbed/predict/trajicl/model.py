@@ -53,13 +53,14 @@ __all__ = [
 # the last layer of a stack whose caller keeps only some tokens need not compute the others.
 
 
-_SHORT_QUERIES = 32
+_SHORT_KEYS = 32
 """Inference attention (``torch.inference_mode``, eval mode: the predictor's calls; training and
-its no-grad example encoding keep SDPA) with at most this many query tokens runs as two plain products
-(:func:`_plain_attention`): at these sizes (21 tokens per agent, 12 future queries) the CPU's
-fused SDPA kernel is several times slower than the products it fuses (3.3x on 320 agents' 21
-masked tokens, AMD EPYC, 2 threads); for long query sequences (the in-context predictor's 189
-tokens) the fused kernel is the faster one."""
+its no-grad example encoding keep SDPA) over at most this many key tokens runs as two plain
+products (:func:`_plain_attention`): over one agent's 21 tokens the CPU's fused SDPA kernel is
+slower than the products it fuses (3.3x on 320 agents' 21 masked tokens, AMD EPYC, 2 threads);
+over longer key sequences (the social layer's 168 tokens, the in-context predictor's 77) the fused
+kernel is the faster one, also for the few query tokens of a cut last layer (1.4-2.4x at 1 thread:
+`docs/results/realtime.md`, section 9)."""
 
 
 def _plain_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -117,7 +118,7 @@ class TransformerLayer(nn.Module):
         q = q.reshape(B, n_out, H, D // H).transpose(1, 2)  # (B, H, Lq, D/H)
         k, v = kv.reshape(B, L, 2, H, D // H).permute(2, 0, 3, 1, 4)  # (B, H, L, D/H) each
         mask = None if valid is None else valid[:, None, None, :]  # (B, 1, 1, L), True = attend
-        if n_out <= _SHORT_QUERIES and not self.training and torch.is_inference_mode_enabled():
+        if L <= _SHORT_KEYS and not self.training and torch.is_inference_mode_enabled():
             y = _plain_attention(q, k, v, mask)
         else:
             p = self.dropout if self.training else 0.0
