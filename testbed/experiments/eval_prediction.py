@@ -38,7 +38,7 @@ from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
 from testbed.predict.protocol import Predictor
 from testbed.experiments.report import markdown_table as table_lines
 
-__all__ = ["PAPER_RESULTS", "TRAJICL_VARIANTS", "FileResult", "check_predictor_spec", "build_predictor",
+__all__ = ["PAPER_RESULTS", "TRAJICL_VARIANTS", "FileResult", "check_predictor_spec", "build_predictor", "predict_queries",
            "evaluate_tracks", "evaluate_file", "evaluate_files", "paper_reference", "markdown_table",
            "plot_results", "write_json", "protocol_split", "is_stochastic", "average_seeds", "paired_table",
            "identity_table", "run_record"]
@@ -200,6 +200,38 @@ def usable_windows(tracks: Tracks, file: str = "", frac: float = 0.8, t_obs: int
     return pool, queries
 
 
+def predict_queries(tracks: Tracks, predictor: Predictor, pool, queries, *, t_obs: int = T_OBS, t_pred: int = T_PRED,
+                    progress: str | None = None) -> np.ndarray:
+    """The protocol's online loop: for each query start step, the pool windows that ended by the
+    present go into the predictor's pool, then it predicts everyone present. Returns the queries'
+    predictions ``(Q, K, t_pred, 2)`` world [m]. progress: a tqdm label, or None."""
+    col_of = {int(i): c for c, i in enumerate(tracks.ids)}
+    starts = np.unique(queries.t0)
+    by_end = np.argsort(pool.end_step, kind="stable")
+    ends = pool.end_step[by_end]
+    predictor.reset()
+    seen = 0
+    pred = np.zeros((len(queries), predictor.k, t_pred, 2))
+    it = starts
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(starts, desc=progress, leave=False)
+    for t0 in it:
+        ready = int(np.searchsorted(ends, t0 + t_obs - 1, side="right"))  # ended by the present
+        if ready > seen:
+            predictor.observe(pool.subset(by_end[seen:ready]))
+            seen = ready
+        rows = np.nonzero(queries.t0 == t0)[0]
+        seg_mask = tracks.mask[t0 : t0 + t_obs]
+        present = np.nonzero(seg_mask.any(0))[0]
+        past = tracks.positions[t0 : t0 + t_obs, present].transpose(1, 0, 2)
+        out = predictor.predict(past, seg_mask[:, present].T)
+        where = np.searchsorted(present, [col_of[int(i)] for i in queries.primary_id[rows]])
+        pred[rows] = out[where]
+    return pred
+
+
 def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: str = "", frac: float = 0.8,
                     t_obs: int = T_OBS, t_pred: int = T_PRED, progress: bool = False,
                     query_stride: int = 1) -> list[FileResult]:
@@ -211,33 +243,11 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
     pool, queries = usable_windows(tracks, file, frac, t_obs, t_pred)
     if query_stride > 1:
         queries = queries.subset(np.isin(queries.t0, np.unique(queries.t0)[::query_stride]))
-    col_of = {int(i): c for c, i in enumerate(tracks.ids)}
-    starts = np.unique(queries.t0)
-    by_end = np.argsort(pool.end_step, kind="stable")
-    ends = pool.end_step[by_end]
     results = []
     for name, predictor in predictors.items():
         t_start = time.perf_counter()
-        predictor.reset()
-        seen = 0
-        pred = np.zeros((len(queries), predictor.k, t_pred, 2))
-        it = starts
-        if progress:
-            from tqdm import tqdm
-
-            it = tqdm(starts, desc=f"{Path(file).name} {name}", leave=False)
-        for t0 in it:
-            ready = int(np.searchsorted(ends, t0 + t_obs - 1, side="right"))  # ended by the present
-            if ready > seen:
-                predictor.observe(pool.subset(by_end[seen:ready]))
-                seen = ready
-            rows = np.nonzero(queries.t0 == t0)[0]
-            seg_mask = tracks.mask[t0 : t0 + t_obs]
-            present = np.nonzero(seg_mask.any(0))[0]
-            past = tracks.positions[t0 : t0 + t_obs, present].transpose(1, 0, 2)
-            out = predictor.predict(past, seg_mask[:, present].T)
-            where = np.searchsorted(present, [col_of[int(i)] for i in queries.primary_id[rows]])
-            pred[rows] = out[where]
+        pred = predict_queries(tracks, predictor, pool, queries, t_obs=t_obs, t_pred=t_pred,
+                               progress=f"{Path(file).name} {name}" if progress else None)
         gt = queries.primary_future.astype(np.float64)
         ade, fde = min_ade(pred, gt), min_fde(pred, gt)
         results.append(FileResult(str(file), paper_reference(file) or Path(file).stem, name,
