@@ -109,6 +109,9 @@ class MPCConfig:
     walks there) gets no share of its person's expected collisions and proximity; the person's other
     modes share them (their uniform or density weights renormalised); a person whose every mode does
     so keeps them all.
+    cv_mode: with predicted modes (K > 1), each person gets one more mode, first: their constant-velocity
+    extrapolation (the last estimated velocity), with this share of their expected collisions and
+    proximity; the predicted modes share the rest (0: none, the default).
     patch_resolution: cell [m] of the
     observation's occupancy patch (for the observation-only field). substeps: instants per step at
     which clearance to people is checked (0: exact closest approach along the step).
@@ -147,6 +150,7 @@ class MPCConfig:
     mode_bandwidth: float = 0.5
     wall_modes: str = "keep"
     mode_wall_clearance: float = 0.1
+    cv_mode: float = 0.0
     substeps: int = 0
     patch_resolution: float = 0.25
 
@@ -174,6 +178,8 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.mode_weights: expected one of {MODE_WEIGHTS}, got {self.mode_weights!r}")
         if self.wall_modes not in WALL_MODES:
             raise ValueError(f"MPCConfig.wall_modes: expected one of {WALL_MODES}, got {self.wall_modes!r}")
+        if not 0 <= self.cv_mode < 1:
+            raise ValueError(f"MPCConfig.cv_mode: expected a share in [0, 1), got {self.cv_mode!r}")
         if not self.mode_bandwidth > 0:
             raise ValueError(f"MPCConfig.mode_bandwidth: expected a value > 0 [m], got {self.mode_bandwidth!r}")
 
@@ -418,7 +424,7 @@ class PredictiveMPC(Agent):
         """Relevant people's positions ``(n, K', H+1, 2)`` [m] (index 0 = now) and radii ``(n,)``."""
         cfg, robot = self.config, self.robot
         H = cfg.horizon
-        slots, now, _, radii = self._people_now(observation)
+        slots, now, vel, radii = self._people_now(observation)
         if len(slots) == 0:
             return np.zeros((0, 1, H + 1, 2)), np.zeros(0)
         if self.use_predictions:
@@ -430,6 +436,9 @@ class PredictiveMPC(Agent):
                 raise ValueError(f"PredictiveMPC: predictions cover {pred.shape[2]} steps, horizon is {H}")
             if len(pred) and np.ptp(pred, axis=1).max() < 1e-9:
                 pred = pred[:, :1]  # identical modes (the oracle): evaluate once
+            elif cfg.cv_mode > 0 and pred.shape[1] > 1:  # mode 0: constant velocity (see _mode_weights)
+                cv = now[:, None] + vel[:, None] * robot.dt * np.arange(1, H + 1)[:, None]  # (n, H, 2)
+                pred = np.concatenate([cv[:, None], pred], axis=1)
         else:
             pred = np.repeat(now[:, None, None], H, axis=2)
         K = pred.shape[1]
@@ -439,12 +448,17 @@ class PredictiveMPC(Agent):
         keep = (gap < reach + cfg.comfort + robot.v_max * robot.dt).any(axis=(1, 2))
         return P[keep], radii[keep]
 
-    def _mode_weights(self, people: np.ndarray, field: NavigationField | None = None) -> np.ndarray | None:
+    def _mode_weights(self, people: np.ndarray, field: NavigationField | None = None,
+                      cv: bool = True) -> np.ndarray | None:
         """Each (person, mode)'s share ``(n * K,)`` of its person's expected collisions (sums to 1 per
         person) for ``mode_weights="density"`` and / or ``wall_modes="drop"`` (with the static
-        ``field``); None for 1/K each."""
+        ``field``), and ``cv_mode`` (mode 0, the constant-velocity one, takes that share); None for 1/K each."""
         cfg = self.config
         n, K = people.shape[:2]
+        if cv and cfg.cv_mode > 0 and K > 1:  # _people put the constant-velocity mode first
+            rest = self._mode_weights(people[:, 1:], field, cv=False)
+            rest = np.full((n, K - 1), 1.0 / (K - 1)) if rest is None else rest.reshape(n, K - 1)
+            return np.concatenate([np.full((n, 1), cfg.cv_mode), (1 - cfg.cv_mode) * rest], axis=1).reshape(n * K)
         drop = cfg.wall_modes == "drop" and field is not None and K > 1 and n > 0
         if (cfg.mode_weights != "density" and not drop) or K == 1:
             return None

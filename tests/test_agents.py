@@ -253,6 +253,33 @@ def test_modes_through_a_wall_can_be_dropped_from_the_risk(room):
         MPCConfig(wall_modes="ignore")
 
 
+def test_cv_mode_is_a_constant_velocity_mode_first_with_its_share_of_the_risk():
+    """cv_mode=0.4: each person's constant-velocity extrapolation joins as mode 0 with 0.4 of the
+    weight, the predicted modes share 0.6 (uniform, or by density); identical modes (the oracle's
+    future) and a single predicted mode get none."""
+    H, K = 4, 3
+    t = np.arange(T_OBS)[:, None] * 0.4
+    past = (np.array([1.0, 0.5]) + (t - t[-1]) * [1.0, 0.0])[None]  # (1, T_OBS, 2), at (1, 0.5) now, 1 m/s along x
+    modes = np.stack([np.array([1.0, 0.5]) + np.arange(1, T_PRED + 1)[:, None] * 0.4 * v for v in ([0, 1], [0, -1], [-1, 0])])
+    obs = {"ped_past": past, "ped_mask": np.ones((1, T_OBS)), "ped_radius": np.array([0.25]),
+           "ped_future_pred": modes[None]}
+    mpc = PredictiveMPC(RobotModel(), MPCConfig(horizon=H, cv_mode=0.4))
+    people, _ = mpc._people(obs, np.zeros(2))
+    assert people.shape == (1, K + 1, H + 1, 2)
+    np.testing.assert_allclose(people[0, 0], [1.0, 0.5] + np.arange(H + 1)[:, None] * 0.4 * np.array([1.0, 0.0]))
+    np.testing.assert_allclose(people[0, 1:, 1:], modes[:, :H])
+    np.testing.assert_allclose(mpc._mode_weights(people), [0.4, 0.2, 0.2, 0.2])
+    dens = PredictiveMPC(RobotModel(), MPCConfig(horizon=H, cv_mode=0.4, mode_weights="density"))
+    w = dens._mode_weights(people)
+    assert w[0] == pytest.approx(0.4) and w[1:].sum() == pytest.approx(0.6)
+    same = dict(obs, ped_future_pred=np.repeat(modes[:1], K, axis=0)[None])
+    assert mpc._people(same, np.zeros(2))[0].shape[1] == 1
+    one = dict(obs, ped_future_pred=modes[None, :1])
+    assert mpc._people(one, np.zeros(2))[0].shape[1] == 1
+    with pytest.raises(ValueError, match="cv_mode"):
+        MPCConfig(cv_mode=1.0)
+
+
 def test_standing_in_an_entrance_costs_w_spawn_per_step(tmp_path):
     """The corridor's people spawn in its west and east regions (x < 1.4, x > 12.6): the map's
     source distance is 0 inside them and the exact distance outside (within a raster cell), and a
