@@ -91,7 +91,10 @@ def test_bf16_predicts_close_to_float32_and_caches_float32_features(model, windo
 
 def test_flop_meter_matches_torch_count_of_the_linear_layers(model, windows):
     """The meter's linear products equal torch's own count (FlopCounterMode, from the aten calls);
-    attention adds 2 x 2 B H n_out L (D/H) per layer on top."""
+    attention adds 2 x 2 B H n_out L (D/H) per layer on top, which torch counts where it runs as
+    plain products (over at most _SHORT_KEYS keys) and, depending on its version, in SDPA."""
+    from testbed.predict.trajicl.model import _SHORT_KEYS
+
     pool = ExamplePool(capacity=500, n_agents=model.config.max_agents)
     pool.add(windows)
     pred = TrajICLPredictor(model=model, selection="pg_es", pool=pool)
@@ -103,7 +106,11 @@ def test_flop_meter_matches_torch_count_of_the_linear_layers(model, windows):
     linear = sum(2 * k[1] * k[2] * k[3] * c for k, c in meter.shapes.items() if k[0] == "linear")
     attention = sum(2 * k[1] * k[2] * k[3] * k[4] * c for k, c in meter.shapes.items() if k[0] == "bmm")
     assert meter.flops == linear + attention and attention > 0
-    assert counter.get_total_flops() in (linear, linear + attention)
+    dh = model.config.d_model // model.config.n_heads
+    keys = lambda k: k[4] if k[3] == dh else k[3]  # noqa: E731  ("bmm", B H, n_out, D/H, L) or (..., L, D/H)
+    plain = sum(2 * k[1] * k[2] * k[3] * k[4] * c for k, c in meter.shapes.items() if k[0] == "bmm" and keys(k) <= _SHORT_KEYS)
+    assert 0 < plain < attention
+    assert counter.get_total_flops() in (linear + plain, linear + attention)
     assert 0 < meter.network_s
     assert not hasattr(pred.model, "__dict__") or "encode_query" not in pred.model.__dict__  # unpatched
     assert matmul_limit_ms(meter.shapes, 1, repeats=1) > 0
