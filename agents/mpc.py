@@ -448,17 +448,24 @@ class PredictiveMPC(Agent):
         keep = (gap < reach + cfg.comfort + robot.v_max * robot.dt).any(axis=(1, 2))
         return P[keep], radii[keep]
 
-    def _mode_weights(self, people: np.ndarray, field: NavigationField | None = None,
-                      cv: bool = True) -> np.ndarray | None:
+    def _mode_weights(self, people: np.ndarray, field: NavigationField | None = None) -> np.ndarray | None:
         """Each (person, mode)'s share ``(n * K,)`` of its person's expected collisions (sums to 1 per
-        person) for ``mode_weights="density"`` and / or ``wall_modes="drop"`` (with the static
-        ``field``), and ``cv_mode`` (mode 0, the constant-velocity one, takes that share); None for 1/K each."""
+        person): with ``cv_mode``, mode 0 (the constant-velocity one :meth:`_people` put first) takes
+        that share and the predicted modes share the rest as :meth:`_predicted_mode_weights` says;
+        None for 1/K each."""
         cfg = self.config
         n, K = people.shape[:2]
-        if cv and cfg.cv_mode > 0 and K > 1:  # _people put the constant-velocity mode first
-            rest = self._mode_weights(people[:, 1:], field, cv=False)
-            rest = np.full((n, K - 1), 1.0 / (K - 1)) if rest is None else rest.reshape(n, K - 1)
-            return np.concatenate([np.full((n, 1), cfg.cv_mode), (1 - cfg.cv_mode) * rest], axis=1).reshape(n * K)
+        if not (cfg.cv_mode > 0 and K > 1):
+            return self._predicted_mode_weights(people, field)
+        rest = self._predicted_mode_weights(people[:, 1:], field)
+        rest = np.full((n, K - 1), 1.0 / (K - 1)) if rest is None else rest.reshape(n, K - 1)
+        return np.concatenate([np.full((n, 1), cfg.cv_mode), (1 - cfg.cv_mode) * rest], axis=1).reshape(n * K)
+
+    def _predicted_mode_weights(self, people: np.ndarray, field: NavigationField | None = None) -> np.ndarray | None:
+        """The shares ``(n * K,)`` of predicted modes for ``mode_weights="density"`` and / or
+        ``wall_modes="drop"`` (with the static ``field``); None for 1/K each."""
+        cfg = self.config
+        n, K = people.shape[:2]
         drop = cfg.wall_modes == "drop" and field is not None and K > 1 and n > 0
         if (cfg.mode_weights != "density" and not drop) or K == 1:
             return None

@@ -243,12 +243,12 @@ def evaluate_tracks(tracks: Tracks, predictors: dict[str, Predictor], *, file: s
     pool, queries = usable_windows(tracks, file, frac, t_obs, t_pred)
     if query_stride > 1:
         queries = queries.subset(np.isin(queries.t0, np.unique(queries.t0)[::query_stride]))
+    gt = queries.primary_future.astype(np.float64)
     results = []
     for name, predictor in predictors.items():
         t_start = time.perf_counter()
         pred = predict_queries(tracks, predictor, pool, queries, t_obs=t_obs, t_pred=t_pred,
                                progress=f"{Path(file).name} {name}" if progress else None)
-        gt = queries.primary_future.astype(np.float64)
         ade, fde = min_ade(pred, gt), min_fde(pred, gt)
         results.append(FileResult(str(file), paper_reference(file) or Path(file).stem, name,
                                   float(ade.mean()) if len(ade) else float("nan"),

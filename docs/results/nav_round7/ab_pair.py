@@ -6,7 +6,11 @@ collisions with McNemar's exact p.
 """
 import json
 import sys
-from math import comb
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
+
+from testbed.experiments.nav_compare import mcnemar_exact  # noqa: E402
 
 FIELDS = ("layout", "seed", "outcome", "appeared", "time_to_goal")
 
@@ -15,10 +19,6 @@ def load(path):
     rows = [json.loads(line) for line in open(path) if line.strip() and not line.startswith("#")]
     return {(r["layout"], r["seed"]): r for r in rows}
 
-
-def mcnemar(x, y):
-    n = x + y
-    return 1.0 if n == 0 else min(1.0, 2 * sum(comb(n, i) for i in range(min(x, y) + 1)) / 2 ** n)
 
 
 def main(argv):
@@ -39,7 +39,7 @@ def main(argv):
     gained = sum(a[k]["outcome"] != "success" and b[k]["outcome"] == "success" for k in ks)
     lost = sum(a[k]["outcome"] == "success" and b[k]["outcome"] != "success" for k in ks)
     print(f"outcomes differ in {sum(a[k]['outcome'] != b[k]['outcome'] for k in ks)}; B gains {gained} successes, "
-          f"loses {lost}; collisions only A {x}, only B {y} (McNemar p = {mcnemar(x, y):.2g})")
+          f"loses {lost}; collisions only A {x}, only B {y} (McNemar p = {mcnemar_exact(x, y):.2g})")
 
 
 if __name__ == "__main__":

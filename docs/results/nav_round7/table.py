@@ -6,11 +6,11 @@ and McNemar's exact p on the discordant ones. Run from the repository root:
     python docs/results/nav_round7/table.py
 """
 import csv
-from math import comb
 from pathlib import Path
 
 import numpy as np
 
+from testbed.experiments.nav_compare import mcnemar_exact
 from testbed.metrics import wilson_interval
 
 HERE = Path(__file__).parent
@@ -36,10 +36,6 @@ def cells(agent, visible, seeds, density=None):
     return {k[2:]: v for k, v in E.items()
             if k[0] == agent and k[1] == visible and k[4] in seeds and (density is None or k[3] == density)}
 
-
-def mcnemar(x, y):
-    n = x + y
-    return 1.0 if n == 0 else min(1.0, 2 * sum(comb(n, i) for i in range(min(x, y) + 1)) / 2 ** n)
 
 
 def boot(a, b, n=4000):
@@ -93,7 +89,7 @@ def main():
                       if t[k]["outcome"] == "success" and c[k]["outcome"] == "success"]
                 ttr = np.mean([p for p, _ in tt]) / np.mean([q for _, q in tt]) if tt else float("nan")
                 print(f"| {other} | {density or 'both'} | {len(ks)} | {100 * m:+.1f} pp [{100 * lo:+.1f}, {100 * hi:+.1f}] | "
-                      f"{r:.2f}x [{rlo:.2f}, {rhi:.2f}] | {x} / {y} ({mcnemar(x, y):.2g}) | {100 * (sa - sb):+.1f} pp | "
+                      f"{r:.2f}x [{rlo:.2f}, {rhi:.2f}] | {x} / {y} ({mcnemar_exact(x, y):.2g}) | {100 * (sa - sb):+.1f} pp | "
                       f"{ttr:.2f} ({len(tt)}) |")
 
 
