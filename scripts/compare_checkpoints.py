@@ -36,6 +36,12 @@ ORACLE = "oracle_es"
 STES top-32 re-ranked by similarity to the answer, then the model predicts with those examples): how
 much re-ranking the candidates could buy if the guide were perfect. Not a predictor one could run."""
 
+ORACLE_MODE = "oracle_mode_es"
+"""Diagnostic method: PG-ES guided by ONE of the model's own STES-pass modes, the one whose end point is
+nearest the true future's: what a perfect mode-score head (knowing which of its K modes is right)
+could buy over the literal PG-ES guide (all K modes). Not a predictor one could run."""
+ORACLES = (ORACLE, ORACLE_MODE)
+
 
 def _position_key(p) -> tuple[int, int]:
     """A position [m] to the micrometre, as a dictionary key."""
@@ -55,7 +61,8 @@ def _future_lookup(tracks, t_pred: int) -> dict:
     return out
 
 
-def _oracle_predictor(model, futures: dict, m: int):
+def _oracle_predictor(model, futures: dict, m: int, guide: str = ORACLE):
+    """guide: :data:`ORACLE` (the true future) or :data:`ORACLE_MODE` (the STES pass's mode nearest it)."""
     from testbed.predict.trajicl.predictor import TrajICLPredictor
 
     class OracleGuided(TrajICLPredictor):
@@ -64,15 +71,17 @@ def _oracle_predictor(model, futures: dict, m: int):
             return super()._predict_queries(*args, **kwargs)
 
         def _run(self, q_feat, q_tok_mask, index, origin):
-            pred, used = super()._run(q_feat, q_tok_mask, index, origin)
+            pred, used, probs = super()._run(q_feat, q_tok_mask, index, origin)
             if self._first_pass:  # the STES pass: hand PG-ES the answer as its guide
                 self._first_pass = False
                 for i, o in enumerate(origin):
                     gt = futures.get(_position_key(o))
                     if gt is not None:
+                        if guide == ORACLE_MODE:
+                            gt = pred[i, np.argmin(np.linalg.norm(pred[i, :, -1] - gt[-1], axis=-1))]
                         pred[i] = gt[None]
                         self.guided += 1
-            return pred, used
+            return pred, used, probs
 
     # one thread: the first-pass flag is per predictor, not per part of a split batch
     p = OracleGuided(model=model, selection="pg_es", num_examples=m, pg_candidates=max(32, 2 * m), threads=1)
@@ -94,18 +103,19 @@ def score_layout(checkpoints: dict[str, str], layout: EvalScene, cfg: Adaptation
         scene = resolve_scene(layout.spec)
         tracks = _simulate_with_tail(scene, cfg, cfg.seed + layout.seed)
         pool, _ = protocol_split(tracks, extract_windows(tracks, scene=scene.name), 0.8)
-        futures = _future_lookup(tracks, T_PRED) if ORACLE in methods else None
+        oracles = [m for m in methods if m in ORACLES]
+        futures = _future_lookup(tracks, T_PRED) if oracles else None
         for label, path in checkpoints.items():
             model, _ = load_checkpoint(path)
-            predictors = _predictors(model, pool, cfg, [m for m in methods if m != ORACLE])
-            if futures is not None:
-                predictors[ORACLE] = _oracle_predictor(model, futures, cfg.num_examples)
+            predictors = _predictors(model, pool, cfg, [m for m in methods if m not in ORACLES])
+            for name in oracles:
+                predictors[name] = _oracle_predictor(model, futures, cfg.num_examples, name)
             for r in evaluate_tracks(tracks, predictors, file=layout.name, query_stride=cfg.query_stride):
                 out[f"{label}:{r.predictor}"] = {"ids": [int(i) for i in r.query_ids],
                                                  "ade": list(map(float, r.per_query_ade)),
                                                  "fde": list(map(float, r.per_query_fde))}
-            if futures is not None:  # how many predicted rows got the answer as their guide
-                out[f"{label}:{ORACLE}"]["guided_rows"] = predictors[ORACLE].guided
+            for name in oracles:  # how many predicted rows got the answer (or its nearest mode) as guide
+                out[f"{label}:{name}"]["guided_rows"] = predictors[name].guided
     return {"per_query": out, "seconds": time.perf_counter() - t0}
 
 
@@ -127,11 +137,11 @@ def compare(parts: list[dict], labels: list[str], methods: tuple[str, ...]) -> d
     identity = {k: {"min_ade": summarise_errors(v["ade"], v["ids"]), "min_fde": summarise_errors(v["fde"], v["ids"])}
                 for k, v in merged.items()}
     pairs = [(f"{b}:{m}", f"{labels[0]}:{m}") for b in labels[1:] for m in methods]  # each against the first
-    pairs += [(f"{lab}:{a}", f"{lab}:{b}") for lab in labels for a in ("pg_es_min", "pg_es_max", "pg_es_likely", "pg_es_centroid")
+    pairs += [(f"{lab}:{a}", f"{lab}:{b}") for lab in labels for a in ("pg_es_min", "pg_es_max", "pg_es_likely", "pg_es_centroid", "pg_es_scored", "pg_es_top")
               for b in ("stes", "zero_shot") if a in methods and b in methods]
     pairs += [(f"{lab}:stes", f"{lab}:zero_shot") for lab in labels if "stes" in methods and "zero_shot" in methods]
-    pairs += [(f"{lab}:{ORACLE}", f"{lab}:{b}") for lab in labels for b in ("stes", "pg_es_min")
-              if ORACLE in methods and b in methods]
+    pairs += [(f"{lab}:{o}", f"{lab}:{b}") for lab in labels for o in ORACLES for b in ("stes", "pg_es_min")
+              if o in methods and b in methods]
     paired = [{"a": a, "b": b, "metric": "min_fde", **paired_difference(merged[a]["fde"], merged[b]["fde"],
                                                                         merged[a]["ids"])}
               for a, b in pairs if a in merged and b in merged]

@@ -87,7 +87,7 @@ def test_index_is_exact(n):
     np.testing.assert_allclose(val, np.sort(dense, 1)[:, -20:], atol=1e-9)
 
 
-def pg_es_loop(q, pred, cp, cf, reduce):
+def pg_es_loop(q, pred, cp, cf, reduce, probs=None):
     out = np.zeros(cp.shape[:2])
     for i in range(len(q)):
         per_k = []
@@ -107,19 +107,39 @@ def pg_es_loop(q, pred, cp, cf, reduce):
                         for j in range(pred.shape[1])) for k in range(pred.shape[1])]
             out[i] = per_k[int(np.argmax(dens))]
             continue
+        if reduce == "scored_similarity":  # the expected similarity under the mode probabilities
+            out[i] = sum(probs[i, k] * per_k[k] for k in range(pred.shape[1]))
+            continue
+        if reduce == "top_scored_similarity":  # the most probable mode's, alone
+            out[i] = per_k[int(np.argmax(probs[i]))]
+            continue
         out[i] = {"min_similarity": per_k.min(0), "max_similarity": per_k.max(0), "mean_similarity": per_k.mean(0)}[reduce]
     return out
 
 
 @pytest.mark.parametrize("reduce", ["min_similarity", "max_similarity", "mean_similarity", "likely_similarity",
-                                    "centroid_similarity"])
+                                    "centroid_similarity", "scored_similarity", "top_scored_similarity"])
 def test_pgs_against_loops(reduce):
     rng = np.random.default_rng(3)
     full = trajs(rng, 2 + 2 * 7, t=21)
     q, pred = full[:2, :9], np.stack([full[:2, 9:] + rng.normal(0, 0.3, (2, 12, 2)) for _ in range(4)], 1)
     cand = full[2:].reshape(2, 7, 21, 2)
-    got = pg_es_scores(q, pred, cand[:, :, :9], cand[:, :, 9:], reduce)
-    np.testing.assert_allclose(got, pg_es_loop(q, pred, cand[:, :, :9], cand[:, :, 9:], reduce), atol=1e-9)
+    probs = rng.dirichlet(np.ones(4), size=2)
+    got = pg_es_scores(q, pred, cand[:, :, :9], cand[:, :, 9:], reduce, mode_probs=probs)
+    np.testing.assert_allclose(got, pg_es_loop(q, pred, cand[:, :, :9], cand[:, :, 9:], reduce, probs), atol=1e-9)
+
+
+def test_scored_reductions_need_probabilities_of_the_right_shape():
+    rng = np.random.default_rng(6)
+    full = trajs(rng, 2 + 2 * 5, t=21)
+    q, pred = full[:2, :9], np.stack([full[:2, 9:]] * 3, 1)
+    cand = full[2:].reshape(2, 5, 21, 2)
+    with pytest.raises(ValueError, match="needs mode_probs"):
+        pg_es_scores(q, pred, cand[:, :, :9], cand[:, :, 9:], "scored_similarity")
+    with pytest.raises(ValueError, match="mode_probs has shape"):
+        pg_es_scores(q, pred, cand[:, :, :9], cand[:, :, 9:], "top_scored_similarity", mode_probs=np.ones((2, 4)) / 4)
+    uniform = pg_es_scores(q, pred, cand[:, :, :9], cand[:, :, 9:], "scored_similarity", mode_probs=np.ones((2, 3)) / 3)
+    np.testing.assert_allclose(uniform, pg_es_scores(q, pred, cand[:, :, :9], cand[:, :, 9:], "mean_similarity"))
 
 
 def test_pgs_reductions_differ_and_select_handles_empty_slots():

@@ -62,13 +62,13 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from testbed.experiments.adaptation import METHODS, AdaptationConfig, markdown_summary, run_adaptation
+    from testbed.experiments.adaptation import METHODS, OPTIONAL_METHODS, AdaptationConfig, markdown_summary, run_adaptation
     from testbed.cli.args import backend_from_args
 
     methods = METHODS if not args.methods else tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    unknown = [m for m in methods if m not in METHODS]
+    unknown = [m for m in methods if m not in METHODS + OPTIONAL_METHODS]
     if unknown:
-        raise UserError(f"--methods: unknown {unknown}; known: {', '.join(METHODS)}")
+        raise UserError(f"--methods: unknown {unknown}; known: {', '.join(METHODS + OPTIONAL_METHODS)}")
     # ranges of single options are checked by their argparse types (testbed.cli.args)
     if args.layouts + args.family_layouts < 1:
         raise UserError("--layouts and --family-layouts are both 0: nothing to evaluate")

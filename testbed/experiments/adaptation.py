@@ -12,6 +12,9 @@ the latest 20% are queries; examples are causal and hold no neighbour's future:
     random, stes, pg_es_min, pg_es_max     TrajICL with M examples chosen from the pool
     pg_es_mean                             PG-ES with the mean similarity over the K modes
     pg_es_centroid                         PG-ES guided by the mean of the K modes
+    pg_es_scored, pg_es_top                PG-ES guided by the modes weighted by the network's mode
+                                           scores / by its most probable mode (a checkpoint with a
+                                           mode-score head; not run by default)
     pg_es_min_pool2, pg_es_max_pool2       PG-ES over the whole pool, two iterations
     finetune_full, finetune_head           TrajICL's weights tuned on the same pool, then zero-shot
 
@@ -43,13 +46,15 @@ from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
 from testbed.pipeline.simulate import simulate_tracks
 
 __all__ = ["AdaptationConfig", "EvalScene", "evaluation_scenes", "evaluate_layout", "run_adaptation", "METHODS",
+           "OPTIONAL_METHODS",
            "markdown_summary", "GROUP_SEEDS", "GROUP_FAMILIES", "GROUP_GIVEN"]
 
 GROUP_SEEDS, GROUP_FAMILIES, GROUP_GIVEN = "unseen seeds", "unseen families", "given scenes"
 
 STOCHASTIC = ("cvm_s", "knn_stes", "mix", "random")
 """Methods that sample: scored at ``AdaptationConfig.seeds`` seeds, per-query errors averaged."""
-PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max", "pg_es_mean", "pg_es_centroid", "pg_es_min_pool2", "pg_es_max_pool2")
+PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max", "pg_es_mean", "pg_es_centroid", "pg_es_min_pool2", "pg_es_max_pool2",
+                          "pg_es_likely", "pg_es_scored", "pg_es_top")
          for b in ("stes", "zero_shot", "random", "mix", "finetune_full", "finetune_head")]
 """Paired per-identity differences reported (A minus B), where both were run."""
 METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max", "pg_es_mean",
@@ -57,6 +62,9 @@ METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_
 """``pg_es_{min,max}``: the STES top-32 re-ranked once; ``pg_es_{min,max}_pool2``: the whole pool
 re-ranked, two iterations (the paper's ablation); min / max = the two readings of "minimum over K"
 (least similar mode / closest mode)."""
+OPTIONAL_METHODS = ("pg_es_likely", "pg_es_scored", "pg_es_top")
+"""Known to ``--methods`` but not run by default: PG-ES guided by the densest mode, and the two
+readings that need a checkpoint with a mode-score head (``TrajICLConfig.mode_scores``)."""
 POOL_FRACTIONS = (0.05, 0.1, 0.2, 0.5, 1.0)
 EXAMPLE_COUNTS = (0, 2, 4, 8, 16)
 
@@ -136,6 +144,8 @@ def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods, seed: in
         "pg_es_mean": lambda: _trajicl(model, "pg_es", m, seed, "mean_similarity"),
         "pg_es_likely": lambda: _trajicl(model, "pg_es", m, seed, "likely_similarity"),
         "pg_es_centroid": lambda: _trajicl(model, "pg_es", m, seed, "centroid_similarity"),
+        "pg_es_scored": lambda: _trajicl(model, "pg_es", m, seed, "scored_similarity"),
+        "pg_es_top": lambda: _trajicl(model, "pg_es", m, seed, "top_scored_similarity"),
         "pg_es_min_pool2": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity", 0, 2),
         "pg_es_max_pool2": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity", 0, 2),
         "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed,
@@ -278,7 +288,11 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
     from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
 
     checkpoint = str(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
-    read_checkpoint_header(checkpoint)  # a missing or damaged file is a UserError before any job starts
+    header = read_checkpoint_header(checkpoint)  # a missing or damaged file is a UserError before any job starts
+    scored = [m for m in methods if m in ("pg_es_scored", "pg_es_top")]
+    if scored and not header.get("config", {}).get("mode_scores", False):
+        raise UserError(f"methods {scored} need a checkpoint with a mode-score head (config mode_scores = true); "
+                        f"{checkpoint} has none")
     if threads < 1:
         raise UserError(f"threads must be >= 1, got {threads}")
     methods = tuple(methods)

@@ -33,6 +33,7 @@ from testbed.predict.modes import mode_likelihoods
 
 __all__ = [
     "PG_ES_REDUCTIONS",
+    "SCORED_REDUCTIONS",
     "mse_matrix",
     "minmax_normalise",
     "stes_scores",
@@ -43,7 +44,10 @@ __all__ = [
     "top_m",
 ]
 
-PG_ES_REDUCTIONS = ("min_similarity", "max_similarity", "mean_similarity", "likely_similarity", "centroid_similarity")
+PG_ES_REDUCTIONS = ("min_similarity", "max_similarity", "mean_similarity", "likely_similarity", "centroid_similarity",
+                    "scored_similarity", "top_scored_similarity")
+SCORED_REDUCTIONS = ("scored_similarity", "top_scored_similarity")
+"""The reductions over K that need each mode's probability from the network (``mode_probs``)."""
 CHUNK_ELEMS = 8_000_000  # bound on temporary elements per block of work
 _SMALL_PRODUCT = 1 << 22
 """Matrix products up to this many multiply-adds use numpy's own loops instead of OpenBLAS: above a
@@ -156,7 +160,8 @@ def stes_select(query_past: np.ndarray, pool_past: np.ndarray, m: int) -> np.nda
 
 
 def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray, cand_future: np.ndarray,
-               reduce: str = "min_similarity", cand_valid: np.ndarray | None = None) -> np.ndarray:
+               reduce: str = "min_similarity", cand_valid: np.ndarray | None = None,
+               mode_probs: np.ndarray | None = None) -> np.ndarray:
     """Prediction-guided similarity of each query's candidates.
 
     query_past: ``(Q, T_OBS, 2)`` world [m]; pred: ``(Q, K, T_PRED, 2)`` world [m];
@@ -164,7 +169,10 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
     cand_valid: ``(Q, C)`` bool, False = empty slot (excluded from normalisation, score -inf).
     For each mode k, S_k = norm(S_p) + norm(S_v) of [past, pred_k] vs [past_e, future_e] over the 21
     steps (normalised over the valid candidates of that query and mode); then min, max or mean over K,
-    or the most likely mode's; or S of the mean of the K modes (``"centroid_similarity"``).
+    or the most likely mode's by the modes' density; or S of the mean of the K modes
+    (``"centroid_similarity"``); or, with ``mode_probs`` ``(Q, K)`` (each row summing to 1, e.g. a
+    mode-score head's softmax), the probability-weighted mean over K (``"scored_similarity"``) or the
+    most probable mode's S (``"top_scored_similarity"``).
     Returns ``(Q, C)`` float64.
     """
     if reduce not in PG_ES_REDUCTIONS:
@@ -184,8 +192,16 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
         cand_valid = np.asarray(cand_valid, dtype=bool)
         if cand_valid.shape != (Q, C):
             raise ValueError(f"pg_es_scores: cand_valid has shape {cand_valid.shape}, expected {(Q, C)}")
+    if reduce in SCORED_REDUCTIONS:
+        if mode_probs is None:
+            raise ValueError(f"pg_es_scores: reduce={reduce!r} needs mode_probs (the network's mode scores)")
+        mode_probs = np.asarray(mode_probs, dtype=np.float64)
+        if mode_probs.shape != (Q, K):
+            raise ValueError(f"pg_es_scores: mode_probs has shape {mode_probs.shape}, expected {(Q, K)}")
     if reduce == "centroid_similarity":
         y, K = y.mean(axis=1, keepdims=True), 1  # one guide: the mean of the modes
+    elif reduce == "top_scored_similarity":
+        y, K = y[np.arange(Q), np.argmax(mode_probs, axis=1)][:, None], 1  # one guide: the most probable mode
     ref = q[:, None, -1:, :]  # (Q, 1, 1, 2): MSEs are translation invariant; small coordinates keep
     # the |a|^2 + |b|^2 - 2 a.b expansion below accurate to ~1e-12 m^2
     full_q = np.concatenate([np.broadcast_to(q[:, None] - ref, (Q, K) + q.shape[1:]), y - ref], axis=2)  # (Q, K, T, 2)
@@ -195,8 +211,10 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
     valid = None if cand_valid is None else cand_valid[:, None, :]
     sk = (minmax_normalise(1.0 / (1.0 + _batched_mse(qp, cpos)), valid)
           + minmax_normalise(1.0 / (1.0 + _batched_mse(qv, cvel)), valid))  # (Q, K, C)
-    if reduce in ("mean_similarity", "centroid_similarity"):
+    if reduce in ("mean_similarity", "centroid_similarity", "top_scored_similarity"):
         return sk.mean(axis=1)
+    if reduce == "scored_similarity":
+        return np.einsum("qk,qkc->qc", mode_probs, sk)
     if reduce == "likely_similarity":
         likely = np.argmax(mode_likelihoods(y), axis=1)  # (Q,)
         return sk[np.arange(Q), likely]
@@ -213,7 +231,8 @@ def _batched_mse(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def pg_es_select(query_past: np.ndarray, pred: np.ndarray, cand_index: np.ndarray, pool_past: np.ndarray,
-               pool_future: np.ndarray, m: int, reduce: str = "min_similarity") -> np.ndarray:
+               pool_future: np.ndarray, m: int, reduce: str = "min_similarity",
+               mode_probs: np.ndarray | None = None) -> np.ndarray:
     """Re-rank candidates (e.g. the STES top-C) by PG-ES and keep the top ``m``.
 
     cand_index: ``(Q, C)`` int pool indices, -1 = empty slot; pool_past ``(P, T_OBS, 2)``,
@@ -231,7 +250,8 @@ def pg_es_select(query_past: np.ndarray, pred: np.ndarray, cand_index: np.ndarra
     if cand_index.shape[1] == 0 or len(pool_past) == 0:
         return np.full((cand_index.shape[0], 0 if cand_index.shape[1] == 0 else min(m, cand_index.shape[1])),
                        -1, np.int64)
-    s = pg_es_scores(query_past, pred, pool_past[safe], pool_future[safe], reduce, cand_valid=valid)
+    s = pg_es_scores(query_past, pred, pool_past[safe], pool_future[safe], reduce, cand_valid=valid,
+                     mode_probs=mode_probs)
     local = top_m(s, m)
     chosen = np.take_along_axis(cand_index, local, axis=1)
     ok = np.take_along_axis(valid, local, axis=1)

@@ -63,6 +63,11 @@ class TrajICLConfig:
         queries from one instant encodes each person once instead of once per window that holds
         them (``encode_query(..., agents=...)``): 50 people at 8 agents per window, 8x fewer
         temporal sequences. The primary's tokens are the same in both frames.
+    mode_scores: add a mode-score head (:class:`~testbed.predict.trajicl.model.ModeScoreHead`) that
+        gives each of the K modes a logit of being the one nearest the true future (not in the
+        paper, whose winner-takes-all modes carry no probabilities). It reads the network's output
+        without a gradient into it, so the predicted modes are the same with or without it; PG-ES
+        can then take its guide from the likely modes (``pg_reduce="scored_similarity"``).
     k_modes, t_obs, t_pred: output modes and window lengths (the paper's 20, 9, 12).
     """
 
@@ -83,6 +88,7 @@ class TrajICLConfig:
     max_agents: int = 16
     example_token_stride: int = 1
     temporal_frame: str = "primary"
+    mode_scores: bool = False
     k_modes: int = K_MODES
     t_obs: int = T_OBS
     t_pred: int = T_PRED

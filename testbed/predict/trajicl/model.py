@@ -37,7 +37,7 @@ __all__ = [
     "TrajICL", "TrajICLOutput", "winner_takes_all_loss", "count_parameters", "TransformerLayer",
     "TransformerStack", "PositionMLP", "RelativeContextPositionEncoding", "similarity_rank_encoding", "slot_ranks",
     "TrajectoryEmbedding", "last_observed", "SocialPositionEncoding", "first_slots", "TrajectoryEncoder",
-    "InContextPredictor", "MultiModalDecoder",
+    "InContextPredictor", "MultiModalDecoder", "ModeScoreHead", "winner_index",
 ]
 
 
@@ -437,15 +437,55 @@ class MultiModalDecoder(nn.Module):
         return out * self.scale
 
 
+class ModeScoreHead(nn.Module):
+    """Logits ``(B, K)`` of each mode being the one nearest the true future, from the future tokens
+    ``(B, T_PRED, D)`` and the decoded modes ``(B, K, T_PRED, 2)`` centred [m].
+
+    Each mode's score sees the window's context (the tokens, normalised and averaged over the
+    steps), the mode's own shape (divided by coord_scale_m) and which head made it: logit_k =
+    MLP(context + shape_k + head_k). Both inputs are detached: the head learns to read the network's
+    output and never changes it.
+    """
+
+    def __init__(self, config: TrajICLConfig, hidden: int = 64) -> None:
+        super().__init__()
+        self.scale = config.coord_scale_m
+        self.norm = nn.LayerNorm(config.d_model)
+        self.context = nn.Linear(config.d_model, hidden)
+        self.shape = nn.Linear(2 * config.t_pred, hidden)
+        self.head = nn.Parameter(torch.zeros(config.k_modes, hidden))
+        self.out = nn.Sequential(nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, 1, bias=False))  # a shared bias cancels in the softmax
+
+    def forward(self, future_tokens: torch.Tensor, modes: torch.Tensor) -> torch.Tensor:
+        context = self.context(self.norm(future_tokens.detach()).mean(dim=1))  # (B, H)
+        shape = self.shape(modes.detach().flatten(2) / self.scale)  # (B, K, H)
+        return self.out(context[:, None] + shape + self.head).squeeze(-1)  # (B, K)
+
+
+def mode_errors(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``(B, K)`` mean L2 error [m] over the steps of each mode of ``pred`` ``(B, K, T, 2)`` to ``target`` ``(B, T, 2)``."""
+    return torch.linalg.vector_norm(pred - target[:, None], dim=-1).mean(dim=-1)
+
+
+def winner_index(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` index of the mode with the lowest :func:`mode_errors`: the mode winner-takes-all
+    trains, and the mode-score head's label."""
+    return mode_errors(pred, target).argmin(dim=1)
+
+
 # -- the network -----------------------------------------------------------------------------------
 
 
 @dataclass
 class TrajICLOutput:
-    """pred: ``(B, K, T_PRED, 2)`` centred futures [m]; loss: WTA loss (scalar) when a target was given."""
+    """pred: ``(B, K, T_PRED, 2)`` centred futures [m]; loss: WTA loss (scalar) when a target was given;
+    mode_logits ``(B, K)`` and score_loss (cross-entropy against :func:`winner_index`, scalar, with a
+    target) when the network has a mode-score head. ``loss`` includes ``score_loss``."""
 
     pred: torch.Tensor
     loss: torch.Tensor | None = None
+    mode_logits: torch.Tensor | None = None
+    score_loss: torch.Tensor | None = None
 
 
 def winner_takes_all_loss(pred: torch.Tensor, target: torch.Tensor, relax: float = 0.0) -> torch.Tensor:
@@ -456,7 +496,7 @@ def winner_takes_all_loss(pred: torch.Tensor, target: torch.Tensor, relax: float
     ``(1 - relax)`` x the best mode's error + ``relax`` x the mean error of the other K - 1 modes,
     which keeps every mode near the data instead of only the winner.
     """
-    error = torch.linalg.vector_norm(pred - target[:, None], dim=-1).mean(dim=-1)  # (B, K)
+    error = mode_errors(pred, target)  # (B, K)
     best = error.min(dim=1).values
     if relax == 0.0 or error.shape[1] == 1:
         return best.mean()
@@ -479,6 +519,7 @@ class TrajICL(nn.Module):
         self.rcpe = RelativeContextPositionEncoding(config) if config.use_rcpe else None
         self.icl = InContextPredictor(config)
         self.decoder = MultiModalDecoder(config)
+        self.scores = ModeScoreHead(config) if config.mode_scores else None
 
     def encode_query(self, query: torch.Tensor, query_mask: torch.Tensor,
                      agents: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -542,10 +583,12 @@ class TrajICL(nn.Module):
         return feat.view(B, M, T, self.config.d_model)  # (B, M, T, D)
 
     def predict_from_features(self, query_feat: torch.Tensor, query_token_mask: torch.Tensor,
-                              ex_feat: torch.Tensor, ex_rel: torch.Tensor, ex_valid: torch.Tensor) -> torch.Tensor:
+                              ex_feat: torch.Tensor, ex_rel: torch.Tensor, ex_valid: torch.Tensor,
+                              with_scores: bool = False):
         """Encoded query ``(B, T, D)`` + mask ``(B, T)``, example features ``(B, M, T, D)`` (or only the
         S read steps, ``(B, M, S, D)``: :meth:`example_read_tokens`), ex_rel ``(B, M, 2)`` [m], ex_valid
-        ``(B, M)`` -> futures ``(B, K, T_PRED, 2)`` centred [m]."""
+        ``(B, M)`` -> futures ``(B, K, T_PRED, 2)`` centred [m]; with_scores: ``(futures, mode logits
+        (B, K))``, the logits None without a mode-score head."""
         B, M = ex_valid.shape
         S = len(self.config.example_token_steps)
         if ex_feat.shape[2] == query_feat.shape[1]:
@@ -562,13 +605,22 @@ class TrajICL(nn.Module):
             ex_feat = ex_feat + offset[:, :, None]
         ex_token_mask = ex_valid[:, :, None].expand(B, M, S)  # (B, M, S)
         future = self.icl(query_feat, query_token_mask, ex_feat, ex_token_mask)  # (B, T_PRED, D)
-        return self.decoder(future)
+        pred = self.decoder(future)
+        if not with_scores:
+            return pred
+        return pred, (None if self.scores is None else self.scores(future, pred))
 
     def forward(self, batch: TrajICLBatch, wta_relax: float = 0.0) -> TrajICLOutput:
         """Predictions of a batch, and its :func:`winner_takes_all_loss` (relaxed by ``wta_relax``)
-        when the batch has targets."""
+        plus the mode-score head's cross-entropy when the batch has targets."""
         query_feat, query_token_mask = self.encode_query(batch.query, batch.query_mask)
-        pred = self.predict_from_features(query_feat, query_token_mask, self.example_features(batch),
-                                          batch.ex_rel, batch.ex_valid)
-        loss = None if batch.target is None else winner_takes_all_loss(pred, batch.target, wta_relax)
-        return TrajICLOutput(pred=pred, loss=loss)
+        pred, logits = self.predict_from_features(query_feat, query_token_mask, self.example_features(batch),
+                                                  batch.ex_rel, batch.ex_valid, with_scores=True)
+        if batch.target is None:
+            return TrajICLOutput(pred=pred, mode_logits=logits)
+        loss = winner_takes_all_loss(pred, batch.target, wta_relax)
+        score_loss = None
+        if logits is not None:
+            score_loss = F.cross_entropy(logits, winner_index(pred.detach(), batch.target))
+            loss = loss + score_loss
+        return TrajICLOutput(pred=pred, loss=loss, mode_logits=logits, score_loss=score_loss)

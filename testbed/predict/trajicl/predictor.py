@@ -68,7 +68,7 @@ from testbed.predict.baselines import fill_past
 from testbed.predict.examples import trained_with_masked_neighbour_futures
 from testbed.predict.pool import ExamplePool
 from testbed.predict.protocol import check_inputs
-from testbed.predict.selection import PG_ES_REDUCTIONS, pg_es_select, random_select
+from testbed.predict.selection import PG_ES_REDUCTIONS, SCORED_REDUCTIONS, pg_es_select, random_select
 from testbed.predict.trajicl.checkpoint import load_checkpoint
 from testbed.predict.trajicl.model import TrajICL
 
@@ -140,6 +140,9 @@ class TrajICLPredictor:
             self.checkpoint = path
         else:
             self.meta, self.checkpoint = {}, None
+        if pg_reduce in SCORED_REDUCTIONS and model.scores is None:
+            raise UserError(f"TrajICLPredictor: pg_reduce={pg_reduce!r} needs a checkpoint with a mode-score head "
+                            f"(config mode_scores = true); {self.checkpoint or 'the given model'} has none")
         self.trained_with_masked_neighbour_futures = trained_with_masked_neighbour_futures(self.meta)
         """False for checkpoints trained before examples lost their neighbours' futures (they still
         load and run; their examples are masked now, which they were not trained for)."""
@@ -166,6 +169,10 @@ class TrajICLPredictor:
         self.last_examples: tuple[np.ndarray, np.ndarray] | None = None
         """(query slot rows ``(B,)``, pool indices ``(B, M)`` least..most similar, -1 empty) of the
         latest :meth:`predict`: the in-context examples each query was predicted with."""
+        self.last_mode_probs: np.ndarray | None = None
+        """``(N, K)`` probability of each returned mode of the latest :meth:`predict` (softmax of the
+        mode-score head; rows of pedestrians not predicted hold 1 / K), or None when the network has
+        no mode-score head."""
 
     def _precision(self):
         """The arithmetic the network runs in: bfloat16 autocast for ``quantize="bf16"``."""
@@ -206,6 +213,8 @@ class TrajICLPredictor:
             keep[sel] = True
             observed = observed & keep
         targets = np.nonzero(observed)[0]
+        scored = self.model.scores is not None
+        self.last_mode_probs = np.full((N, self.k), 1.0 / self.k) if scored else None
         if len(targets) == 0:
             return out
         queries = observed_batch(past, mask, n_max=self.model.config.max_agents, radius=self.radius,
@@ -224,8 +233,10 @@ class TrajICLPredictor:
             else:
                 results = list(thread_pool("trajicl", len(parts)).map(lambda a: self._predict_queries(*a, one_thread=True),
                                                                       args))
-            out[targets[sl]] = np.concatenate([pred for pred, _ in results])
-            chosen.extend(idx for _, idx in results)
+            out[targets[sl]] = np.concatenate([pred for pred, _, _ in results])
+            chosen.extend(idx for _, idx, _ in results)
+            if scored:
+                self.last_mode_probs[targets[sl]] = np.concatenate([probs for _, _, probs in results])
         self.last_examples = (targets, np.concatenate(chosen))
         return out
 
@@ -253,9 +264,10 @@ class TrajICLPredictor:
             return self.model.encode_query(q, qm, who)
 
     def _predict_queries(self, q_feat: torch.Tensor, q_tok_mask: torch.Tensor, origin: np.ndarray,
-                         filled: np.ndarray, m: int, index, one_thread: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                         filled: np.ndarray, m: int, index, one_thread: bool = False) -> tuple:
         """One part of an encoded batch -> (``(B, K, T_PRED, 2)`` world [m], the examples of its last
-        pass ``(B, M)``). m: examples per query (0: zero-shot); index: the pool's STESIndex for STES /
+        pass ``(B, M)``, mode probabilities ``(B, K)`` or None: :meth:`_run`). m: examples per query
+        (0: zero-shot); index: the pool's STESIndex for STES /
         PG-ES; one_thread: run torch on one thread (a worker thread of a split batch)."""
         if one_thread:
             torch.set_num_threads(1)  # this thread's own count: the caller's is unchanged
@@ -267,21 +279,23 @@ class TrajICLPredictor:
             c = self.pg_candidates if self.selection == "pg_es" else m
             c = len(self.pool) if c == 0 else c
             cand = index.select(filled, c)  # (B, <=c) least..most similar
-            pred, used = self._run(q_feat, q_tok_mask, cand[:, -m:], origin)
+            pred, used, probs = self._run(q_feat, q_tok_mask, cand[:, -m:], origin)
             if self.selection == "stes":
-                return pred, used
+                return pred, used, probs
             step = max(1, 4096 // max(1, cand.shape[1]))  # queries per pg_es_select call: bounded memory
             for _ in range(self.pg_iterations):  # pool views: pg_es_select converts only the candidates
                 chosen = np.concatenate([pg_es_select(filled[s:s + step], pred[s:s + step], cand[s:s + step],
-                                                    self.pool.past, self.pool.future, m, self.pg_reduce)
+                                                    self.pool.past, self.pool.future, m, self.pg_reduce,
+                                                    None if probs is None else probs[s:s + step])
                                          for s in range(0, len(cand), step)])
-                pred, used = self._run(q_feat, q_tok_mask, chosen, origin)
-            return pred, used
+                pred, used, probs = self._run(q_feat, q_tok_mask, chosen, origin)
+            return pred, used, probs
 
     def _run(self, q_feat: torch.Tensor, q_tok_mask: torch.Tensor, index: np.ndarray,
-             origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Network on encoded queries with pool examples ``index`` ``(B, m)`` (-1 empty, least..most
-        similar) -> (world predictions ``(B, K, T_PRED, 2)``, the examples ``(B, M)`` as used)."""
+        similar) -> (world predictions ``(B, K, T_PRED, 2)``, the examples ``(B, M)`` as used, each
+        mode's probability ``(B, K)`` from the mode-score head or None without one)."""
         B = q_feat.shape[0]
         M = self.num_examples if index.shape[1] else 0
         if index.shape[1] < M:  # pool smaller than M: empty slots go first (least similar end)
@@ -299,10 +313,11 @@ class TrajICLPredictor:
             # primaries' last observed positions of the used entries only (pool.origin copies them all)
             ex_origin = self.pool.past[index[valid], -1].astype(np.float64)
             ex_rel[valid] = ex_origin - np.broadcast_to(origin[:, None], (B, M, 2))[valid]
-        pred = self.model.predict_from_features(
+        pred, logits = self.model.predict_from_features(
             q_feat, q_tok_mask, torch.from_numpy(feat).to(self.device), torch.from_numpy(ex_rel).to(self.device),
-            torch.from_numpy(valid).to(self.device))
-        return pred.float().cpu().numpy().astype(np.float64) + origin[:, None, None, :], index
+            torch.from_numpy(valid).to(self.device), with_scores=True)
+        probs = None if logits is None else torch.softmax(logits.float(), dim=-1).cpu().numpy().astype(np.float64)
+        return pred.float().cpu().numpy().astype(np.float64) + origin[:, None, None, :], index, probs
 
     def encode_pool(self) -> int:
         """Encode every pool entry whose features are not cached yet (e.g. right after the pool was

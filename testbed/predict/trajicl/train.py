@@ -276,7 +276,16 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
     source (:class:`InMemory` or :class:`ShardStream`), which calls ``prepare`` on every block it
     builds."""
     trainable = model.parameters()
-    if stage.freeze_encoder:
+    if stage.mode_scores_only:
+        if model.scores is None:
+            raise UserError("StageConfig.mode_scores_only: the model has no mode-score head "
+                            "(TrajICLConfig.mode_scores = false; scripts/add_mode_scores.py adds one)")
+        for p in model.parameters():
+            p.requires_grad_(False)
+        trainable = list(model.scores.parameters())
+        for p in trainable:
+            p.requires_grad_(True)
+    elif stage.freeze_encoder:
         for p in list(model.embedding.parameters()) + list(model.encoder.parameters()):
             p.requires_grad_(False)
         trainable = [p for p in model.parameters() if p.requires_grad]
@@ -331,11 +340,12 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
         lr = lr_at(stage, step)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        loss = model(batch, wta_relax=stage.wta_relax).loss
+        out = model(batch, wta_relax=stage.wta_relax)
+        loss = out.score_loss if stage.mode_scores_only else out.loss
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable if stage.freeze_encoder else model.parameters(),
-                                                         config.grad_clip))
+        frozen = stage.freeze_encoder or stage.mode_scores_only
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable if frozen else model.parameters(), config.grad_clip))
         optimizer.step()
         running += loss.item()
         n_running += 1

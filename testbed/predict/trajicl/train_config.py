@@ -46,6 +46,10 @@ class StageConfig:
         winner-takes-all, :func:`~testbed.predict.trajicl.model.winner_takes_all_loss`; 0: plain WTA).
         With plain WTA only the best of the K modes learns, and the typical mode can be worse than
         constant velocity (docs/navigation.md, round 5).
+    mode_scores_only: train only the mode-score head (``TrajICLConfig.mode_scores``) on the
+        cross-entropy of its logits against the winning mode; every other weight stays as it is, so
+        the predictions do not change. Warm-start from a trained checkpoint with the head added
+        (``scripts/add_mode_scores.py``).
     """
 
     steps: int
@@ -60,9 +64,10 @@ class StageConfig:
     pg_es_candidates: int = 32
     pg_es_reduce: str = "min_similarity"
     wta_relax: float = 0.0
+    mode_scores_only: bool = False
 
     def __post_init__(self) -> None:
-        from testbed.predict.selection import PG_ES_REDUCTIONS
+        from testbed.predict.selection import PG_ES_REDUCTIONS, SCORED_REDUCTIONS
 
         if not 0.0 <= self.wta_relax < 1.0:
             raise UserError(f"StageConfig.wta_relax must be in [0, 1), got {self.wta_relax}")
@@ -73,6 +78,9 @@ class StageConfig:
                             f"{self.num_examples}")
         if self.pg_es_reduce not in PG_ES_REDUCTIONS:
             raise UserError(f"StageConfig.pg_es_reduce must be one of {PG_ES_REDUCTIONS}, got {self.pg_es_reduce!r}")
+        if self.pg_es_reduce in SCORED_REDUCTIONS:
+            raise UserError(f"StageConfig.pg_es_reduce={self.pg_es_reduce!r} needs mode scores, which training "
+                            "examples are not chosen with; use one of the other reductions")
         for name in ("steps", "batch_size"):
             if getattr(self, name) < 1:
                 raise UserError(f"StageConfig.{name} must be >= 1, got {getattr(self, name)}")
