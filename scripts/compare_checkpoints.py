@@ -137,7 +137,7 @@ def compare(parts: list[dict], labels: list[str], methods: tuple[str, ...]) -> d
     identity = {k: {"min_ade": summarise_errors(v["ade"], v["ids"]), "min_fde": summarise_errors(v["fde"], v["ids"])}
                 for k, v in merged.items()}
     pairs = [(f"{b}:{m}", f"{labels[0]}:{m}") for b in labels[1:] for m in methods]  # each against the first
-    pairs += [(f"{lab}:{a}", f"{lab}:{b}") for lab in labels for a in ("pg_es_min", "pg_es_max", "pg_es_likely", "pg_es_centroid", "pg_es_scored", "pg_es_top", "pg_es_voted", "pg_es_top_voted")
+    pairs += [(f"{lab}:{a}", f"{lab}:{b}") for lab in labels for a in ("pg_es_min", "pg_es_max", "pg_es_likely", "pg_es_centroid", "pg_es_scored", "pg_es_top")
               for b in ("stes", "zero_shot") if a in methods and b in methods]
     pairs += [(f"{lab}:stes", f"{lab}:zero_shot") for lab in labels if "stes" in methods and "zero_shot" in methods]
     pairs += [(f"{lab}:{o}", f"{lab}:{b}") for lab in labels for o in ORACLES for b in ("stes", "pg_es_min")

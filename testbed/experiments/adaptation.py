@@ -146,8 +146,6 @@ def _predictors(model, pool: WindowSet, cfg: AdaptationConfig, methods, seed: in
         "pg_es_centroid": lambda: _trajicl(model, "pg_es", m, seed, "centroid_similarity"),
         "pg_es_scored": lambda: _trajicl(model, "pg_es", m, seed, "scored_similarity"),
         "pg_es_top": lambda: _trajicl(model, "pg_es", m, seed, "top_scored_similarity"),
-        "pg_es_voted": lambda: _trajicl(model, "pg_es", m, seed, "voted_similarity"),
-        "pg_es_top_voted": lambda: _trajicl(model, "pg_es", m, seed, "top_voted_similarity"),
         "pg_es_min_pool2": lambda: _trajicl(model, "pg_es", m, seed, "min_similarity", 0, 2),
         "pg_es_max_pool2": lambda: _trajicl(model, "pg_es", m, seed, "max_similarity", 0, 2),
         "finetune_full": lambda: _trajicl(finetune(model, pool, steps=cfg.finetune_steps, seed=seed,

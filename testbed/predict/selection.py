@@ -45,11 +45,9 @@ __all__ = [
 ]
 
 PG_ES_REDUCTIONS = ("min_similarity", "max_similarity", "mean_similarity", "likely_similarity", "centroid_similarity",
-                    "scored_similarity", "top_scored_similarity", "voted_similarity", "top_voted_similarity")
+                    "scored_similarity", "top_scored_similarity")
 SCORED_REDUCTIONS = ("scored_similarity", "top_scored_similarity")
 """The reductions over K that need each mode's probability from the network (``mode_probs``)."""
-VOTED_REDUCTIONS = ("voted_similarity", "top_voted_similarity")
-"""The reductions that take each mode's probability from the candidates' own futures (:func:`candidate_votes`)."""
 CHUNK_ELEMS = 8_000_000  # bound on temporary elements per block of work
 _SMALL_PRODUCT = 1 << 22
 """Matrix products up to this many multiply-adds use numpy's own loops instead of OpenBLAS: above a
@@ -161,21 +159,6 @@ def stes_select(query_past: np.ndarray, pool_past: np.ndarray, m: int) -> np.nda
     return top_m(stes_scores(query_past, pool_past), m)
 
 
-def candidate_votes(pred: np.ndarray, cand_future: np.ndarray, cand_valid: np.ndarray | None,
-                    bandwidth: float = 0.5) -> np.ndarray:
-    """``(Q, K)`` share of each predicted mode ``pred`` ``(Q, K, T, 2)`` in the candidates' futures
-    ``(Q, C, T, 2)`` [m]: sum over the valid candidates of exp(-d^2 / (2 bandwidth^2)), d the mean
-    distance [m] between the mode and the candidate's future over the steps, normalised per query
-    (uniform where no candidate is near any mode)."""
-    d = np.linalg.norm(pred[:, :, None] - cand_future[:, None], axis=-1).mean(axis=-1)  # (Q, K, C)
-    w = np.exp(-0.5 * (d / bandwidth) ** 2)
-    if cand_valid is not None:
-        w = w * cand_valid[:, None, :]
-    votes = w.sum(axis=-1)
-    total = votes.sum(axis=1, keepdims=True)
-    return np.where(total > 0, votes / np.where(total > 0, total, 1.0), 1.0 / pred.shape[1])
-
-
 def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray, cand_future: np.ndarray,
                reduce: str = "min_similarity", cand_valid: np.ndarray | None = None,
                mode_probs: np.ndarray | None = None) -> np.ndarray:
@@ -209,10 +192,7 @@ def pg_es_scores(query_past: np.ndarray, pred: np.ndarray, cand_past: np.ndarray
         cand_valid = np.asarray(cand_valid, dtype=bool)
         if cand_valid.shape != (Q, C):
             raise ValueError(f"pg_es_scores: cand_valid has shape {cand_valid.shape}, expected {(Q, C)}")
-    if reduce in VOTED_REDUCTIONS:
-        mode_probs = candidate_votes(y, cf, cand_valid)
-        reduce = "scored_similarity" if reduce == "voted_similarity" else "top_scored_similarity"
-    elif reduce in SCORED_REDUCTIONS:
+    if reduce in SCORED_REDUCTIONS:
         if mode_probs is None:
             raise ValueError(f"pg_es_scores: reduce={reduce!r} needs mode_probs (the network's mode scores)")
         mode_probs = np.asarray(mode_probs, dtype=np.float64)
