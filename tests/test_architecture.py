@@ -40,6 +40,7 @@ MAX_LINES = 600
 LONG_MODULES = {
     "testbed/scene/toml_format.py": "the file format's reference (about 170 lines of docstring) lives with its parser",
     "testbed/sim/simulator.py": "the step loop and the people's behaviour state machine, one concept (about 640 lines)",
+    "testbed/predict/trajicl/model.py": "the whole network in one file, top to bottom, as nanoGPT's model.py (about 630 lines)",
 }
 
 
