@@ -4,6 +4,8 @@ query window ──embed──encoder──┐
                                 ├─ in-context predictor ── K heads ── (B, K, T_PRED, 2) centred [m]
 examples ──embed──encoder──(+RCPE +SRPE)┘
 
+optional: a mode-score head on the in-context predictor's output -> (B, K) logits (``mode_scores``)
+
 encoder = temporal layers per agent ── (+ token positions in the primary's frame, if
           ``temporal_frame = "agent"``) ── social layers
 

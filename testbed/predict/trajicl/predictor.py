@@ -8,7 +8,9 @@ predict(past, mask) for everyone observed now:
    - ``"pg_es"``: predict with the STES top-M, then re-rank the STES top-``pg_candidates`` (0: the
      whole pool) by
      prediction-guided similarity (``pg_reduce``: ``"min_similarity"`` = the paper's literal
-     "minimum over K", ``"max_similarity"`` = the closest mode) and predict again; repeated
+     "minimum over K", ``"max_similarity"`` = the closest mode, and the other readings of
+     :data:`~testbed.predict.selection.PG_ES_REDUCTIONS`; ``"scored_similarity"`` and
+     ``"top_scored_similarity"`` need a network with a mode-score head) and predict again; repeated
      ``pg_iterations`` times (1-3);
    - ``"random"``: M uniform pool windows (a baseline);
    - ``"none"``, or an empty pool: zero-shot (no examples);
