@@ -53,8 +53,10 @@ GROUP_SEEDS, GROUP_FAMILIES, GROUP_GIVEN = "unseen seeds", "unseen families", "g
 
 STOCHASTIC = ("cvm_s", "knn_stes", "mix", "random")
 """Methods that sample: scored at ``AdaptationConfig.seeds`` seeds, per-query errors averaged."""
+SCORED_METHODS = ("pg_es_scored", "pg_es_top")
+"""The methods that need a checkpoint with a mode-score head (``TrajICLConfig.mode_scores``)."""
 PAIRS = [(a, b) for a in ("pg_es_min", "pg_es_max", "pg_es_mean", "pg_es_centroid", "pg_es_min_pool2", "pg_es_max_pool2",
-                          "pg_es_likely", "pg_es_scored", "pg_es_top")
+                          "pg_es_likely", *SCORED_METHODS)
          for b in ("stes", "zero_shot", "random", "mix", "finetune_full", "finetune_head")]
 """Paired per-identity differences reported (A minus B), where both were run."""
 METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_es_min", "pg_es_max", "pg_es_mean",
@@ -62,7 +64,7 @@ METHODS = ("cv", "cvm_s", "knn_stes", "mix", "zero_shot", "random", "stes", "pg_
 """``pg_es_{min,max}``: the STES top-32 re-ranked once; ``pg_es_{min,max}_pool2``: the whole pool
 re-ranked, two iterations (the paper's ablation); min / max = the two readings of "minimum over K"
 (least similar mode / closest mode)."""
-OPTIONAL_METHODS = ("pg_es_likely", "pg_es_scored", "pg_es_top")
+OPTIONAL_METHODS = ("pg_es_likely", *SCORED_METHODS)
 """Known to ``--methods`` but not run by default: PG-ES guided by the densest mode, and the two
 readings that need a checkpoint with a mode-score head (``TrajICLConfig.mode_scores``)."""
 POOL_FRACTIONS = (0.05, 0.1, 0.2, 0.5, 1.0)
@@ -289,7 +291,7 @@ def run_adaptation(checkpoint: str | Path | None, cfg: AdaptationConfig, out_dir
 
     checkpoint = str(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
     header = read_checkpoint_header(checkpoint)  # a missing or damaged file is a UserError before any job starts
-    scored = [m for m in methods if m in ("pg_es_scored", "pg_es_top")]
+    scored = [m for m in methods if m in SCORED_METHODS]
     if scored and not header.get("config", {}).get("mode_scores", False):
         raise UserError(f"methods {scored} need a checkpoint with a mode-score head (config mode_scores = true); "
                         f"{checkpoint} has none")

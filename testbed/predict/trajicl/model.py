@@ -456,7 +456,8 @@ class ModeScoreHead(nn.Module):
         self.context = nn.Linear(config.d_model, hidden)
         self.shape = nn.Linear(2 * config.t_pred, hidden)
         self.head = nn.Parameter(torch.zeros(config.k_modes, hidden))
-        self.out = nn.Sequential(nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, 1, bias=False))  # a shared bias cancels in the softmax
+        # no bias on the last layer: one shared by every mode cancels in the softmax
+        self.out = nn.Sequential(nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, 1, bias=False))
 
     def forward(self, future_tokens: torch.Tensor, modes: torch.Tensor) -> torch.Tensor:
         context = self.context(self.norm(future_tokens.detach()).mean(dim=1))  # (B, H)

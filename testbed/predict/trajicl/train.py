@@ -289,6 +289,7 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
         for p in list(model.embedding.parameters()) + list(model.encoder.parameters()):
             p.requires_grad_(False)
         trainable = [p for p in model.parameters() if p.requires_grad]
+    frozen = stage.freeze_encoder or stage.mode_scores_only  # some weights stay as they are
     optimizer = torch.optim.AdamW(trainable, lr=stage.lr, weight_decay=config.weight_decay)
     state_path = out_dir / f"state_stage{stage_id}.safetensors"
     guide = None  # PG-ES examples: the model this stage starts from, frozen, copied before a saved state loads
@@ -344,7 +345,6 @@ def _run_stage(stage_id: int, stage: StageConfig, model: TrajICL, make_source: C
         loss = out.score_loss if stage.mode_scores_only else out.loss
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        frozen = stage.freeze_encoder or stage.mode_scores_only
         grad_norm = float(torch.nn.utils.clip_grad_norm_(trainable if frozen else model.parameters(), config.grad_clip))
         optimizer.step()
         running += loss.item()
