@@ -11,7 +11,10 @@ Examples::
 
 Episodes run as independent jobs (``--backend local|ray|serial``); every backend gives the same
 records. An episode that fails is listed at the end; the outputs hold the episodes that finished
-and the command exits with status 1.
+and the command exits with status 1. Each finished episode is appended to ``OUT/progress.jsonl``
+at once, so a stopped sweep (Ctrl-C, a killed job) loses nothing: the same command run again runs
+only the episodes still missing (and the failed ones), and ``--merge`` reads a stopped folder too.
+A rerun with other settings into the same folder is refused; ``--fresh`` starts over.
 """
 
 from __future__ import annotations
@@ -77,6 +80,9 @@ def register(sub) -> None:
                    help="people the robot observes, the nearest within sensor range (default 16; 64 in --preset standard)")
     p.add_argument("--out", default="runs/eval_nav", help="output folder (default runs/eval_nav)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--fresh", action="store_true",
+                   help="run every episode again, discarding the episodes --out's progress.jsonl holds "
+                        "(default: resume, running only the episodes it does not hold)")
     p.add_argument("--pool-study", action="store_true",
                    help="instead of the sweep: what the online pool buys (mpc_trajicl with the pool prefilled "
                         "with --pool-warmups seconds of the scene's history, and TrajICL zero-shot; collision "
@@ -124,7 +130,21 @@ def run(args) -> int:
     cfg = sweep_config(args)
     _check_checkpoint(cfg)
     _check_layouts(cfg)
-    records, report = eval_nav.run_episodes(cfg, progress=not args.no_progress, backend=backend_from_args(args))
+    from testbed.experiments.episode_log import EpisodeLog
+
+    backend = backend_from_args(args)
+    log = EpisodeLog.open(args.out, cfg, fresh=args.fresh)
+    jobs = cfg.jobs()
+    wanted, resumed = len(jobs), sum(eval_nav.episode_key(j) in log.done for j in jobs)
+    if resumed:
+        print(f"resuming: {resumed} of {wanted} episodes are already in {log.path} ({wanted - resumed} to run; "
+              "--fresh runs them all again)")
+    try:
+        records, report = eval_nav.run_episodes(cfg, progress=not args.no_progress, backend=backend, log=log)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: {len(log.done)} finished episodes are kept in {log.path}; run the same command "
+              "again to go on", file=sys.stderr)
+        return 130
     if records:
         summary = eval_nav.write_outputs(records, cfg, args.out)
         print(eval_nav.markdown_table(summary["by_density"]))

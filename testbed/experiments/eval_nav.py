@@ -20,7 +20,8 @@ fails is reported at the end and the others go on (:func:`run_episodes`).
   ``results.json`` (aggregates per agent x density over layouts and per agent x layout x density,
   with Wilson 95 % intervals for the rates), ``collision_rate.png``, ``time_to_goal.png``,
   ``prediction_error.png`` (online minADE/minFDE against pool size), and the targets check at
-  medium density (:func:`targets_check`).
+  medium density (:func:`targets_check`). ``testbed eval-nav`` also appends every finished episode
+  to ``progress.jsonl`` as it goes, and resumes from it (:mod:`testbed.experiments.episode_log`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import numpy as np
 
 from testbed.errors import UserError
 from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
+from testbed.experiments.episode_log import EpisodeLog, episode_key
 from testbed.experiments.report import markdown_table as table_lines
 
 __all__ = [
@@ -257,12 +259,6 @@ def run_episode(layout: str, density: float, seed: int, agent: str, *, visible: 
             "errors": errors}
 
 
-def _episode_key(job: dict) -> str:
-    """``agent@visible/layout/density=1/seed=3``: names one episode in reports."""
-    return (f"{job['agent']}@{'visible' if job['visible'] else 'invisible'}/{job['layout']}/"
-            f"density={job['density']:g}/seed={job['seed']}")
-
-
 def _episode_job(job: dict, common: dict) -> dict:
     """One episode of the sweep (a :func:`testbed.parallel.run_jobs` job): :func:`run_episode`'s record.
 
@@ -280,23 +276,30 @@ def episode_jobs(cfg: EvalNavConfig) -> list[Job]:
     """The sweep's episodes as jobs, in :meth:`EvalNavConfig.jobs` order (key: agent@visibility/layout/density/seed)."""
     common = {"time_limit": cfg.time_limit, "n_max": cfg.n_max, "pool_warmup_s": cfg.pool_warmup_s,
               "checkpoint": cfg.checkpoint, "env_overrides": dict(cfg.env), "fast_path": cfg.fast_path}
-    return [Job(_episode_key(j), _episode_job, (j, common)) for j in cfg.jobs()]
+    return [Job(episode_key(j), _episode_job, (j, common)) for j in cfg.jobs()]
 
 
-def run_episodes(cfg: EvalNavConfig, *, progress: bool = True,
-                 backend: Backend | str = "local") -> tuple[list[dict], RunReport]:
+def run_episodes(cfg: EvalNavConfig, *, progress: bool = True, backend: Backend | str = "local",
+                 log: EpisodeLog | None = None) -> tuple[list[dict], RunReport]:
     """Run every episode of ``cfg`` on ``backend`` (see :func:`testbed.parallel.run_jobs`).
 
     A backend without ``workers`` takes ``cfg.workers`` (None: the CPUs). A failed episode does not
-    stop the others.
-    Returns the records of the finished episodes in job order (never completion order) and the report
-    (``report.failures`` lists the episodes that did not finish).
+    stop the others. log: skip the episodes it holds and append each new one as it finishes
+    (:class:`~testbed.experiments.episode_log.EpisodeLog`; a stopped sweep resumes from it).
+    Returns the records of the finished episodes in job order (never completion order), those of
+    the log included, and the report of the episodes run now (``report.failures`` lists the
+    episodes that did not finish).
     """
     backend = Backend.of(backend)
     if backend.workers is None and cfg.workers is not None:
         backend = dataclasses.replace(backend, workers=cfg.workers)
-    report = run_jobs(episode_jobs(cfg), backend, progress="eval-nav episodes" if progress else None)
-    return list(report.results.values()), report
+    jobs = episode_jobs(cfg)
+    done = log.done if log is not None else {}
+    on_result = (lambda _key, record: log.append(record)) if log is not None else None
+    report = run_jobs([j for j in jobs if j.key not in done], backend,
+                      progress="eval-nav episodes" if progress else None, on_result=on_result)
+    found = log.done if log is not None else report.results  # the log's records carry their code
+    return [found[j.key] for j in jobs if j.key in found], report
 
 
 def run_sweep(cfg: EvalNavConfig, progress: bool = True, backend: Backend | str = "local") -> list[dict]:
@@ -469,13 +472,20 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
 
 
 def merge_records(folders: list[str | Path]) -> tuple[list[dict], EvalNavConfig]:
-    """The episodes of several sweep outputs (each folder's ``episodes.jsonl``), later folders
+    """The episodes of several sweep outputs (each folder's progress log, which also holds a stopped
+    run's episodes, or its ``episodes.jsonl`` when it has none), later folders
     replacing earlier ones' records of the same episode, and a config describing their union."""
     from agents import AGENTS
+
+    from testbed.experiments.episode_log import PROGRESS, read_records
 
     found: dict[tuple, dict] = {}
     for folder in folders:
         path = Path(folder) / "episodes.jsonl"
+        if (Path(folder) / PROGRESS).exists():  # every episode run into the folder, a stopped run's too
+            for r in read_records(Path(folder) / PROGRESS):
+                found[(r["agent"], r["visible"], r["layout"], r["density"], r["seed"])] = r
+            continue
         if not path.exists():
             raise UserError(f"--merge: {path} does not exist (a folder written by testbed eval-nav)")
         with open(path) as fh:
@@ -485,7 +495,12 @@ def merge_records(folders: list[str | Path]) -> tuple[list[dict], EvalNavConfig]
                     found[(r["agent"], r["visible"], r["layout"], r["density"], r["seed"])] = r
                 except (ValueError, KeyError) as err:
                     raise UserError(f"{path}:{n}: not an episode record ({err})") from None
-    records = list(found.values())
+    agent_at, layout_at = ({}, {})
+    for agent, _, layout, _, _ in found:
+        agent_at.setdefault(agent, len(agent_at))
+        layout_at.setdefault(layout, len(layout_at))
+    # the order of EvalNavConfig.jobs (a log holds its episodes in completion order)
+    records = [found[k] for k in sorted(found, key=lambda k: (agent_at[k[0]], not k[1], layout_at[k[2]], k[3], k[4]))]
     if not records:
         raise UserError(f"--merge: no episodes in {', '.join(map(str, folders))}")
     vis = {r["visible"] for r in records if not AGENTS.get(r["agent"], AGENTS["goal_seeker"]).privileged_future}
