@@ -112,11 +112,6 @@ class MPCConfig:
     cv_mode: with predicted modes (K > 1), each person gets one more mode, first: their constant-velocity
     extrapolation (the last estimated velocity), with this share of their expected collisions and
     proximity; the predicted modes share the rest (0: none, the default).
-    w_flow / flow_sigma [m]: keeping to the flow around the robot: ``w_flow`` x, per step (discounted),
-    the sum over people of exp(-d^2 / 2 sigma^2) x |v_robot - v_person|^2 / v_max^2, d the distance
-    between the robot and the person's mode-mean position at the step's end, v their velocities over
-    the step; walking against a stream, or standing in one, costs; walking with it does not
-    (0: none, the default).
     patch_resolution: cell [m] of the
     observation's occupancy patch (for the observation-only field). substeps: instants per step at
     which clearance to people is checked (0: exact closest approach along the step).
@@ -156,8 +151,6 @@ class MPCConfig:
     wall_modes: str = "keep"
     mode_wall_clearance: float = 0.1
     cv_mode: float = 0.0
-    w_flow: float = 0.0
-    flow_sigma: float = 1.0
     substeps: int = 0
     patch_resolution: float = 0.25
 
@@ -591,22 +584,8 @@ class PredictiveMPC(Agent):
         if len(people):
             collision, proximity, near = self._people_costs(X, alive, people, radii, mode_w)
         collision, near = collision + wall_collision, near + wall_near
-        flow = self._flow_cost(X, V, alive, people) if cfg.w_flow and len(people) else np.zeros(S)
         # smoothness
         dv = np.concatenate([V[:, :1] - vel, np.diff(V, axis=1)], axis=1)
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
         return {"goal": goal_cost, "obstacle": obstacle_cost, "spawn": spawn_cost, "collision": cfg.w_collision * collision,
-                "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near,
-                "flow": cfg.w_flow * flow}
-
-    def _flow_cost(self, X: np.ndarray, V: np.ndarray, alive: np.ndarray, people: np.ndarray) -> np.ndarray:
-        """Discounted flow mismatch ``(S,)`` of the samples (see ``MPCConfig.w_flow``)."""
-        cfg, robot = self.config, self.robot
-        H = V.shape[1]
-        mean = people.mean(axis=1).transpose(1, 0, 2)  # (H+1, n, 2) mode-mean positions
-        vp = np.diff(mean, axis=0) / robot.dt  # (H, n, 2)
-        d2 = ((X[:, 1:, None] - mean[None, 1:]) ** 2).sum(-1)  # (S, H, n)
-        near = np.exp(-d2 / (2.0 * cfg.flow_sigma ** 2))
-        mismatch = ((V[:, :, None] - vp[None]) ** 2).sum(-1) / robot.v_max ** 2  # (S, H, n)
-        per_step = (near * mismatch).sum(-1) * alive  # (S, H)
-        return (per_step * cfg.discount ** np.arange(H)).sum(axis=1)
+                "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near}
