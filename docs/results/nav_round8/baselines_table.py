@@ -1,0 +1,46 @@
+"""ORCA and the PPO policy at 50 seeds of the standard preset (seeds 0-19 from session 10's run,
+docs/results/nav_standard_all_agents; seeds 20-49 this round, the same code), against TrajICL-MPC
+(round 7's episodes, docs/results/nav_round7) on the same episodes, both visibilities. Rates with
+Wilson 95 % intervals; paired differences by testbed.experiments.nav_compare. Run from the
+repository root:
+
+    python docs/results/nav_round8/baselines_table.py > docs/results/nav_round8/baselines_table.md
+"""
+import csv
+from pathlib import Path
+
+from testbed.experiments.nav_compare import comparison_table, paired_comparisons
+from testbed.metrics import wilson_interval
+
+SEEDS = range(0, 50)
+FILES = {"orca": ["docs/results/nav_standard_all_agents/episodes.csv", "docs/results/nav_round8/episodes_orca_ppo_seeds20-49_both.csv"],
+         "mpc_trajicl": sorted(Path("docs/results/nav_round7").glob("episodes_trajicl_*.csv"))}
+FILES["ppo"] = FILES["orca"]
+
+
+def load() -> list[dict]:
+    found = {}
+    for agent, files in FILES.items():
+        for f in files:
+            for r in csv.DictReader(open(f)):
+                if r["agent"] != agent or int(r["seed"]) not in SEEDS:
+                    continue
+                rec = {**r, "visible": r["visible"] == "True", "density": float(r["density"]), "seed": int(r["seed"]),
+                       "time_to_goal": float(r["time_to_goal"] or "nan")}
+                found[(agent, rec["visible"], r["layout"], rec["density"], rec["seed"])] = rec
+    return list(found.values())
+
+
+records = load()
+print(f"# ORCA and PPO against TrajICL-MPC, seeds {SEEDS.start}-{SEEDS.stop - 1} of the standard preset\n")
+print("| agent | robot | episodes | collision [Wilson 95%] | success [Wilson 95%] |")
+print("|---|---|---|---|---|")
+for agent in FILES:
+    for visible in (False, True):
+        rs = [r for r in records if r["agent"] == agent and r["visible"] == visible]
+        c, s = sum(r["outcome"] == "collision" for r in rs), sum(r["outcome"] == "success" for r in rs)
+        (clo, chi), (slo, shi) = wilson_interval(c, len(rs)), wilson_interval(s, len(rs))
+        print(f"| {agent} | {'visible' if visible else 'invisible'} | {len(rs)} | {100 * c / len(rs):.1f}% "
+              f"[{100 * clo:.1f}, {100 * chi:.1f}] | {100 * s / len(rs):.1f}% [{100 * slo:.1f}, {100 * shi:.1f}] |")
+print("\n## Paired on the same episodes\n")
+print(comparison_table(paired_comparisons(records, pairs=(("mpc_trajicl", "orca"), ("mpc_trajicl", "ppo")))))
