@@ -76,6 +76,15 @@ MODE_WEIGHTS = ("uniform", "density")
 WALL_MODES = ("keep", "drop")
 
 
+def first_per_cell(points: np.ndarray, cell: float) -> np.ndarray:
+    """Indices, ascending, of the first of ``points`` ``(n, 2)`` [m] in each ``cell`` x ``cell`` square
+    of the grid through the origin (|coordinate| / cell < 2**31)."""
+    c = np.floor(points / cell).astype(np.int64)
+    # one int64 key per cell: np.unique over rows (axis=0) sorts a structured view, ~10x slower
+    _, first = np.unique((c[:, 0] << 32) + c[:, 1], return_index=True)
+    return np.sort(first)
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """Settings of :class:`PredictiveMPC` (costs as in the module docstring).
@@ -345,8 +354,7 @@ class PredictiveMPC(Agent):
             idx = np.flatnonzero(ok)
             togo = field.goal_distance(x1[idx])
             order = idx[np.lexsort((togo, h_new[idx]))]  # fewest collisions, then nearest the goal
-            _, first = np.unique(np.floor(x1[order] / 0.1).astype(np.int64), axis=0, return_index=True)
-            keep = order[np.sort(first)][:cfg.search_beam]
+            keep = order[first_per_cell(x1[order], 0.1)][:cfg.search_beam]
             parent = keep // A
             seq = np.concatenate([seq[parent], acts[keep % A][:, None]], axis=1)
             x, hits = x1[keep], h_new[keep]

@@ -8,9 +8,12 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from agents import (AGENTS, GoalSeeker, MapKnowledge, MPCConfig, PatchField, PredictiveMPC, RobotModel,
                     SocialForceRobot, make_agent, make_agent_predictor)
+from agents.mpc import first_per_cell
 from testbed import T_OBS, T_PRED
 from testbed.env import CrowdNavEnv, PredictionWrapper
 from testbed.errors import UserError
@@ -165,6 +168,22 @@ def test_density_weights_discount_an_outlying_mode():
     assert costs("density", 15) > costs("uniform", 15)
     with pytest.raises(ValueError, match="mode_weights"):
         MPCConfig(mode_weights="softmax")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-50, 50), st.floats(-50, 50)), min_size=1, max_size=40),
+       st.sampled_from([0.1, 0.5, 1.0]))
+def test_first_per_cell_agrees_with_a_loop_over_the_points(xy, cell):
+    """The beam search's de-duplication keeps the first point of each grid cell, in order; negative
+    coordinates and points on cell edges included (the brute-force reference: a set of seen cells)."""
+    points = np.array(xy, float)
+    points[len(points) // 2:] = np.round(points[len(points) // 2:] / cell) * cell  # some on edges
+    seen, expected = set(), []
+    for i, p in enumerate(points):
+        key = tuple(np.floor(p / cell).astype(np.int64))
+        if key not in seen:
+            seen.add(key), expected.append(i)
+    assert first_per_cell(points, cell).tolist() == expected
 
 
 def test_search_finds_the_fewest_collisions_of_a_brute_force_enumeration(room):
