@@ -1,6 +1,7 @@
-"""ORCA and the PPO policy at 50 seeds of the standard preset (seeds 0-19 from session 10's run,
-docs/results/nav_standard_all_agents; seeds 20-49 this round, the same code), against TrajICL-MPC
-(round 7's episodes, docs/results/nav_round7) on the same episodes, both visibilities. Rates with
+"""ORCA and the PPO policy at 90 seeds of the standard preset (seeds 0-19 from session 10's run,
+docs/results/nav_standard_all_agents; seeds 20-49 in session 15 and 50-99 in session 16, the same
+code), against TrajICL-MPC (round 7's episodes, docs/results/nav_round7, seeds 0-89) on the same
+episodes, both visibilities (ORCA's and PPO's seeds 90-99 wait for TrajICL-MPC's). Rates with
 Wilson 95 % intervals; paired differences by testbed.experiments.nav_compare. Run from the
 repository root:
 
@@ -12,8 +13,9 @@ from pathlib import Path
 from testbed.experiments.nav_compare import comparison_table, paired_comparisons
 from testbed.metrics import wilson_interval
 
-SEEDS = range(0, 50)
-FILES = {"orca": ["docs/results/nav_standard_all_agents/episodes.csv", "docs/results/nav_round8/episodes_orca_ppo_seeds20-49_both.csv"],
+SEEDS = range(0, 90)
+FILES = {"orca": ["docs/results/nav_standard_all_agents/episodes.csv", "docs/results/nav_round8/episodes_orca_ppo_seeds20-49_both.csv",
+                  "docs/results/nav_round8/episodes_orca_ppo_seeds50-99_both.csv"],
          "mpc_trajicl": sorted(Path("docs/results/nav_round7").glob("episodes_trajicl_*.csv"))}
 FILES["ppo"] = FILES["orca"]
 
