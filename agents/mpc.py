@@ -68,7 +68,6 @@ import numpy as np
 from agents.base import Agent, RobotModel
 from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
 from agents.motion import ReachFilter, clearances, descent_direction
-from testbed import T_PRED
 
 __all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS", "WALL_MODES"]
 
@@ -89,7 +88,8 @@ def first_per_cell(points: np.ndarray, cell: float) -> np.ndarray:
 class MPCConfig:
     """Settings of :class:`PredictiveMPC` (costs as in the module docstring).
 
-    horizon: planning steps H (<= T_PRED = 12; each ``dt`` = 0.4 s). speed_levels: nonzero speeds of
+    horizon: planning steps H (each ``dt`` = 0.4 s; the predictions must cover them: the predictors'
+        T_PRED = 12, longer only from a longer privileged future, ``future_steps``). speed_levels: nonzero speeds of
     the lattice (v_max * i / speed_levels). headings: lattice directions (holonomic). turn_rates:
     lattice turn rates in [-omega_max, omega_max] (unicycle, odd keeps 0). switch_steps: steps of the
     lattice control before a two-segment sample follows the goal field. perturbed: warm-start
@@ -164,8 +164,8 @@ class MPCConfig:
     patch_resolution: float = 0.25
 
     def __post_init__(self) -> None:
-        if not 1 <= self.horizon <= T_PRED:
-            raise ValueError(f"MPCConfig.horizon: expected 1..{T_PRED} steps, got {self.horizon!r}")
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise ValueError(f"MPCConfig.horizon: expected an integer >= 1 steps, got {self.horizon!r}")
         for name in ("speed_levels", "headings", "turn_rates", "max_modes"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"MPCConfig.{name}: expected an integer >= 1, got {getattr(self, name)!r}")

@@ -392,7 +392,9 @@ def test_registry_errors_and_missing_predictions():
     with pytest.raises(KeyError, match="PredictionWrapper"):
         PredictiveMPC(RobotModel()).act(obs)
     with pytest.raises(ValueError, match="horizon"):
-        MPCConfig(horizon=T_PRED + 1)
+        MPCConfig(horizon=0)
+    with pytest.raises(ValueError, match="predictions cover 12 steps, horizon is 13"):
+        PredictiveMPC(RobotModel(), MPCConfig(horizon=T_PRED + 1)).act(_head_on_observation())
 
 
 def test_mpc_oracle_on_the_invisible_env(room):

@@ -7,6 +7,7 @@ import pytest
 import testbed.env  # noqa: F401  (registers the ids)
 from env_scenes import CORRIDOR, GALLERY, GALLERY_SEAT, write_scene
 from testbed import T_OBS, T_PRED
+from testbed.config import ConfigError
 from testbed.env import CrowdNavEnv, PredictionWrapper
 from testbed.metrics import min_ade, min_fde
 from testbed.predict import make_predictor
@@ -127,15 +128,34 @@ def test_oracle_gets_the_true_future(gallery, corridor):
         PredictionWrapper(CrowdNavEnv(scene=corridor), make_predictor("oracle")).reset(seed=0)
 
 
-def test_privileged_future_is_what_then_happens(gallery):
-    env = CrowdNavEnv(scene=gallery, robot_visible=False, privileged_future=True)
+@pytest.mark.parametrize("future_steps", [T_PRED, 18])
+def test_privileged_future_is_what_then_happens(gallery, future_steps):
+    env = CrowdNavEnv(scene=gallery, robot_visible=False, privileged_future=True, future_steps=future_steps)
     trace = run(env, 20, seed=5, options=GALLERY_SEAT)
     assert len(trace) == 21
     _, info = trace[2]
+    assert info["privileged_future"].shape[1] == future_steps
     for slot, pid in enumerate(info["ped_ids"]):
-        for h in range(1, min(T_PRED, len(trace) - 3) + 1):
+        for h in range(1, min(future_steps, len(trace) - 3) + 1):
             crowd = trace[2 + h][1]["privileged_crowd"]
             hit = np.flatnonzero(crowd.ids == pid)
             assert info["privileged_future_mask"][slot, h - 1] == (pid >= 0 and len(hit) == 1)
             if len(hit):
                 np.testing.assert_allclose(info["privileged_future"][slot, h - 1], crowd.positions[hit[0]], atol=1e-5)
+
+
+def test_a_longer_look_ahead_changes_neither_the_crowd_nor_the_oracle(gallery):
+    """future_steps only runs the simulator further ahead: with the robot standing still, the same seed
+    gives the same crowd and the same oracle predictions (the first T_PRED steps). (A moving robot's
+    collision-free body then sits elsewhere in pymunk's space, which perturbs the crowd at float level,
+    presumably through the order of pymunk's spatial index: 7e-5 m after 46 steps in one corridor
+    episode. Pair look-ahead runs with look-ahead runs.)"""
+    traces = [run(PredictionWrapper(CrowdNavEnv(scene=gallery, robot_visible=False, privileged_future=True,
+                                                future_steps=f), make_predictor("oracle")),
+                  12, seed=3, options=GALLERY_SEAT) for f in (T_PRED, 20)]
+    for (obs_a, info_a), (obs_b, info_b) in zip(*traces):
+        np.testing.assert_array_equal(info_a["privileged_crowd"].positions, info_b["privileged_crowd"].positions)
+        np.testing.assert_array_equal(obs_a["ped_future_pred"], obs_b["ped_future_pred"])
+        np.testing.assert_array_equal(info_a["privileged_future"], info_b["privileged_future"][:, :T_PRED])
+    with pytest.raises(ConfigError, match="future_steps"):
+        CrowdNavEnv(scene=gallery, robot_visible=False, privileged_future=True, future_steps=T_PRED - 1)

@@ -172,3 +172,33 @@ def test_planner_ab_takes_the_standard_presets_settings():
     assert episode_settings("standard", checkpoint="x.safetensors")["checkpoint"] == "x.safetensors"
     with pytest.raises(ValueError, match="PLANNER_AB_PRESET='fast'"):
         episode_settings("fast")
+
+
+def test_planner_ab_look_ahead_is_the_oracles_whole_true_future(corridor, monkeypatch):
+    """PLANNER_AB_LOOKAHEAD: the env looks further ahead (the preset's overrides kept), the planner
+    reads every true future step, and a bad value or a non-oracle agent is named."""
+    from agents import PredictiveMPC
+    from testbed.experiments import planner_ab
+
+    assert planner_ab._lookahead("mpc_oracle", None) is None and planner_ab._lookahead("mpc_oracle", "20") == 20
+    with pytest.raises(ValueError, match="needs an oracle agent"):
+        planner_ab._lookahead("mpc_cv", "20")
+    with pytest.raises(ValueError, match="PLANNER_AB_LOOKAHEAD='8'"):
+        planner_ab._lookahead("mpc_oracle", "8")
+    from testbed.experiments import eval_nav
+
+    seen, act, make_env = [], PredictiveMPC.act, eval_nav.make_episode_env
+
+    def act_and_record(self, obs):
+        seen.append((obs["ped_future_pred"].shape[1:3], self.config.horizon))
+        return act(self, obs)
+
+    def make_and_record(*args, **kwargs):
+        seen.append(kwargs["env_overrides"])
+        return make_env(*args, **kwargs)
+
+    monkeypatch.setattr(PredictiveMPC, "act", act_and_record)
+    monkeypatch.setattr(eval_nav, "make_episode_env", make_and_record)
+    out = planner_ab.run("mpc_oracle", [corridor], 1.0, 1, "horizon=20", preset="standard", lookahead=20)
+    assert out and seen[0] == {"avoid_sources": True, "future_steps": 20}
+    assert len(seen) > 2 and all(s == ((1, 20), 20) for s in seen[1:])

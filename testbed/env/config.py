@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from testbed import T_PRED
 from testbed.config import ConfigError, config_from_mapping
 from testbed.env.perception import PerceptionConfig
 from testbed.metrics import DISCOMFORT_DISTANCE
@@ -90,7 +91,9 @@ class ObservationConfig:
     """What the robot observes: the ``n_max`` nearest people (with ``perception``'s range, occlusion,
     noise and dropouts), an occupancy patch of ``patch_cells`` x ``patch_cells`` cells of
     ``patch_resolution`` [m], ``n_rays`` obstacle rays of ``ray_range`` [m], and with
-    ``privileged_future`` the people's true futures (for the oracle; needs an invisible robot)."""
+    ``privileged_future`` the people's true futures over the next ``future_steps`` steps (for the
+    oracle; needs an invisible robot; at least the predictors' T_PRED = 12, more for a planner that
+    looks further ahead than any predictor)."""
 
     n_max: int = 16
     patch_cells: int = 32
@@ -98,6 +101,7 @@ class ObservationConfig:
     n_rays: int = 16
     ray_range: float = 6.0
     privileged_future: bool = False
+    future_steps: int = T_PRED
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
 
     def __post_init__(self) -> None:
@@ -105,6 +109,8 @@ class ObservationConfig:
             _need(self, getattr(self, name) > 0, name, "a value > 0")
         for name in ("n_max", "patch_cells", "n_rays"):
             _need(self, isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "an integer >= 1")
+        _need(self, isinstance(self.future_steps, int) and self.future_steps >= T_PRED, "future_steps",
+              f"an integer >= T_PRED = {T_PRED}")
 
 
 FLAT_ARGUMENTS = {
@@ -113,7 +119,7 @@ FLAT_ARGUMENTS = {
     **{n: ("robot", n) for n in ("kinematics", "v_max", "omega_max", "goal_radius")},
     "robot_radius": ("robot", "radius"), "robot_visible": ("robot", "visible"),
     **{n: ("observation", n) for n in ("n_max", "patch_cells", "patch_resolution", "n_rays", "ray_range",
-                                       "privileged_future", "perception")},
+                                       "privileged_future", "future_steps", "perception")},
 }
 """The keyword arguments of :class:`CrowdNavEnv` (and ``gymnasium.make``) that name one field of a
 group: ``v_max=1.5`` is ``robot={"v_max": 1.5}``."""

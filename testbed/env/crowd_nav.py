@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from testbed import T_OBS, T_PRED
+from testbed import T_OBS
 from testbed.env.config import FLAT_ARGUMENTS, CrowdNavConfig, ObservationConfig, RewardConfig, RobotConfig, TaskConfig
 from testbed.env.perception import PeopleFrame, Perception, TrackHistory
 from testbed.env.static_map import StaticMap
@@ -164,9 +164,9 @@ class CrowdNavEnv(gym.Env):
     perceived this step, ids / measured positions / radii), num_present; at reset also start, goal,
     shortest_path_length [m]. Privileged (never observed; for metrics and the oracle):
     privileged_crowd (a PeopleFrame of everyone present, true positions) and, with
-    ``privileged_future=True``, privileged_future (N, T_PRED, 2) [m] and
-    privileged_future_mask (N, T_PRED): the true next T_PRED positions of each slot's person (the
-    simulator runs T_PRED steps ahead; needs an invisible robot, whose presence cannot change them).
+    ``privileged_future=True``, privileged_future (N, F, 2) [m] and privileged_future_mask (N, F):
+    the true next F = ``future_steps`` (default T_PRED) positions of each slot's person (the simulator
+    runs F steps ahead; needs an invisible robot, whose presence cannot change them).
 
     ## Arguments
 
@@ -178,7 +178,7 @@ class CrowdNavEnv(gym.Env):
     fixed per env), density (multiplies arrival rates and populations), kinematics, v_max [m/s],
     omega_max [rad/s], robot_radius [m], robot_visible, goal_radius [m], min/max_goal_distance [m],
     start_clearance [m], avoid_sources, time_limit [s], warmup [s], n_max, patch_cells, patch_resolution [m], n_rays,
-    ray_range [m], privileged_future, perception (:class:`~testbed.env.perception.PerceptionConfig`:
+    ray_range [m], privileged_future, future_steps (of the privileged future, >= T_PRED), perception (:class:`~testbed.env.perception.PerceptionConfig`:
     sensor_range 10 m, occlusion on, noise_std 0 m, drop_probability 0), reward, sim.
 
     ## Rendering
@@ -214,7 +214,7 @@ class CrowdNavEnv(gym.Env):
         self.max_steps = int(math.ceil(cfg.task.time_limit / self.dt - 1e-9))
         self.static_map = StaticMap(self.scene, cfg.robot.radius)
         self.perception = Perception(self.scene, cfg.observation.perception)
-        self._lead = T_PRED if cfg.observation.privileged_future else 0
+        self._lead = cfg.observation.future_steps if cfg.observation.privileged_future else 0
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.dt}
         self._build_spaces()
         self.sim: Simulator | None = None
@@ -314,7 +314,7 @@ class CrowdNavEnv(gym.Env):
             sim.step()
             self._crowd[0] = _true_crowd(sim)
             r1 = sim.robot.position
-        else:  # the simulator runs T_PRED steps ahead; the (invisible) robot is placed, not driven
+        else:  # the simulator runs future_steps ahead; the (invisible) robot is placed, not driven
             r1 = r0 + velocity * self.dt
             sim.set_robot_pose(r1, (0.0, 0.0))
             sim.step()
@@ -483,13 +483,13 @@ class CrowdNavEnv(gym.Env):
         return info
 
     def _future(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """True positions (N, T_PRED, 2) [m] and presence (N, T_PRED) of the slots' people at the next
-        T_PRED steps (from the look-ahead buffer)."""
-        N = len(slots)
-        fut = np.zeros((N, T_PRED, 2), np.float32)
-        fmask = np.zeros((N, T_PRED), bool)
+        """True positions (N, F, 2) [m] and presence (N, F) of the slots' people at the next F =
+        ``future_steps`` steps (from the look-ahead buffer)."""
+        N, F = len(slots), self._lead
+        fut = np.zeros((N, F, 2), np.float32)
+        fmask = np.zeros((N, F), bool)
         valid = slots >= 0
-        for h in range(1, T_PRED + 1):
+        for h in range(1, F + 1):
             c = self._crowd[h]
             if len(c.ids) == 0:
                 continue

@@ -157,7 +157,8 @@ class PredictionWrapper(gym.Wrapper):
             if "privileged_future" not in info:
                 raise RuntimeError("PredictionWrapper: the oracle needs info['privileged_future']; make the env "
                                    "with privileged_future=True (testbed/CrowdNav-invisible-v0)")
-            self.predictor.set_future(_held(info["privileged_future"], info["privileged_future_mask"], past, mask))
+            self.predictor.set_future(held_future(info["privileged_future"][:, :T_PRED],
+                                                   info["privileged_future_mask"][:, :T_PRED], past, mask))
         present = mask.any(axis=1)
         robot = obs.get("robot_position")
         relevant = (relevant_people(past, mask, robot, self.v_robot, self.relevance) if robot is not None
@@ -234,8 +235,8 @@ def _ratio(sums: np.ndarray, i: int) -> float:
     return float(sums[i] / sums[0]) if sums[0] else float("nan")
 
 
-def _held(future: np.ndarray, fmask: np.ndarray, past: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Future ``(N, T_PRED, 2)`` with absent steps holding the last known position (the latest
+def held_future(future: np.ndarray, fmask: np.ndarray, past: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Future ``(N, F, 2)`` (``info["privileged_future"]``, presence ``fmask (N, F)``) with absent steps holding the last known position (the latest
     observed past position before the first known future step)."""
     fut = np.asarray(future, np.float64).copy()
     fmask = np.asarray(fmask, bool)

@@ -10,7 +10,9 @@ the current defaults with those fields changed (e.g. ``near_steps=12,discount=0.
 with ``PLANNER_AB_PRESET=standard`` every episode setting is the standard preset's instead
 (:data:`testbed.experiments.nav_compare.STANDARD`: people observed, fast path, pool warm-up, time
 limit, starts and goals off the sources). ``PLANNER_AB_CHECKPOINT``: the TrajICL checkpoint of a
-TrajICL agent (default: the shipped one).
+TrajICL agent (default: the shipped one). ``PLANNER_AB_LOOKAHEAD=F`` (oracle agents only): the env
+looks ``F`` >= T_PRED steps ahead (``future_steps``) and the planner reads all F true future steps
+instead of the predictor's T_PRED (pair it with ``horizon=F``): how far ahead the planner sees.
 Tune planner settings on training layouts (``procedural:<family>?seed=<i>``, i below
 ``scenes.splits.HELD_OUT_SEED_BASE``), never on the layouts the standard sweep reports.
 """
@@ -21,6 +23,8 @@ import json
 import os
 import sys
 import time
+
+import numpy as np
 
 OLD = dict(substeps=2, headings=16, w_near=0.0, evade_people=0, w_spawn=0.0)
 
@@ -66,11 +70,22 @@ def episode_settings(preset: str | None, n_max: int = 16, checkpoint: str | None
 
 
 def run(agent: str, layouts: list[str], density: float, seeds: int, which: str, n_max: int = 16,
-        preset: str | None = None, checkpoint: str | None = None) -> list[tuple]:
+        preset: str | None = None, checkpoint: str | None = None, lookahead: int | None = None) -> list[tuple]:
+    from testbed.env.prediction import held_future
     from testbed.experiments.eval_nav import make_episode_env
 
     config = variant_config(which)
     settings = episode_settings(preset, n_max, checkpoint)
+    if lookahead is not None:
+        settings["env_overrides"] = {**settings.get("env_overrides", {}), "future_steps": lookahead}
+
+    def seen(obs, info):  # what the planner reads: the predictions, or the whole privileged future
+        if lookahead is None:
+            return obs
+        fut = held_future(info["privileged_future"], info["privileged_future_mask"], obs["ped_past"],
+                          np.asarray(obs["ped_mask"]) > 0.5)
+        return {**obs, "ped_future_pred": fut[:, None].astype(np.float32)}  # as the wrapper gives it
+
     out = []
     for layout in layouts:
         for seed in range(seeds):
@@ -80,13 +95,28 @@ def run(agent: str, layouts: list[str], density: float, seeds: int, which: str, 
             ag.reset(seed)
             steps = 0
             while True:
-                obs, _, term, trunc, info = env.step(ag.act(obs))
+                obs, _, term, trunc, info = env.step(ag.act(seen(obs, info)))
                 steps += 1
                 if term or trunc:
                     break
             ttg = steps * env.unwrapped.dt if info["outcome"] == "success" else None
             out.append((layout, seed, info["outcome"], bool(info.get("collision_appeared", False)), ttg))
     return out
+
+
+def _lookahead(agent: str, value: str | None) -> int | None:
+    """PLANNER_AB_LOOKAHEAD as steps (None when unset); ValueError when it is not an oracle's integer >= T_PRED."""
+    if not value:
+        return None
+    from agents import AGENTS
+    from testbed import T_PRED
+
+    if agent not in AGENTS or not AGENTS[agent].privileged_future:
+        raise ValueError(f"planner_ab: PLANNER_AB_LOOKAHEAD={value!r} needs an oracle agent (the true future), "
+                         f"got {agent!r}")
+    if not value.isdigit() or int(value) < T_PRED:
+        raise ValueError(f"planner_ab: PLANNER_AB_LOOKAHEAD={value!r}: expected an integer >= T_PRED = {T_PRED}")
+    return int(value)
 
 
 def main(argv=None) -> int:
@@ -101,11 +131,12 @@ def main(argv=None) -> int:
     try:
         variant_config(which)
         n_max = episode_settings(preset, n_max)["n_max"]
+        lookahead = _lookahead(agent, os.environ.get("PLANNER_AB_LOOKAHEAD"))
     except (ValueError, TypeError) as e:
         print(e, file=sys.stderr)
         return 2
     t0 = time.time()
-    res = run(agent, layouts, density, seeds, which, n_max, preset, checkpoint)
+    res = run(agent, layouts, density, seeds, which, n_max, preset, checkpoint, lookahead)
     col = sum(r[2] == "collision" for r in res)
     ttg = [r[4] for r in res if r[4] is not None]
     print(agent, which, density, "n_max", n_max, "n", len(res), "collisions", col, "appeared",
