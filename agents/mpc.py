@@ -73,6 +73,7 @@ __all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS", "WALL_MODES"]
 
 MODE_WEIGHTS = ("uniform", "density")
 WALL_MODES = ("keep", "drop")
+EXTRAPOLATIONS = ("none", "velocity")
 
 
 def first_per_cell(points: np.ndarray, cell: float) -> np.ndarray:
@@ -121,6 +122,9 @@ class MPCConfig:
     cv_mode: with predicted modes (K > 1), each person gets one more mode, first: their constant-velocity
     extrapolation (the last estimated velocity), with this share of their expected collisions and
     proximity; the predicted modes share the rest (0: none, the default).
+    extrapolate: predictions shorter than the horizon are an error (``"none"``, the default) or
+    continued, each mode at the velocity of its last predicted step (``"velocity"``): a horizon
+    longer than the predictors' T_PRED = 12 steps.
     patch_resolution: cell [m] of the
     observation's occupancy patch (for the observation-only field). substeps: instants per step at
     which clearance to people is checked (0: exact closest approach along the step).
@@ -160,6 +164,7 @@ class MPCConfig:
     wall_modes: str = "keep"
     mode_wall_clearance: float = 0.1
     cv_mode: float = 0.0
+    extrapolate: str = "none"
     substeps: int = 0
     patch_resolution: float = 0.25
 
@@ -185,6 +190,8 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.discount: expected a value in (0, 1], got {self.discount!r}")
         if self.mode_weights not in MODE_WEIGHTS:
             raise ValueError(f"MPCConfig.mode_weights: expected one of {MODE_WEIGHTS}, got {self.mode_weights!r}")
+        if self.extrapolate not in EXTRAPOLATIONS:
+            raise ValueError(f"MPCConfig.extrapolate: expected one of {EXTRAPOLATIONS}, got {self.extrapolate!r}")
         if self.wall_modes not in WALL_MODES:
             raise ValueError(f"MPCConfig.wall_modes: expected one of {WALL_MODES}, got {self.wall_modes!r}")
         if not 0 <= self.cv_mode < 1:
@@ -440,8 +447,11 @@ class PredictiveMPC(Agent):
                 raise KeyError("PredictiveMPC(use_predictions=True): the observation has no 'ped_future_pred'; "
                                "wrap the env in testbed.env.PredictionWrapper(env, predictor)")
             pred = np.asarray(observation["ped_future_pred"], np.float64)[slots, :cfg.max_modes, :H]
+            if pred.shape[2] < H and cfg.extrapolate == "velocity":
+                pred = _continue_at_last_velocity(pred, now, H)
             if pred.shape[2] < H:
-                raise ValueError(f"PredictiveMPC: predictions cover {pred.shape[2]} steps, horizon is {H}")
+                raise ValueError(f"PredictiveMPC: predictions cover {pred.shape[2]} steps, horizon is {H} "
+                                 f"(MPCConfig.extrapolate='velocity' continues them)")
             if len(pred) and np.ptp(pred, axis=1).max() < 1e-9:
                 pred = pred[:, :1]  # identical modes (the oracle): evaluate once
             elif cfg.cv_mode > 0 and pred.shape[1] > 1:  # mode 0: constant velocity (see _mode_weights)
@@ -597,3 +607,12 @@ class PredictiveMPC(Agent):
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
         return {"goal": goal_cost, "obstacle": obstacle_cost, "spawn": spawn_cost, "collision": cfg.w_collision * collision,
                 "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near}
+
+
+def _continue_at_last_velocity(pred: np.ndarray, now: np.ndarray, steps: int) -> np.ndarray:
+    """Modes ``(n, K, L, 2)`` [m] continued to ``steps`` > L steps, each at the displacement of its
+    last step (from ``now (n, 2)`` when L = 1)."""
+    prev = pred[:, :, -2] if pred.shape[2] > 1 else now[:, None]
+    v = pred[:, :, -1] - prev  # (n, K, 2) per step
+    more = pred[:, :, -1:] + v[:, :, None] * np.arange(1, steps - pred.shape[2] + 1)[:, None]
+    return np.concatenate([pred, more], axis=2)

@@ -397,6 +397,20 @@ def test_registry_errors_and_missing_predictions():
         PredictiveMPC(RobotModel(), MPCConfig(horizon=T_PRED + 1)).act(_head_on_observation())
 
 
+def test_a_horizon_beyond_the_predictions_continues_each_mode_at_its_last_velocity():
+    """extrapolate='velocity': 12-step predictions of people walking straight, continued to 18 steps,
+    give the same decision as the 18-step straight predictions themselves."""
+    obs12 = _head_on_observation(n_extra=4, k=3)
+    past, mask = obs12["ped_past"], obs12["ped_mask"] > 0.5
+    obs18 = dict(obs12, ped_future_pred=np.repeat(ConstantVelocity(t_pred=18).predict(past, mask), 3, axis=1)
+                 .astype(np.float32))
+    a = PredictiveMPC(RobotModel(), MPCConfig(horizon=18, extrapolate="velocity")).act(obs12)
+    b = PredictiveMPC(RobotModel(), MPCConfig(horizon=18)).act(obs18)
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    with pytest.raises(ValueError, match="extrapolate"):
+        MPCConfig(extrapolate="linear")
+
+
 def test_mpc_oracle_on_the_invisible_env(room):
     env = PredictionWrapper(CrowdNavEnv(scene=room, robot_visible=False, privileged_future=True, time_limit=20.0),
                             make_agent_predictor("mpc_oracle"))
