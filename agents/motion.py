@@ -1,5 +1,6 @@
 """Geometry the planners share: the exact closest approach of two linear motions, the descent
-direction of a goal-distance field, and a conservative filter of who can come within reach.
+direction of a goal-distance field, a conservative filter of who can come within reach, the first
+point per grid cell (the beam search's de-duplication) and predicted modes continued past their end.
 
 Positions [m], steps of the robot's ``dt``; the MPC (:mod:`agents.mpc`) scores every sample against
 every (person, mode) with :func:`clearances`; ORCA and the PPO policy follow
@@ -13,7 +14,7 @@ import numpy as np
 from agents.map_knowledge import NavigationField
 from testbed import compiled_kernels
 
-__all__ = ["ReachFilter", "clearances", "descent_direction"]
+__all__ = ["ReachFilter", "clearances", "continue_at_last_velocity", "descent_direction", "first_per_cell"]
 
 
 class ReachFilter:
@@ -69,3 +70,21 @@ def descent_direction(field: NavigationField, points: np.ndarray, goal: np.ndarr
     sd = np.linalg.norm(straight, axis=1, keepdims=True)
     out = np.where(norm > 1e-6, -grad / np.maximum(norm, 1e-12), straight / np.maximum(sd, 1e-12))
     return np.where(sd < 1.0, straight / np.maximum(sd, 1e-12), out)
+
+
+def first_per_cell(points: np.ndarray, cell: float) -> np.ndarray:
+    """Indices, ascending, of the first of ``points`` ``(n, 2)`` [m] in each ``cell`` x ``cell`` square
+    of the grid through the origin (|coordinate| / cell < 2**31)."""
+    c = np.floor(points / cell).astype(np.int64)
+    # one int64 key per cell: np.unique over rows (axis=0) sorts a structured view, ~10x slower
+    _, first = np.unique((c[:, 0] << 32) + c[:, 1], return_index=True)
+    return np.sort(first)
+
+
+def continue_at_last_velocity(pred: np.ndarray, now: np.ndarray, steps: int) -> np.ndarray:
+    """Modes ``(n, K, L, 2)`` [m] continued to ``steps`` > L steps, each at the displacement of its
+    last step (from ``now (n, 2)`` when L = 1)."""
+    prev = pred[:, :, -2] if pred.shape[2] > 1 else now[:, None]
+    v = pred[:, :, -1] - prev  # (n, K, 2) per step
+    more = pred[:, :, -1:] + v[:, :, None] * np.arange(1, steps - pred.shape[2] + 1)[:, None]
+    return np.concatenate([pred, more], axis=2)

@@ -67,22 +67,13 @@ import numpy as np
 
 from agents.base import Agent, RobotModel
 from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
-from agents.motion import ReachFilter, clearances, descent_direction
+from agents.motion import ReachFilter, clearances, continue_at_last_velocity, descent_direction, first_per_cell
 
 __all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS", "WALL_MODES"]
 
 MODE_WEIGHTS = ("uniform", "density")
 WALL_MODES = ("keep", "drop")
 EXTRAPOLATIONS = ("none", "velocity")
-
-
-def first_per_cell(points: np.ndarray, cell: float) -> np.ndarray:
-    """Indices, ascending, of the first of ``points`` ``(n, 2)`` [m] in each ``cell`` x ``cell`` square
-    of the grid through the origin (|coordinate| / cell < 2**31)."""
-    c = np.floor(points / cell).astype(np.int64)
-    # one int64 key per cell: np.unique over rows (axis=0) sorts a structured view, ~10x slower
-    _, first = np.unique((c[:, 0] << 32) + c[:, 1], return_index=True)
-    return np.sort(first)
 
 
 @dataclass(frozen=True)
@@ -448,7 +439,7 @@ class PredictiveMPC(Agent):
                                "wrap the env in testbed.env.PredictionWrapper(env, predictor)")
             pred = np.asarray(observation["ped_future_pred"], np.float64)[slots, :cfg.max_modes, :H]
             if pred.shape[2] < H and cfg.extrapolate == "velocity":
-                pred = _continue_at_last_velocity(pred, now, H)
+                pred = continue_at_last_velocity(pred, now, H)
             if pred.shape[2] < H:
                 raise ValueError(f"PredictiveMPC: predictions cover {pred.shape[2]} steps, horizon is {H} "
                                  f"(MPCConfig.extrapolate='velocity' continues them)")
@@ -607,12 +598,3 @@ class PredictiveMPC(Agent):
         smooth = cfg.w_smooth * (dv ** 2).sum(axis=(1, 2)) / robot.v_max ** 2
         return {"goal": goal_cost, "obstacle": obstacle_cost, "spawn": spawn_cost, "collision": cfg.w_collision * collision,
                 "proximity": cfg.w_proximity * proximity, "smooth": smooth, "near": cfg.w_near * near}
-
-
-def _continue_at_last_velocity(pred: np.ndarray, now: np.ndarray, steps: int) -> np.ndarray:
-    """Modes ``(n, K, L, 2)`` [m] continued to ``steps`` > L steps, each at the displacement of its
-    last step (from ``now (n, 2)`` when L = 1)."""
-    prev = pred[:, :, -2] if pred.shape[2] > 1 else now[:, None]
-    v = pred[:, :, -1] - prev  # (n, K, 2) per step
-    more = pred[:, :, -1:] + v[:, :, None] * np.arange(1, steps - pred.shape[2] + 1)[:, None]
-    return np.concatenate([pred, more], axis=2)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from agents import (AGENTS, GoalSeeker, MapKnowledge, MPCConfig, PatchField, PredictiveMPC, RobotModel,
                     SocialForceRobot, make_agent, make_agent_predictor)
-from agents.mpc import first_per_cell
+from agents.motion import first_per_cell
 from testbed import T_OBS, T_PRED
 from testbed.env import CrowdNavEnv, PredictionWrapper
 from testbed.errors import UserError
