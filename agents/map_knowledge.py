@@ -24,7 +24,6 @@ import scipy.sparse as sp
 import shapely
 from scipy.sparse.csgraph import dijkstra
 
-from testbed import compiled_kernels
 from testbed.geometry import Grid, occupancy_grid, signed_clearance
 
 __all__ = ["NavigationField", "MapKnowledge", "PatchField"]
@@ -41,20 +40,6 @@ class NavigationField(Protocol):
         (negative inside an obstacle)."""
 
 
-def grid_lookup(grid: Grid, values: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``grid.sample(values, points)`` (:meth:`testbed.geometry.Grid.sample`, bilinear) ``(n,)`` for a
-    2-D float64 raster, compiled with numba (the same doubles) when available (switch
-    ``TESTBED_MPC_NUMBA``): the planners' field lookups are a fifth of a decision in numpy."""
-    kernels = compiled_kernels.load("agents.mpc_kernels", "TESTBED_MPC_NUMBA")
-    pts = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 2))
-    if kernels is None or values.ndim != 2 or values.dtype != np.float64 or not np.isfinite(pts).all():
-        return grid.sample(values, pts)
-    out = np.empty(len(pts))
-    kernels.bilinear(np.ascontiguousarray(values), float(grid.origin[0]), float(grid.origin[1]),
-                     float(grid.resolution), pts, out)
-    return out
-
-
 class _GridField:
     """A goal-distance raster and a clearance raster on (possibly different) grids."""
 
@@ -63,10 +48,10 @@ class _GridField:
         self._cg, self._cv = clear_grid, clear_values
 
     def goal_distance(self, points: np.ndarray) -> np.ndarray:
-        return grid_lookup(self._gg, self._gv, points)
+        return self._gg.sample(self._gv, points)
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
-        return grid_lookup(self._cg, self._cv, points)
+        return self._cg.sample(self._cv, points)
 
 
 class MapKnowledge:
@@ -101,7 +86,7 @@ class MapKnowledge:
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Clearance [m] ``(n,)`` of ``points`` ``(n, 2)`` (see :class:`NavigationField`)."""
-        return grid_lookup(self._clear_grid, self._clear, points)
+        return self._clear_grid.sample(self._clear, points)
 
     def source_distance(self, points: np.ndarray) -> np.ndarray:
         """Distance [m] ``(n,)`` from ``points`` ``(n, 2)`` to the regions people spawn in (0 inside;
@@ -117,7 +102,7 @@ class MapKnowledge:
                 self._source = shapely.distance(regions, shapely.points(centers)).reshape(self._clear.shape)
         if self._source is False:
             return np.full(len(np.asarray(points).reshape(-1, 2)), np.inf)
-        return grid_lookup(self._clear_grid, self._source, points)
+        return self._clear_grid.sample(self._source, points)
 
     def segment_clearances(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
         """Exact clearance [m] ``(n,)`` along the straight motions ``starts`` -> ``ends`` ``(n, 2)``

@@ -1,11 +1,11 @@
-"""The numba kernels behind :func:`agents.motion.clearances` and :func:`agents.motion.grid_lookup` (imported only when numba is installed;
+"""The numba kernel behind :func:`agents.motion.clearances` (imported only when numba is installed;
 see :mod:`testbed.compiled_kernels`): the same IEEE operations, in the same order, as the numpy
 code, so the same doubles (numba contracts nothing into fused multiply-adds unless asked to)."""
 
 import numba
 import numpy as np
 
-__all__ = ["bilinear", "clearances"]
+__all__ = ["clearances"]
 
 
 @numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
@@ -41,24 +41,3 @@ def clearances(x0, x1, p0, p1, r, far, out):
             d = rr + t * (2.0 * rd + t * dd)
             out[i, j] = np.sqrt(d if d > 0.0 else 0.0) - r[j]
 
-
-@numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
-def bilinear(field, ox, oy, res, points, out):
-    """``out[i]``: :meth:`testbed.geometry.Grid.sample` of the 2-D ``field`` ``(ny, nx)`` at finite
-    ``points[i]`` for the grid of origin (ox, oy) and cell ``res`` [m]: the same operations in the
-    same order."""
-    ny, nx = field.shape
-    xmax, ymax = max(nx - 2, 0), max(ny - 2, 0)
-    for i in range(points.shape[0]):
-        fx = (points[i, 0] - ox) / res - 0.5
-        fy = (points[i, 1] - oy) / res - 0.5
-        fx = min(max(fx, 0.0), nx - 1.0)
-        fy = min(max(fy, 0.0), ny - 1.0)
-        x0 = min(np.int64(np.floor(fx)), xmax)
-        y0 = min(np.int64(np.floor(fy)), ymax)
-        x1 = min(x0 + 1, nx - 1)
-        y1 = min(y0 + 1, ny - 1)
-        tx = fx - x0
-        ty = fy - y0
-        out[i] = (field[y0, x0] * (1 - tx) * (1 - ty) + field[y0, x1] * tx * (1 - ty)
-                  + field[y1, x0] * (1 - tx) * ty + field[y1, x1] * tx * ty)

@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import shapely
 
+from testbed import compiled_kernels
+
 if TYPE_CHECKING:  # geometry works on any scene-like object and sits below the scene package
     from testbed.scene.model import Scene
 
@@ -55,9 +57,21 @@ class Grid:
         """Bilinear interpolation of ``field`` ``(ny, nx, ...)`` at ``points`` ``(n, 2)`` [m].
 
         Values are taken at cell centres; points outside the grid get the nearest edge value.
-        Returns ``(n, ...)``.
+        Returns ``(n, ...)``. A 2-D float64 field at finite points runs as a numba kernel when
+        available (the same doubles; :mod:`testbed.compiled_kernels`, switch ``TESTBED_GEOMETRY_NUMBA``):
+        the planners look up their maps thousands of times per decision.
         """
         points = np.asarray(points, dtype=float).reshape(-1, 2)
+        kernels = compiled_kernels.load("testbed.geometry_kernels", "TESTBED_GEOMETRY_NUMBA")
+        if kernels is not None and field.ndim == 2 and field.dtype == np.float64 and np.isfinite(points).all():
+            out = np.empty(len(points))
+            kernels.bilinear(np.ascontiguousarray(field), float(self.origin[0]), float(self.origin[1]),
+                             float(self.resolution), np.ascontiguousarray(points), out)
+            return out
+        return self._sample_numpy(field, points)
+
+    def _sample_numpy(self, field: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """:meth:`sample` in numpy (``points`` ``(n, 2)`` float)."""
         ny, nx = self.shape
         fx = (points[:, 0] - self.origin[0]) / self.resolution - 0.5
         fy = (points[:, 1] - self.origin[1]) / self.resolution - 0.5

@@ -13,12 +13,10 @@ from hypothesis import strategies as st
 
 from agents import (AGENTS, GoalSeeker, MapKnowledge, MPCConfig, PatchField, PredictiveMPC, RobotModel,
                     SocialForceRobot, make_agent, make_agent_predictor)
-from agents.map_knowledge import grid_lookup
 from agents.motion import first_per_cell
 from testbed import T_OBS, T_PRED
 from testbed.env import CrowdNavEnv, PredictionWrapper
 from testbed.errors import UserError
-from testbed.geometry import Grid
 from testbed.predict import ConstantVelocity
 from env_scenes import CORRIDOR, EMPTY_ROOM, write_scene
 
@@ -186,18 +184,6 @@ def test_first_per_cell_agrees_with_a_loop_over_the_points(xy, cell):
         if key not in seen:
             seen.add(key), expected.append(i)
     assert first_per_cell(points, cell).tolist() == expected
-
-
-@settings(max_examples=80, deadline=None)
-@given(st.integers(1, 30), st.integers(1, 30), st.sampled_from([0.05, 0.1, 0.25]), st.integers(0, 2**31 - 1))
-def test_grid_lookup_gives_grid_samples_bytes(ny, nx, res, seed):
-    """The planners' compiled field lookup is Grid.sample to the last bit, inside and outside the grid
-    and on 1-cell-wide grids (non-finite points fall back to it)."""
-    rng = np.random.default_rng(seed)
-    grid = Grid(tuple(rng.normal(0, 3, 2)), res, (ny, nx))
-    values = rng.normal(0, 10, (ny, nx))
-    points = rng.uniform(-3, 3 + max(nx, ny) * res, (200, 2)) + grid.origin
-    np.testing.assert_array_equal(grid_lookup(grid, values, points), grid.sample(values, points))
 
 
 def test_search_finds_the_fewest_collisions_of_a_brute_force_enumeration(room):

@@ -17,7 +17,7 @@ PACKAGES = ("testbed", "agents", "scenes")
 LAYERS = [
     ("testbed", "testbed.errors", "testbed.config", "testbed.inputs", "testbed._import_root", "testbed.parallel",
      "testbed.compiled_kernels"),
-    ("testbed.geometry",),
+    ("testbed.geometry", "testbed.geometry_kernels"),
     ("testbed.scene",),
     ("testbed.data", "scenes"),
     ("testbed.sim",),

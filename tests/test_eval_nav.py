@@ -178,15 +178,13 @@ def test_planner_ab_look_ahead_is_the_oracles_whole_true_future(corridor, monkey
     """PLANNER_AB_LOOKAHEAD: the env looks further ahead (the preset's overrides kept), the planner
     reads every true future step, and a bad value or a non-oracle agent is named."""
     from agents import PredictiveMPC
-    from testbed.experiments import planner_ab
+    from testbed.experiments import eval_nav, planner_ab
 
     assert planner_ab._lookahead("mpc_oracle", None) is None and planner_ab._lookahead("mpc_oracle", "20") == 20
     with pytest.raises(ValueError, match="needs an oracle agent"):
         planner_ab._lookahead("mpc_cv", "20")
     with pytest.raises(ValueError, match="PLANNER_AB_LOOKAHEAD='8'"):
         planner_ab._lookahead("mpc_oracle", "8")
-    from testbed.experiments import eval_nav
-
     seen, act, make_env = [], PredictiveMPC.act, eval_nav.make_episode_env
 
     def act_and_record(self, obs):

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from testbed.geometry import Grid, occupancy_grid
 from testbed.scene import Bounds, Circle, Rectangle, Scene
@@ -64,3 +66,23 @@ def test_signed_clearance_matches_brute_force():
         expected = -d + 0.5 * res if occupied[y, x] else d - 0.5 * res
         assert value == pytest.approx(expected)
     assert (signed_clearance(np.zeros((3, 3), bool), res) == 1e3).all()
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 30), st.integers(1, 30), st.sampled_from([0.05, 0.1, 0.25]), st.integers(0, 2**31 - 1))
+def test_compiled_grid_sample_gives_the_numpy_bytes(ny, nx, res, seed):
+    """Grid.sample's numba kernel (2-D float64 fields) is the numpy code to the last bit, inside and
+    outside the grid and on 1-cell-wide grids."""
+    from testbed import compiled_kernels
+
+    kernels = compiled_kernels.load("testbed.geometry_kernels", "TESTBED_GEOMETRY_NUMBA")
+    if kernels is None:
+        pytest.skip("numba is not installed or is switched off")
+    rng = np.random.default_rng(seed)
+    grid = Grid(tuple(rng.normal(0, 3, 2)), res, (ny, nx))
+    values = rng.normal(0, 10, (ny, nx))
+    points = rng.uniform(-3, 3 + max(nx, ny) * res, (200, 2)) + grid.origin
+    out = np.empty(len(points))
+    kernels.bilinear(values, grid.origin[0], grid.origin[1], res, points, out)
+    np.testing.assert_array_equal(out, grid._sample_numpy(values, points))
+    np.testing.assert_array_equal(grid.sample(values, points), out)

@@ -236,8 +236,9 @@ def _ratio(sums: np.ndarray, i: int) -> float:
 
 
 def held_future(future: np.ndarray, fmask: np.ndarray, past: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Future ``(N, F, 2)`` (``info["privileged_future"]``, presence ``fmask (N, F)``) with absent steps holding the last known position (the latest
-    observed past position before the first known future step)."""
+    """Future ``(N, F, 2)`` (``info["privileged_future"]``, presence ``fmask (N, F)``) with absent
+    steps holding the last known position (the latest observed past position before the first known
+    future step)."""
     fut = np.asarray(future, np.float64).copy()
     fmask = np.asarray(fmask, bool)
     N = len(fut)

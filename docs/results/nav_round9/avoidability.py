@@ -80,7 +80,7 @@ def survives(u, frames, start, t0, t_end, model, grids):
     rr = u.config.robot.radius - slack
     for t in range(t0, t_end):
         a, b = frames[t], frames[t + 1]
-        both, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
+        _, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
         new = np.setdiff1d(np.arange(len(b.ids)), ib)
         for q in range(1, sub + 1):
             s = q / sub
