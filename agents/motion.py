@@ -1,6 +1,6 @@
 """Geometry the planners share: the exact closest approach of two linear motions, the descent
 direction of a goal-distance field, a conservative filter of who can come within reach, the first
-point per grid cell (the beam search's de-duplication) and predicted modes continued past their end.
+point per grid cell (the beam search's de-duplication).
 
 Positions [m], steps of the robot's ``dt``; the MPC (:mod:`agents.mpc`) scores every sample against
 every (person, mode) with :func:`clearances`; ORCA and the PPO policy follow
@@ -14,7 +14,7 @@ import numpy as np
 from agents.map_knowledge import NavigationField
 from testbed import compiled_kernels
 
-__all__ = ["ReachFilter", "clearances", "continue_at_last_velocity", "descent_direction", "first_per_cell"]
+__all__ = ["ReachFilter", "clearances", "descent_direction", "first_per_cell"]
 
 
 class ReachFilter:
@@ -79,12 +79,3 @@ def first_per_cell(points: np.ndarray, cell: float) -> np.ndarray:
     # one int64 key per cell: np.unique over rows (axis=0) sorts a structured view, ~10x slower
     _, first = np.unique((c[:, 0] << 32) + c[:, 1], return_index=True)
     return np.sort(first)
-
-
-def continue_at_last_velocity(pred: np.ndarray, now: np.ndarray, steps: int) -> np.ndarray:
-    """Modes ``(n, K, L, 2)`` [m] continued to ``steps`` > L steps, each at the displacement of its
-    last step (from ``now (n, 2)`` when L = 1)."""
-    prev = pred[:, :, -2] if pred.shape[2] > 1 else now[:, None]
-    v = pred[:, :, -1] - prev  # (n, K, 2) per step
-    more = pred[:, :, -1:] + v[:, :, None] * np.arange(1, steps - pred.shape[2] + 1)[:, None]
-    return np.concatenate([pred, more], axis=2)

@@ -67,7 +67,8 @@ import numpy as np
 
 from agents.base import Agent, RobotModel
 from agents.map_knowledge import MapKnowledge, NavigationField, PatchField
-from agents.motion import ReachFilter, clearances, continue_at_last_velocity, descent_direction, first_per_cell
+from agents.motion import ReachFilter, clearances, descent_direction, first_per_cell
+from agents.planning_modes import mode_shares, planning_modes
 
 __all__ = ["MPCConfig", "PredictiveMPC", "MODE_WEIGHTS", "WALL_MODES"]
 
@@ -113,6 +114,9 @@ class MPCConfig:
     cv_mode: with predicted modes (K > 1), each person gets one more mode, first: their constant-velocity
     extrapolation (the last estimated velocity), with this share of their expected collisions and
     proximity; the predicted modes share the rest (0: none, the default).
+    mode_shrink: each predicted mode's offset from its person's mean mode is scaled by this factor in
+    [0, 1] (1: the modes as predicted, the default; 0: their mean alone), a narrower spread of the
+    same guesses (:func:`agents.planning_modes.planning_modes`).
     extrapolate: predictions shorter than the horizon are an error (``"none"``, the default) or
     continued, each mode at the velocity of its last predicted step (``"velocity"``): a horizon
     longer than the predictors' T_PRED = 12 steps.
@@ -155,6 +159,7 @@ class MPCConfig:
     wall_modes: str = "keep"
     mode_wall_clearance: float = 0.1
     cv_mode: float = 0.0
+    mode_shrink: float = 1.0
     extrapolate: str = "none"
     substeps: int = 0
     patch_resolution: float = 0.25
@@ -187,6 +192,8 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.wall_modes: expected one of {WALL_MODES}, got {self.wall_modes!r}")
         if not 0 <= self.cv_mode < 1:
             raise ValueError(f"MPCConfig.cv_mode: expected a share in [0, 1), got {self.cv_mode!r}")
+        if not 0 <= self.mode_shrink <= 1:
+            raise ValueError(f"MPCConfig.mode_shrink: expected a factor in [0, 1], got {self.mode_shrink!r}")
         if not self.mode_bandwidth > 0:
             raise ValueError(f"MPCConfig.mode_bandwidth: expected a value > 0 [m], got {self.mode_bandwidth!r}")
 
@@ -437,17 +444,8 @@ class PredictiveMPC(Agent):
             if "ped_future_pred" not in observation:
                 raise KeyError("PredictiveMPC(use_predictions=True): the observation has no 'ped_future_pred'; "
                                "wrap the env in testbed.env.PredictionWrapper(env, predictor)")
-            pred = np.asarray(observation["ped_future_pred"], np.float64)[slots, :cfg.max_modes, :H]
-            if pred.shape[2] < H and cfg.extrapolate == "velocity":
-                pred = continue_at_last_velocity(pred, now, H)
-            if pred.shape[2] < H:
-                raise ValueError(f"PredictiveMPC: predictions cover {pred.shape[2]} steps, horizon is {H} "
-                                 f"(MPCConfig.extrapolate='velocity' continues them)")
-            if len(pred) and np.ptp(pred, axis=1).max() < 1e-9:
-                pred = pred[:, :1]  # identical modes (the oracle): evaluate once
-            elif cfg.cv_mode > 0 and pred.shape[1] > 1:  # mode 0: constant velocity (see _mode_weights)
-                cv = now[:, None] + vel[:, None] * robot.dt * np.arange(1, H + 1)[:, None]  # (n, H, 2)
-                pred = np.concatenate([cv[:, None], pred], axis=1)
+            pred = np.asarray(observation["ped_future_pred"], np.float64)[slots, :cfg.max_modes]
+            pred = planning_modes(pred, now, vel, robot.dt, cfg)
         else:
             pred = np.repeat(now[:, None, None], H, axis=2)
         K = pred.shape[1]
@@ -458,39 +456,8 @@ class PredictiveMPC(Agent):
         return P[keep], radii[keep]
 
     def _mode_weights(self, people: np.ndarray, field: NavigationField | None = None) -> np.ndarray | None:
-        """Each (person, mode)'s share ``(n * K,)`` of its person's expected collisions (sums to 1 per
-        person): with ``cv_mode``, mode 0 (the constant-velocity one :meth:`_people` put first) takes
-        that share and the predicted modes share the rest as :meth:`_predicted_mode_weights` says;
-        None for 1/K each."""
-        cfg = self.config
-        n, K = people.shape[:2]
-        if not (cfg.cv_mode > 0 and K > 1):
-            return self._predicted_mode_weights(people, field)
-        rest = self._predicted_mode_weights(people[:, 1:], field)
-        rest = np.full((n, K - 1), 1.0 / (K - 1)) if rest is None else rest.reshape(n, K - 1)
-        return np.concatenate([np.full((n, 1), cfg.cv_mode), (1 - cfg.cv_mode) * rest], axis=1).reshape(n * K)
-
-    def _predicted_mode_weights(self, people: np.ndarray, field: NavigationField | None = None) -> np.ndarray | None:
-        """The shares ``(n * K,)`` of predicted modes for ``mode_weights="density"`` and / or
-        ``wall_modes="drop"`` (with the static ``field``); None for 1/K each."""
-        cfg = self.config
-        n, K = people.shape[:2]
-        drop = cfg.wall_modes == "drop" and field is not None and K > 1 and n > 0
-        if (cfg.mode_weights != "density" and not drop) or K == 1:
-            return None
-        if cfg.mode_weights == "density":
-            from testbed.predict.modes import mode_likelihoods
-
-            w = mode_likelihoods(people[:, :, 1:], cfg.mode_bandwidth)  # (n, K)
-        else:
-            w = np.full((n, K), 1.0 / K)
-        if drop:
-            clear = field.clearance(people[:, :, 1:].reshape(-1, 2)).reshape(n, K, -1)
-            ok = (clear >= cfg.mode_wall_clearance).all(axis=2)  # (n, K)
-            ok[~ok.any(axis=1)] = True  # every mode runs into a wall: keep them all
-            w = w * ok
-            w = w / w.sum(axis=1, keepdims=True)
-        return w.reshape(n * K)
+        """Each (person, mode)'s share ``(n * K,)`` of its expected collisions: :func:`mode_shares`."""
+        return mode_shares(people, self.config, field)
 
     def _people_costs(self, X: np.ndarray, alive: np.ndarray, people: np.ndarray,
                       radii: np.ndarray, mode_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -299,6 +299,33 @@ def test_cv_mode_is_a_constant_velocity_mode_first_with_its_share_of_the_risk():
         MPCConfig(cv_mode=1.0)
 
 
+def test_mode_shrink_draws_the_modes_towards_their_mean():
+    """mode_shrink=0.5 halves each mode's offset from its person's mean mode (the mean is kept);
+    0 leaves the mean alone, led by the constant-velocity mode when cv_mode asks for it; the default
+    (1) and identical modes (the oracle's) are untouched; outside [0, 1] is refused by name."""
+    from agents.planning_modes import planning_modes
+
+    H, n, K = 4, 2, 5
+    rng = np.random.default_rng(3)
+    pred = rng.normal(size=(n, K, T_PRED, 2))
+    now, vel = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+    mean = pred[:, :, :H].mean(axis=1, keepdims=True)
+    half = planning_modes(pred, now, vel, 0.4, MPCConfig(horizon=H, mode_shrink=0.5))
+    np.testing.assert_allclose(half, mean + 0.5 * (pred[:, :, :H] - mean))
+    np.testing.assert_allclose(half.mean(axis=1, keepdims=True), mean)
+    np.testing.assert_allclose(planning_modes(pred, now, vel, 0.4, MPCConfig(horizon=H, mode_shrink=0.0)), mean)
+    led = planning_modes(pred, now, vel, 0.4, MPCConfig(horizon=H, mode_shrink=0.0, cv_mode=0.3))
+    assert led.shape == (n, 2, H, 2)
+    np.testing.assert_allclose(led[:, 0], now[:, None] + vel[:, None] * 0.4 * np.arange(1, H + 1)[:, None])
+    np.testing.assert_allclose(led[:, 1:], mean)
+    assert np.array_equal(planning_modes(pred, now, vel, 0.4, MPCConfig(horizon=H)), pred[:, :, :H])
+    same = np.repeat(pred[:, :1], K, axis=1)
+    assert np.array_equal(planning_modes(same, now, vel, 0.4, MPCConfig(horizon=H, mode_shrink=0.5)), same[:, :1, :H])
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="mode_shrink"):
+            MPCConfig(mode_shrink=bad)
+
+
 def test_standing_in_an_entrance_costs_w_spawn_per_step(tmp_path):
     """The corridor's people spawn in its west and east regions (x < 1.4, x > 12.6): the map's
     source distance is 0 inside them and the exact distance outside (within a raster cell), and a
