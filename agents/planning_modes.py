@@ -22,7 +22,7 @@ from agents.map_knowledge import NavigationField
 if TYPE_CHECKING:
     from agents.mpc import MPCConfig
 
-__all__ = ["continue_at_last_velocity", "mode_shares", "planning_modes"]
+__all__ = ["continue_at_last_velocity", "mode_shares", "planning_modes", "shrink_modes"]
 
 
 def continue_at_last_velocity(pred: np.ndarray, now: np.ndarray, steps: int) -> np.ndarray:
@@ -32,6 +32,13 @@ def continue_at_last_velocity(pred: np.ndarray, now: np.ndarray, steps: int) -> 
     v = pred[:, :, -1] - prev  # (n, K, 2) per step
     more = pred[:, :, -1:] + v[:, :, None] * np.arange(1, steps - pred.shape[2] + 1)[:, None]
     return np.concatenate([pred, more], axis=2)
+
+
+def shrink_modes(pred: np.ndarray, factor: float) -> np.ndarray:
+    """Modes ``(n, K, L, 2)`` [m] with each mode's offset from its person's mean mode scaled by
+    ``factor`` (1: unchanged; 0: K copies of the mean)."""
+    mean = pred.mean(axis=1, keepdims=True)
+    return mean + factor * (pred - mean)
 
 
 def planning_modes(pred: np.ndarray, now: np.ndarray, vel: np.ndarray, dt: float, cfg: MPCConfig) -> np.ndarray:
@@ -52,8 +59,7 @@ def planning_modes(pred: np.ndarray, now: np.ndarray, vel: np.ndarray, dt: float
         return pred[:, :1]  # identical modes (the oracle): evaluate once
     K = pred.shape[1]
     if K > 1 and cfg.mode_shrink != 1:
-        mean = pred.mean(axis=1, keepdims=True)
-        pred = mean if cfg.mode_shrink == 0 else mean + cfg.mode_shrink * (pred - mean)
+        pred = pred.mean(axis=1, keepdims=True) if cfg.mode_shrink == 0 else shrink_modes(pred, cfg.mode_shrink)
     if cfg.cv_mode > 0 and K > 1:  # mode 0: constant velocity (see mode_shares)
         cv = now[:, None] + vel[:, None] * dt * np.arange(1, H + 1)[:, None]  # (n, H, 2)
         pred = np.concatenate([cv[:, None], pred], axis=1)

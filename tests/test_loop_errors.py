@@ -33,6 +33,28 @@ def test_constant_velocity_rows_agree():
     assert abs(sum(r["winner_share"]) - 1.0) < 1e-9
 
 
+def test_shrink_rows_and_history_split_add_up():
+    """Shrinking K identical modes changes nothing (mpc_cv: the shrink rows equal the median row); the
+    full / short split partitions the person-steps, and its rows average back to the overall ones."""
+    r = lead_time_errors([LAYOUT], 1.0, 1, agent="mpc_cv", steps=6, shrink=[0.5, 0.0])
+    for f in ("0.5", "0"):
+        assert np.allclose(r["rows"][f"median_shrink_{f}"], r["rows"]["median"], atol=1e-9)
+        assert r["rows"][f"covered_shrink_{f}"] == r["rows"]["covered"]
+    full, short = r["by_history"]["full"], r["by_history"]["short"]
+    assert full["person_steps"] + short["person_steps"] == r["person_steps"] > 0
+    for name in ("cv", "median", "covered"):
+        parts = [np.asarray(g["rows"][name]) * g["person_steps"] for g in (full, short) if g["person_steps"]]
+        assert np.allclose(sum(parts) / r["person_steps"], r["rows"][name]), name
+    # TrajICL's modes differ: factor 1 is the median row, factor 0 (the mean alone) the mean-of-modes row
+    t = lead_time_errors([LAYOUT], 1.0, 1, agent="mpc_trajicl", steps=3, shrink=[1.0, 0.0])
+    assert np.allclose(t["rows"]["median_shrink_1"], t["rows"]["median"])
+    assert np.allclose(t["rows"]["median_shrink_0"], t["rows"]["mean_of_modes"])
+    assert not np.allclose(t["rows"]["median"], t["rows"]["mean_of_modes"])
+    with pytest.raises(UserError, match="shrink"):
+        lead_time_errors([LAYOUT], 1.0, 1, agent="mpc_cv", shrink=[1.5])
+    assert main(["--agent", "mpc_cv", "--layouts", LAYOUT, "--shrink", "half"]) == 2
+
+
 def test_bad_input_names_the_problem():
     with pytest.raises(UserError, match="no predictor"):
         lead_time_errors([LAYOUT], 1.0, 1, agent="goal_seeker")
