@@ -22,6 +22,8 @@ Names (:data:`AGENTS`):
 - ``mpc_trajicl``: MPC on TrajICL with online in-context examples (PG-ES selection).
 - ``mpc_trajicl_density``: ``mpc_trajicl`` with each mode's expected collisions weighted by its
   kernel density among the K (``MPCConfig(mode_weights="density")``) instead of 1/K.
+- ``mpc_trajicl_cv``: ``mpc_trajicl`` with each person's constant-velocity extrapolation as one more
+  mode carrying half of their expected collisions (``MPCConfig(cv_mode=0.5)``; docs/navigation.md, round 10).
 - ``mpc_oracle``: MPC on the true future (needs ``privileged_future``: testbed/CrowdNav-invisible-v0).
 - ``orca``: ORCA through the ``pyrvo`` binding of RVO2 (optional extra ``orca``; :class:`ORCARobot`).
 - ``ppo``: a CrowdNav-style MLP policy trained with Stable-Baselines3 PPO, shipped as safetensors
@@ -105,6 +107,8 @@ AGENTS: dict[str, AgentSpec] = {
                              description="sampling MPC on TrajICL with online in-context examples (PG-ES)"),
     "mpc_trajicl_density": AgentSpec(_mpc(True, mode_weights="density"), "trajicl", {"selection": "pg_es"},
                                      description="mpc_trajicl with each mode weighted by its kernel density among the K"),
+    "mpc_trajicl_cv": AgentSpec(_mpc(True, cv_mode=0.5), "trajicl", {"selection": "pg_es"},
+                                description="mpc_trajicl with a constant-velocity mode carrying half of each person's risk"),
     "mpc_oracle": AgentSpec(_mpc(True), "oracle", privileged_future=True,
                             description="sampling MPC on the true future (invisible robot only)"),
     "orca": AgentSpec(lambda robot, map_knowledge, **kw: _orca(robot, map_knowledge, **kw),
