@@ -13,7 +13,7 @@ from pathlib import Path
 from testbed.experiments.nav_compare import comparison_table, paired_comparisons
 from testbed.metrics import wilson_interval
 
-SEEDS = range(0, 90)
+SEEDS = range(0, 100)
 FILES = {"orca": ["docs/results/nav_standard_all_agents/episodes.csv", "docs/results/nav_round8/episodes_orca_ppo_seeds20-49_both.csv",
                   "docs/results/nav_round8/episodes_orca_ppo_seeds50-99_both.csv"],
          "mpc_trajicl": sorted(Path("docs/results/nav_round7").glob("episodes_trajicl_*.csv"))}
