@@ -1,0 +1,47 @@
+"""Round 10's test on the standard layouts: mpc_trajicl_cv (cv_mode = 0.5) against mpc_trajicl,
+mpc_cv and mpc_oracle on the same episodes (seeds 90-99 of the standard preset, both visibilities;
+the others' episodes are round 7's and the oracle's 100-seed run). Paired differences with
+testbed.experiments.nav_compare (paired bootstrap, McNemar's exact p). Run from the repository root:
+
+    python docs/results/nav_round10/standard_pair.py
+"""
+import csv
+from pathlib import Path
+
+from testbed.experiments.nav_compare import comparison_table, paired_comparisons
+from testbed.metrics import wilson_interval
+
+FILES = [Path("docs/results/nav_round10/episodes_trajicl_cv_seeds90-99_both.csv"),
+         Path("docs/results/nav_round7/episodes_trajicl_seeds90-99_both.csv"),
+         Path("docs/results/nav_round7/episodes_cv_seeds90-99_both.csv"),
+         Path("docs/results/nav_standard_100seeds_oracle_spawn/episodes.csv")]
+
+
+def records():
+    seeds = {int(r["seed"]) for r in csv.DictReader(open(FILES[0]))}
+    for f in FILES:
+        for r in csv.DictReader(open(f)):
+            if int(r["seed"]) in seeds:
+                yield {"agent": r["agent"], "visible": r["visible"] == "True", "layout": r["layout"],
+                       "density": float(r["density"]), "seed": int(r["seed"]), "outcome": r["outcome"],
+                       "time_to_goal": float(r["time_to_goal"] or "nan")}
+
+
+recs = list(records())
+print("| agent | robot | episodes | collision [Wilson 95%] | success [Wilson 95%] | timeout |\n|---|---|---|---|---|---|")
+for agent in ("mpc_trajicl_cv", "mpc_trajicl", "mpc_cv", "mpc_oracle"):
+    for visible in (False, True):
+        sel = [r for r in recs if r["agent"] == agent and r["visible"] == visible]
+        if not sel:
+            continue
+        n = len(sel)
+        cells = []
+        for outcome in ("collision", "success"):
+            k = sum(r["outcome"] == outcome for r in sel)
+            lo, hi = wilson_interval(k, n)
+            cells.append(f"{100 * k / n:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]")
+        timeouts = sum(r["outcome"] == "timeout" for r in sel)
+        print(f"| {agent} | {'visible' if visible else 'invisible'} | {n} | {cells[0]} | {cells[1]} | {100 * timeouts / n:.1f}% |")
+print()
+pairs = (("mpc_trajicl_cv", "mpc_trajicl"), ("mpc_trajicl_cv", "mpc_cv"), ("mpc_trajicl_cv", "mpc_oracle"))
+print(comparison_table(paired_comparisons(recs, pairs)))
