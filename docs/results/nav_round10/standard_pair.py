@@ -1,6 +1,6 @@
 """Round 10's test on the standard layouts: mpc_trajicl_cv (cv_mode = 0.5) against mpc_trajicl,
-mpc_cv and mpc_oracle on the same episodes (seeds 90-99 of the standard preset, both visibilities;
-the others' episodes are round 7's and the oracle's 100-seed run). Paired differences with
+mpc_cv and mpc_oracle on the same episodes (the seeds of its episode files here, both
+visibilities; the others' episodes are round 7's and the oracle's 100-seed run). Paired differences with
 testbed.experiments.nav_compare (paired bootstrap, McNemar's exact p). Run from the repository root:
 
     python docs/results/nav_round10/standard_pair.py
@@ -11,15 +11,16 @@ from pathlib import Path
 from testbed.experiments.nav_compare import comparison_table, paired_comparisons
 from testbed.metrics import wilson_interval
 
-FILES = [Path("docs/results/nav_round10/episodes_trajicl_cv_seeds90-99_both.csv"),
-         Path("docs/results/nav_round7/episodes_trajicl_seeds90-99_both.csv"),
-         Path("docs/results/nav_round7/episodes_cv_seeds90-99_both.csv"),
-         Path("docs/results/nav_standard_100seeds_oracle_spawn/episodes.csv")]
+VARIANT = sorted(Path("docs/results/nav_round10").glob("episodes_trajicl_cv_seeds*.csv"))
+OTHERS = (sorted(Path("docs/results/nav_round7").glob("episodes_trajicl_seeds*.csv"))
+          + sorted(Path("docs/results/nav_round7").glob("episodes_cv_seeds*.csv"))
+          + [Path("docs/results/nav_standard_100seeds_oracle_spawn/episodes.csv")])
 
 
 def records():
-    seeds = {int(r["seed"]) for r in csv.DictReader(open(FILES[0]))}
-    for f in FILES:
+    seeds = {int(r["seed"]) for f in VARIANT for r in csv.DictReader(open(f))}
+    print(f"seeds {min(seeds)}-{max(seeds)} ({len(seeds)})\n")
+    for f in VARIANT + OTHERS:
         for r in csv.DictReader(open(f)):
             if int(r["seed"]) in seeds:
                 yield {"agent": r["agent"], "visible": r["visible"] == "True", "layout": r["layout"],
