@@ -40,4 +40,3 @@ def clearances(x0, x1, p0, p1, r, far, out):
             t = t if t < 1.0 else 1.0
             d = rr + t * (2.0 * rd + t * dd)
             out[i, j] = np.sqrt(d if d > 0.0 else 0.0) - r[j]
-

@@ -67,7 +67,7 @@ def lead_time_errors(layouts, density: float, seeds: int, agent: str = "mpc_traj
     if not all(0 <= f <= 1 for f in shrink):
         raise UserError(f"loop_errors: shrink factors must lie in [0, 1], got {shrink}")
     names = list(ROWS) + [f"{row}_shrink_{f:g}" for f in shrink for row in ("median", "covered")]
-    groups = ("all", "full", "short")
+    groups = ("full", "short")  # "all" is their sum
     sums = {g: {name: np.zeros(T_PRED) for name in names} for g in groups}
     counts = dict.fromkeys(groups, 0)
     wins = None
@@ -96,7 +96,7 @@ def lead_time_errors(layouts, density: float, seeds: int, agent: str = "mpc_traj
                         per[f"median_shrink_{f:g}"] = np.median(e, axis=1)
                         per[f"covered_shrink_{f:g}"] = (e < cover_radius).any(1)
                     full = mask[s].sum(1) >= T_OBS
-                    for g, rows in (("all", np.ones_like(full)), ("full", full), ("short", ~full)):
+                    for g, rows in (("full", full), ("short", ~full)):
                         for name in names:
                             sums[g][name] += per[name][rows].sum(0)
                         counts[g] += int(rows.sum())
@@ -111,7 +111,8 @@ def lead_time_errors(layouts, density: float, seeds: int, agent: str = "mpc_traj
         from testbed.predict.trajicl.predictor import DEFAULT_CHECKPOINT
 
         sha = sha256_file(checkpoint or DEFAULT_CHECKPOINT)
-    n = counts["all"]
+    n = counts["all"] = counts["full"] + counts["short"]
+    sums["all"] = {name: sums["full"][name] + sums["short"][name] for name in names}
 
     def rows(g: str) -> dict:
         c = counts[g]
