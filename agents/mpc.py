@@ -113,7 +113,9 @@ class MPCConfig:
     so keeps them all.
     cv_mode: with predicted modes (K > 1), each person gets one more mode, first: their constant-velocity
     extrapolation (the last estimated velocity), with this share of their expected collisions and
-    proximity; the predicted modes share the rest (0: none, the default).
+    proximity; the predicted modes share the rest (0: none, the default). cv_mode_short: that share
+    for the people detected at fewer than all past steps (just come into view, where the predictor's
+    modes are worst; docs/navigation.md, round 11); None: ``cv_mode`` for everyone.
     mode_shrink: each predicted mode's offset from its person's mean mode is scaled by this factor in
     [0, 1] (1: the modes as predicted, the default; 0: their mean alone), a narrower spread of the
     same guesses (:func:`agents.planning_modes.planning_modes`).
@@ -159,6 +161,7 @@ class MPCConfig:
     wall_modes: str = "keep"
     mode_wall_clearance: float = 0.1
     cv_mode: float = 0.0
+    cv_mode_short: float | None = None
     mode_shrink: float = 1.0
     extrapolate: str = "none"
     substeps: int = 0
@@ -192,6 +195,8 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.wall_modes: expected one of {WALL_MODES}, got {self.wall_modes!r}")
         if not 0 <= self.cv_mode < 1:
             raise ValueError(f"MPCConfig.cv_mode: expected a share in [0, 1), got {self.cv_mode!r}")
+        if self.cv_mode_short is not None and not 0 <= self.cv_mode_short < 1:
+            raise ValueError(f"MPCConfig.cv_mode_short: expected None or a share in [0, 1), got {self.cv_mode_short!r}")
         if not 0 <= self.mode_shrink <= 1:
             raise ValueError(f"MPCConfig.mode_shrink: expected a factor in [0, 1], got {self.mode_shrink!r}")
         if not self.mode_bandwidth > 0:
@@ -229,8 +234,8 @@ class PredictiveMPC(Agent):
         robot = self.robot
         pos, vel, heading, goal = self._robot_state(observation)
         field = self._field(observation, pos, goal)
-        people, radii = self._people(observation, pos)
-        mode_w = self._mode_weights(people, field)  # once per decision: both scorings below use it
+        people, radii, short = self._people(observation, pos)
+        mode_w = self._mode_weights(people, field, short)  # once per decision: both scorings below use it
         controls, track = self._samples(pos, people, radii)
         X, V, U = self._rollout(controls, track, pos, heading, goal, field)
         terms = self._costs(X, V, vel, goal, field, people, radii, mode_w)
@@ -433,13 +438,15 @@ class PredictiveMPC(Agent):
             X[:, h + 1] = X[:, h] + V[:, h] * dt
         return X, V, U
 
-    def _people(self, observation: dict, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Relevant people's positions ``(n, K', H+1, 2)`` [m] (index 0 = now) and radii ``(n,)``."""
+    def _people(self, observation: dict, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Relevant people's positions ``(n, K', H+1, 2)`` [m] (index 0 = now), radii ``(n,)`` [m] and
+        whether each was detected at fewer than all past steps ``(n,)`` (bool: just came into view)."""
         cfg, robot = self.config, self.robot
         H = cfg.horizon
         slots, now, vel, radii = self._people_now(observation)
         if len(slots) == 0:
-            return np.zeros((0, 1, H + 1, 2)), np.zeros(0)
+            return np.zeros((0, 1, H + 1, 2)), np.zeros(0), np.zeros(0, bool)
+        short = ~(np.asarray(observation["ped_mask"])[slots] > 0.5).all(axis=1)
         if self.use_predictions:
             if "ped_future_pred" not in observation:
                 raise KeyError("PredictiveMPC(use_predictions=True): the observation has no 'ped_future_pred'; "
@@ -453,11 +460,12 @@ class PredictiveMPC(Agent):
         reach = robot.v_max * robot.dt * np.arange(H + 1)  # (H+1,)
         gap = np.linalg.norm(P - pos, axis=-1) - radii[:, None, None] - robot.radius  # (n, K, H+1)
         keep = (gap < reach + cfg.comfort + robot.v_max * robot.dt).any(axis=(1, 2))
-        return P[keep], radii[keep]
+        return P[keep], radii[keep], short[keep]
 
-    def _mode_weights(self, people: np.ndarray, field: NavigationField | None = None) -> np.ndarray | None:
+    def _mode_weights(self, people: np.ndarray, field: NavigationField | None = None,
+                      short: np.ndarray | None = None) -> np.ndarray | None:
         """Each (person, mode)'s share ``(n * K,)`` of its expected collisions: :func:`mode_shares`."""
-        return mode_shares(people, self.config, field)
+        return mode_shares(people, self.config, field, short)
 
     def _people_costs(self, X: np.ndarray, alive: np.ndarray, people: np.ndarray,
                       radii: np.ndarray, mode_w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -7,7 +7,8 @@ continued past L at constant velocity if asked (``MPCConfig.extrapolate``), K id
 oracle) as one, drawn towards their mean (``mode_shrink``) and led by a constant-velocity mode
 (``cv_mode``). :func:`mode_shares` then says how a person's modes share its risk: 1/K each (None),
 by kernel density (``mode_weights="density"``), without the modes that run into a wall
-(``wall_modes="drop"``), the constant-velocity mode taking its fixed share. Both read an
+(``wall_modes="drop"``), the constant-velocity mode taking its fixed share (``cv_mode_short`` for
+the people just come into view). Both read an
 :class:`agents.mpc.MPCConfig`.
 """
 
@@ -22,7 +23,7 @@ from agents.map_knowledge import NavigationField
 if TYPE_CHECKING:
     from agents.mpc import MPCConfig
 
-__all__ = ["continue_at_last_velocity", "mode_shares", "planning_modes", "shrink_modes"]
+__all__ = ["continue_at_last_velocity", "has_cv_mode", "mode_shares", "planning_modes", "shrink_modes"]
 
 
 def continue_at_last_velocity(pred: np.ndarray, now: np.ndarray, steps: int) -> np.ndarray:
@@ -41,13 +42,18 @@ def shrink_modes(pred: np.ndarray, factor: float) -> np.ndarray:
     return mean + factor * (pred - mean)
 
 
+def has_cv_mode(cfg: MPCConfig) -> bool:
+    """Whether the planner adds a constant-velocity mode 0 to predicted modes (some share > 0)."""
+    return cfg.cv_mode > 0 or bool(cfg.cv_mode_short)
+
+
 def planning_modes(pred: np.ndarray, now: np.ndarray, vel: np.ndarray, dt: float, cfg: MPCConfig) -> np.ndarray:
     """The modes ``(n, K', H, 2)`` [m] to score, from predicted modes ``pred (n, K, L, 2)``, the people's
     positions ``now (n, 2)`` [m] and velocities ``vel (n, 2)`` [m/s]: the first H = ``cfg.horizon``
     steps (ValueError when L < H and ``cfg.extrapolate`` is ``"none"``); K identical modes as one
     (K' = 1); otherwise each mode's offset from the person's mean mode scaled by ``cfg.mode_shrink``
-    (0: the mean alone, K' = 1) and, with ``cfg.cv_mode`` > 0 and K > 1, the constant-velocity
-    extrapolation first (K' = K + 1, or 2 after a shrink to the mean)."""
+    (0: the mean alone, K' = 1) and, with a constant-velocity share (:func:`has_cv_mode`) and K > 1,
+    the constant-velocity extrapolation first (K' = K + 1, or 2 after a shrink to the mean)."""
     H = cfg.horizon
     pred = pred[:, :, :H]
     if pred.shape[2] < H and cfg.extrapolate == "velocity":
@@ -60,23 +66,28 @@ def planning_modes(pred: np.ndarray, now: np.ndarray, vel: np.ndarray, dt: float
     K = pred.shape[1]
     if K > 1 and cfg.mode_shrink != 1:
         pred = pred.mean(axis=1, keepdims=True) if cfg.mode_shrink == 0 else shrink_modes(pred, cfg.mode_shrink)
-    if cfg.cv_mode > 0 and K > 1:  # mode 0: constant velocity (see mode_shares)
+    if has_cv_mode(cfg) and K > 1:  # mode 0: constant velocity (see mode_shares)
         cv = now[:, None] + vel[:, None] * dt * np.arange(1, H + 1)[:, None]  # (n, H, 2)
         pred = np.concatenate([cv[:, None], pred], axis=1)
     return pred
 
 
-def mode_shares(people: np.ndarray, cfg: MPCConfig, field: NavigationField | None = None) -> np.ndarray | None:
+def mode_shares(people: np.ndarray, cfg: MPCConfig, field: NavigationField | None = None,
+                short: np.ndarray | None = None) -> np.ndarray | None:
     """Each (person, mode)'s share ``(n * K,)`` of its person's expected collisions and proximity (sums
     to 1 per person) for ``people (n, K, H+1, 2)`` [m] from :func:`planning_modes` (index 0 = now);
-    None for 1/K each. With ``cv_mode``, mode 0 takes that share and the predicted modes share the
-    rest; ``wall_modes="drop"`` needs the static ``field``."""
+    None for 1/K each. With a constant-velocity mode (:func:`has_cv_mode`), mode 0 takes ``cv_mode``
+    (``cv_mode_short`` where ``short (n,)``, the people just come into view, is True; None: nobody)
+    and the predicted modes share the rest; ``wall_modes="drop"`` needs the static ``field``."""
     n, K = people.shape[:2]
-    if not (cfg.cv_mode > 0 and K > 1):
+    if not (has_cv_mode(cfg) and K > 1):
         return _predicted_shares(people, cfg, field)
     rest = _predicted_shares(people[:, 1:], cfg, field)
     rest = np.full((n, K - 1), 1.0 / (K - 1)) if rest is None else rest.reshape(n, K - 1)
-    return np.concatenate([np.full((n, 1), cfg.cv_mode), (1 - cfg.cv_mode) * rest], axis=1).reshape(n * K)
+    cv = np.full((n, 1), cfg.cv_mode)
+    if cfg.cv_mode_short is not None and short is not None:
+        cv[np.asarray(short, bool)] = cfg.cv_mode_short
+    return np.concatenate([cv, (1 - cv) * rest], axis=1).reshape(n * K)
 
 
 def _predicted_shares(people: np.ndarray, cfg: MPCConfig, field: NavigationField | None) -> np.ndarray | None:

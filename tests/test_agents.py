@@ -283,8 +283,8 @@ def test_cv_mode_is_a_constant_velocity_mode_first_with_its_share_of_the_risk():
     obs = {"ped_past": past, "ped_mask": np.ones((1, T_OBS)), "ped_radius": np.array([0.25]),
            "ped_future_pred": modes[None]}
     mpc = PredictiveMPC(RobotModel(), MPCConfig(horizon=H, cv_mode=0.4))
-    people, _ = mpc._people(obs, np.zeros(2))
-    assert people.shape == (1, K + 1, H + 1, 2)
+    people, _, short = mpc._people(obs, np.zeros(2))
+    assert people.shape == (1, K + 1, H + 1, 2) and not short.any()
     np.testing.assert_allclose(people[0, 0], [1.0, 0.5] + np.arange(H + 1)[:, None] * 0.4 * np.array([1.0, 0.0]))
     np.testing.assert_allclose(people[0, 1:, 1:], modes[:, :H])
     np.testing.assert_allclose(mpc._mode_weights(people), [0.4, 0.2, 0.2, 0.2])
@@ -297,6 +297,36 @@ def test_cv_mode_is_a_constant_velocity_mode_first_with_its_share_of_the_risk():
     assert mpc._people(one, np.zeros(2))[0].shape[1] == 1
     with pytest.raises(ValueError, match="cv_mode"):
         MPCConfig(cv_mode=1.0)
+
+
+def test_cv_mode_short_gives_people_just_come_into_view_their_own_constant_velocity_share():
+    """cv_mode_short: the constant-velocity mode's share for a person detected at fewer than all past
+    steps; the others keep cv_mode (even 0: the mode is there, with no share); None: cv_mode for all."""
+    H, K = 4, 3
+    t = np.arange(T_OBS)[:, None] * 0.4
+    past = np.stack([np.array([1.0, y]) + (t - t[-1]) * [1.0, 0.0] for y in (0.5, -0.5)])  # (2, T_OBS, 2)
+    mask = np.ones((2, T_OBS))
+    mask[1, :3] = 0  # person 1 came into view 3 steps late
+    modes = np.stack([np.stack([np.array([1.0, y]) + np.arange(1, T_PRED + 1)[:, None] * 0.4 * np.array(v)
+                                for v in ([0, 1], [0, -1], [-1, 0])]) for y in (0.5, -0.5)])  # (2, K, T_PRED, 2)
+    obs = {"ped_past": past, "ped_mask": mask, "ped_radius": np.array([0.25, 0.25]), "ped_future_pred": modes}
+    mpc = PredictiveMPC(RobotModel(), MPCConfig(horizon=H, cv_mode=0.4, cv_mode_short=0.7))
+    people, _, short = mpc._people(obs, np.zeros(2))
+    assert people.shape == (2, K + 1, H + 1, 2) and short.tolist() == [False, True]
+    np.testing.assert_allclose(mpc._mode_weights(people, None, short).reshape(2, K + 1),
+                               [[0.4, 0.2, 0.2, 0.2], [0.7, 0.1, 0.1, 0.1]])
+    np.testing.assert_allclose(mpc._mode_weights(people).reshape(2, K + 1), [[0.4, 0.2, 0.2, 0.2]] * 2)
+    only_short = PredictiveMPC(RobotModel(), MPCConfig(horizon=H, cv_mode_short=0.7))
+    people, _, short = only_short._people(obs, np.zeros(2))
+    assert people.shape[1] == K + 1
+    np.testing.assert_allclose(only_short._mode_weights(people, None, short).reshape(2, K + 1),
+                               [[0.0, 1 / 3, 1 / 3, 1 / 3], [0.7, 0.1, 0.1, 0.1]])
+    assert PredictiveMPC(RobotModel(), MPCConfig(horizon=H, cv_mode=0.4))._people(obs, np.zeros(2))[0].shape[1] == K + 1
+    np.testing.assert_allclose(PredictiveMPC(RobotModel(), MPCConfig(horizon=H, cv_mode=0.4))
+                               ._mode_weights(people, None, short).reshape(2, K + 1), [[0.4, 0.2, 0.2, 0.2]] * 2)
+    for bad in (1.0, -0.1):
+        with pytest.raises(ValueError, match="cv_mode_short"):
+            MPCConfig(cv_mode_short=bad)
 
 
 def test_mode_shrink_draws_the_modes_towards_their_mean():

@@ -156,6 +156,8 @@ def test_planner_variants_parse_fields_and_name_bad_ones():
     with pytest.raises(ValueError, match="'x' is not a number"):
         variant_config("near_steps=x")
     assert variant_config("mode_weights=density").mode_weights == "density"
+    assert variant_config("cv_mode=0.5,cv_mode_short=0.8") == MPCConfig(cv_mode=0.5, cv_mode_short=0.8)
+    assert variant_config("cv_mode_short=none").cv_mode_short is None
     with pytest.raises(ValueError, match="mode_weights"):
         variant_config("mode_weights=dense")
 

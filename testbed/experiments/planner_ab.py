@@ -49,8 +49,11 @@ def variant_config(which: str):
         if fields[name] in (str, "str"):
             changes[name] = value
             continue
+        if fields[name] == "float | None" and value == "none":
+            changes[name] = None
+            continue
         try:
-            changes[name] = float(value) if fields[name] in (float, "float") else int(value)
+            changes[name] = float(value) if fields[name] in (float, "float", "float | None") else int(value)
         except ValueError:
             raise ValueError(f"planner_ab: variant item {item!r}: {value!r} is not a number") from None
     return MPCConfig(**changes)

@@ -17,7 +17,7 @@ for lay in layouts:
         env, ag = make_episode_env(lay, density, "mpc_trajicl", visible=False, **STANDARD.episode_settings())
         ag.config = MPCConfig(mode_weights="density")
         state = {}
-        def weights(people, ag=ag, state=state):
+        def weights(people, field=None, short=None, ag=ag, state=state):
             n, K = people.shape[:2]
             if K == 1:
                 return None
