@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 
 import numpy as np
 import pytest
@@ -11,8 +12,8 @@ import pytest
 from env_scenes import CORRIDOR, write_scene
 from testbed.cli import main
 from testbed.errors import UserError
-from testbed.experiments.eval_nav import (EvalNavConfig, PrefilledPredictor, run_episode, run_sweep,
-                                          targets_check, write_outputs)
+from testbed.experiments.eval_nav import (EvalNavConfig, PrefilledPredictor, read_episodes_csv, run_episode,
+                                          run_sweep, targets_check, write_outputs)
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +64,15 @@ def test_sweep_writes_tables_plots_and_rates_with_intervals(corridor, tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
     rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
     assert len(rows) == len(records)
+    back = read_episodes_csv(tmp_path / "episodes.csv")
+    for r, b in zip(records, back):
+        for key in ("agent", "visible", "layout", "density", "seed", "steps", "outcome"):
+            assert b[key] == r[key], key
+        assert b["time_to_goal"] == r["time_to_goal"] or (math.isnan(b["time_to_goal"]) and r["outcome"] != "success")
+    bad = tmp_path / "bad.csv"
+    bad.write_text((tmp_path / "episodes.csv").read_text().replace(",0.5,0,", ",half,0,", 1))
+    with pytest.raises(UserError, match=r"bad.csv:2: not an eval-nav episode row"):
+        read_episodes_csv(bad)
     for r in summary["by_density"]:
         rates = r["success"] + r["collision"] + r["timeout"]
         assert rates == pytest.approx(1.0)

@@ -5,9 +5,9 @@ testbed.experiments.nav_compare (paired bootstrap, McNemar's exact p). Run from 
 
     python docs/results/nav_round10/standard_pair.py
 """
-import csv
 from pathlib import Path
 
+from testbed.experiments.eval_nav import read_episodes_csv
 from testbed.experiments.nav_compare import comparison_table, paired_comparisons
 from testbed.metrics import wilson_interval
 
@@ -18,14 +18,10 @@ OTHERS = (sorted(Path("docs/results/nav_round7").glob("episodes_trajicl_seeds*.c
 
 
 def records():
-    seeds = {int(r["seed"]) for f in VARIANT for r in csv.DictReader(open(f))}
+    seeds = {r["seed"] for f in VARIANT for r in read_episodes_csv(f)}
     print(f"seeds {min(seeds)}-{max(seeds)} ({len(seeds)})\n")
     for f in VARIANT + OTHERS:
-        for r in csv.DictReader(open(f)):
-            if int(r["seed"]) in seeds:
-                yield {"agent": r["agent"], "visible": r["visible"] == "True", "layout": r["layout"],
-                       "density": float(r["density"]), "seed": int(r["seed"]), "outcome": r["outcome"],
-                       "time_to_goal": float(r["time_to_goal"] or "nan")}
+        yield from (r for r in read_episodes_csv(f) if r["seed"] in seeds)
 
 
 recs = list(records())

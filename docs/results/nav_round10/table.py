@@ -1,6 +1,7 @@
-"""Round 10: TrajICL-MPC's mode variants against its default on the two training-layout dev sets
+"""Rounds 10-11: TrajICL-MPC's mode variants against its default on the two training-layout dev sets
 (jam: corridor / junction at density 4, 96 episodes; r5: the 8 families at density 3, 64 episodes),
-paired on the same episodes, each set and both together. Collisions and successes with Wilson
+paired on the same episodes, each set and both together; a variant that extends another
+(``cv_mode_0.5_cv_mode_short_0.8`` extends ``cv_mode_0.5``) also against that one. Collisions and successes with Wilson
 intervals, discordant episodes with McNemar's exact p. Reads the planner_ab JSON lists in this
 folder (``trajicl_{jam,r5}_VARIANT.json``; the jam default is round 9's). Run from the repository root:
 
@@ -21,7 +22,7 @@ def load(path):
 
 
 def row(name, a, b):
-    """A markdown row: variant b against default a on the same episodes."""
+    """A markdown row: variant b against reference a (the default or its parent) on the same episodes."""
     assert a.keys() == b.keys(), name
     n = len(a)
     out = []
@@ -37,18 +38,21 @@ def row(name, a, b):
 
 
 variants = sorted({p.stem.split("_", 2)[2] for p in HERE.glob("trajicl_*_*.json")} - {"new"})
-print("| variant, dev set | episodes | collisions: default -> variant [Wilson 95%]; only default / only variant, "
-      "McNemar p | successes: the same | timeouts |")
+print("| variant (against), dev set | episodes | collisions: reference -> variant [Wilson 95%]; only reference / "
+      "only variant, McNemar p | successes: the same | timeouts |")
 print("|---|---|---|---|---|")
 for v in variants:
-    both_a, both_b = {}, {}
-    for dev, default in DEFAULT.items():
-        f = HERE / f"trajicl_{dev}_{v}.json"
-        if not f.exists():
-            continue
-        a, b = load(default), load(f)
-        print(row(f"`{v}`, {dev}", a, b))
-        both_a.update({(dev,) + k: x for k, x in a.items()})
-        both_b.update({(dev,) + k: x for k, x in b.items()})
-    if len(both_a) > 96:
-        print(row(f"**`{v}`, both**", both_a, both_b))
+    parents = [p for p in variants if v.startswith(p + "_")]
+    for ref in [None] + parents:
+        both_a, both_b = {}, {}
+        for dev, default in DEFAULT.items():
+            f = HERE / f"trajicl_{dev}_{v}.json"
+            if not f.exists():
+                continue
+            a, b = load(default if ref is None else HERE / f"trajicl_{dev}_{ref}.json"), load(f)
+            name = f"`{v}`" + (f" (against `{ref}`)" if ref else "")
+            print(row(f"{name}, {dev}", a, b))
+            both_a.update({(dev,) + k: x for k, x in a.items()})
+            both_b.update({(dev,) + k: x for k, x in b.items()})
+        if len(both_a) > 96:
+            print(row(f"**{name}, both**", both_a, both_b))

@@ -1,0 +1,52 @@
+"""Round 11: where the standard preset's targets fail, layout by layout (100 seeds, both densities
+pooled per layout): collision / success / timeout of oracle-MPC, CV-MPC and TrajICL-MPC with
+Wilson intervals, then the paired comparisons of the targets over every layout and over the five
+that are not t_junction (a breakdown of the same episodes, not a choice: nothing is tuned on it).
+Episodes: round 7's TrajICL-MPC and CV-MPC files and the oracle's 100-seed run. Run from the
+repository root:
+
+    python docs/results/nav_round11/by_layout.py
+"""
+from pathlib import Path
+
+from testbed.experiments.eval_nav import read_episodes_csv
+from testbed.experiments.nav_compare import comparison_table, paired_comparisons
+from testbed.metrics import wilson_interval
+
+R7 = Path("docs/results/nav_round7")
+FILES = (sorted(R7.glob("episodes_trajicl_seeds*.csv")) + sorted(R7.glob("episodes_cv_seeds*.csv"))
+         + [Path("docs/results/nav_standard_100seeds_oracle_spawn/episodes.csv")])
+AGENTS = ("mpc_oracle", "mpc_cv", "mpc_trajicl")
+JAM = "t_junction"
+
+recs = [r for f in FILES for r in read_episodes_csv(f)]
+layouts = list(dict.fromkeys(r["layout"] for r in recs))
+
+
+def rate(sel, outcome):
+    k, n = sum(r["outcome"] == outcome for r in sel), len(sel)
+    lo, hi = wilson_interval(k, n)
+    return f"{100 * k / n:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+print("| layout | robot | episodes per agent | collision %: oracle / CV / TrajICL [Wilson 95%] | "
+      "success % | timeout % |")
+print("|---|---|---|---|---|---|")
+for layout in layouts + ["all but " + JAM, "all"]:
+    for visible in (False, True):
+        cells = {a: [r for r in recs if r["agent"] == a and r["visible"] == visible
+                     and (layout == "all" or (r["layout"] != JAM if layout.startswith("all but") else r["layout"] == layout))]
+                 for a in AGENTS}
+        shown = [a for a in AGENTS if cells[a]]
+        if "mpc_trajicl" not in shown:
+            continue
+        cols = [" / ".join(rate(cells[a], o) if a in shown else "-" for a in AGENTS)
+                for o in ("collision", "success", "timeout")]
+        print(f"| {layout} | {'visible' if visible else 'invisible'} | {len(cells['mpc_trajicl'])} | "
+              + " | ".join(cols) + " |")
+
+pairs = (("mpc_trajicl", "mpc_cv"), ("mpc_trajicl", "mpc_oracle"))
+for name, sel in (("every layout", recs), (f"every layout but {JAM}", [r for r in recs if r["layout"] != JAM]),
+                  (f"{JAM} alone", [r for r in recs if r["layout"] == JAM])):
+    print(f"\n**{name}** (paired on the same episodes):\n")
+    print(comparison_table([r for r in paired_comparisons(sel, pairs) if r["density"] == "all"]))
