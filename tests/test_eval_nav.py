@@ -96,6 +96,7 @@ def test_targets_check_compares_against_cv_and_oracle():
     s["by_density"][2] = _row("mpc_trajicl", 0.06, 0.90, 14.0)
     lines = targets_check(s)
     assert sum(line.startswith("FAIL") for line in lines) == 4, lines
+    assert any("success 90.0% >= 95%" in line and "(mpc_oracle's: 97.0%)" in line for line in lines), lines
     assert targets_check({"by_density": []})[0].startswith("N/A")
 
 

@@ -382,7 +382,8 @@ def targets_check(summary: dict, density: float = MEDIUM_DENSITY, agent: str = "
     else:
         line(None, "mpc_oracle not in the sweep")
     line(me["success"] >= 0.95, f"{agent} success {pct(me['success'])} >= 95% "
-                                f"[{pct(me['success_lo'])}, {pct(me['success_hi'])}]")
+                                f"[{pct(me['success_lo'])}, {pct(me['success_hi'])}]"
+                                + (f" (mpc_oracle's: {pct(orc['success'])})" if orc is not None else ""))
     for other in ("orca", "ppo"):
         o = rows.get(other)
         if o is not None:
