@@ -1,7 +1,8 @@
 """Rounds 10-11: TrajICL-MPC's mode variants against its default on the two training-layout dev sets
 (jam: corridor / junction at density 4, 96 episodes; r5: the 8 families at density 3, 64 episodes),
 paired on the same episodes, each set and both together; a variant that extends another
-(``cv_mode_0.5_cv_mode_short_0.8`` extends ``cv_mode_0.5``) also against that one. Collisions and successes with Wilson
+(``cv_mode_0.5_cv_mode_short_0.8`` extends ``cv_mode_0.5``) also against that one, and a variant
+named in ``ALSO`` against the variants named there. Collisions and successes with Wilson
 intervals, discordant episodes with McNemar's exact p. Reads the planner_ab JSON lists in this
 folder (``trajicl_{jam,r5}_VARIANT.json``; the jam default is round 9's). Run from the repository root:
 
@@ -14,6 +15,7 @@ from testbed.experiments.nav_compare import mcnemar_exact
 from testbed.metrics import wilson_interval
 
 HERE = Path(__file__).parent
+ALSO = {"cv_mode_0.7": ["cv_mode_0.5"]}
 DEFAULT = {"jam": Path("docs/results/nav_round9/trajicl_jam_dev_new.json"), "r5": HERE / "trajicl_r5_new.json"}
 
 
@@ -42,7 +44,7 @@ print("| variant (against), dev set | episodes | collisions: reference -> varian
       "only variant, McNemar p | successes: the same | timeouts |")
 print("|---|---|---|---|---|")
 for v in variants:
-    parents = [p for p in variants if v.startswith(p + "_")]
+    parents = [p for p in variants if v.startswith(p + "_")] + ALSO.get(v, [])
     for ref in [None] + parents:
         both_a, both_b = {}, {}
         for dev, default in DEFAULT.items():
