@@ -473,16 +473,14 @@ def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> d
 
 
 def read_episodes_csv(path: str | Path) -> list[dict]:
-    """The episodes of an ``episodes.csv`` written by :func:`write_outputs`, with the fields that the
-    comparisons read typed again (visible: bool; density, time_to_goal [s]: float, nan where the
-    goal was not reached; seed, steps: int); the other fields stay strings."""
+    """The episodes of an ``episodes.csv`` (:func:`write_outputs`), the fields the comparisons read typed
+    again: visible (bool), density, time_to_goal [s] (float; nan: goal not reached), seed, steps (int)."""
     out = []
     with open(path, newline="") as fh:
         for n, r in enumerate(csv.DictReader(fh), 2):
             try:
-                out.append({**r, "visible": r["visible"] == "True", "density": float(r["density"]),
-                            "seed": int(r["seed"]), "steps": int(r["steps"]),
-                            "time_to_goal": float(r["time_to_goal"] or "nan")})
+                out.append({**r, "visible": r["visible"] == "True", "density": float(r["density"]), "seed": int(r["seed"]),
+                            "steps": int(r["steps"]), "time_to_goal": float(r["time_to_goal"] or "nan")})
             except (KeyError, TypeError, ValueError) as err:
                 raise UserError(f"{path}:{n}: not an eval-nav episode row ({err!r})") from None
     return out
