@@ -23,6 +23,7 @@ import json
 import os
 import sys
 import time
+import typing
 
 import numpy as np
 
@@ -39,23 +40,24 @@ def variant_config(which: str):
         return MPCConfig(**OLD)
     if which == "new":
         return MPCConfig()
-    fields = {f.name: f.type for f in dataclasses.fields(MPCConfig)}
+    hints = typing.get_type_hints(MPCConfig)
+    fields = {f.name: hints[f.name] for f in dataclasses.fields(MPCConfig)}
     changes = {}
     for item in which.split(","):
         name, sep, value = item.partition("=")
         if not sep or name not in fields:
             raise ValueError(f"planner_ab: variant item {item!r}: expected field=value with a field of "
                              f"MPCConfig ({', '.join(fields)})")
-        if fields[name] in (str, "str"):
-            changes[name] = value
-            continue
-        if fields[name] == "float | None" and value == "none":
+        kinds = typing.get_args(fields[name]) or (fields[name],)  # float | None -> (float, NoneType)
+        if type(None) in kinds and value == "none":
             changes[name] = None
-            continue
-        try:
-            changes[name] = float(value) if fields[name] in (float, "float", "float | None") else int(value)
-        except ValueError:
-            raise ValueError(f"planner_ab: variant item {item!r}: {value!r} is not a number") from None
+        elif str in kinds:
+            changes[name] = value
+        else:
+            try:
+                changes[name] = float(value) if float in kinds else int(value)
+            except ValueError:
+                raise ValueError(f"planner_ab: variant item {item!r}: {value!r} is not a number") from None
     return MPCConfig(**changes)
 
 

@@ -20,7 +20,9 @@ AGENTS = ("mpc_oracle", "mpc_cv", "mpc_trajicl")
 JAM = "t_junction"
 
 recs = [r for f in FILES for r in read_episodes_csv(f)]
-layouts = list(dict.fromkeys(r["layout"] for r in recs))
+groups = {layout: [r for r in recs if r["layout"] == layout] for layout in dict.fromkeys(r["layout"] for r in recs)}
+groups["all but " + JAM] = [r for r in recs if r["layout"] != JAM]
+groups["all"] = recs
 
 
 def rate(sel, outcome):
@@ -32,21 +34,17 @@ def rate(sel, outcome):
 print("| layout | robot | episodes per agent | collision %: oracle / CV / TrajICL [Wilson 95%] | "
       "success % | timeout % |")
 print("|---|---|---|---|---|---|")
-for layout in layouts + ["all but " + JAM, "all"]:
+for name, sel in groups.items():
     for visible in (False, True):
-        cells = {a: [r for r in recs if r["agent"] == a and r["visible"] == visible
-                     and (layout == "all" or (r["layout"] != JAM if layout.startswith("all but") else r["layout"] == layout))]
-                 for a in AGENTS}
-        shown = [a for a in AGENTS if cells[a]]
-        if "mpc_trajicl" not in shown:
+        cells = {a: [r for r in sel if r["agent"] == a and r["visible"] == visible] for a in AGENTS}
+        if not cells["mpc_trajicl"]:
             continue
-        cols = [" / ".join(rate(cells[a], o) if a in shown else "-" for a in AGENTS)
+        cols = [" / ".join(rate(cells[a], o) if cells[a] else "-" for a in AGENTS)
                 for o in ("collision", "success", "timeout")]
-        print(f"| {layout} | {'visible' if visible else 'invisible'} | {len(cells['mpc_trajicl'])} | "
+        print(f"| {name} | {'visible' if visible else 'invisible'} | {len(cells['mpc_trajicl'])} | "
               + " | ".join(cols) + " |")
 
 pairs = (("mpc_trajicl", "mpc_cv"), ("mpc_trajicl", "mpc_oracle"))
-for name, sel in (("every layout", recs), (f"every layout but {JAM}", [r for r in recs if r["layout"] != JAM]),
-                  (f"{JAM} alone", [r for r in recs if r["layout"] == JAM])):
+for name, key in (("every layout", "all"), (f"every layout but {JAM}", "all but " + JAM), (f"{JAM} alone", JAM)):
     print(f"\n**{name}** (paired on the same episodes):\n")
-    print(comparison_table([r for r in paired_comparisons(sel, pairs) if r["density"] == "all"]))
+    print(comparison_table([r for r in paired_comparisons(groups[key], pairs) if r["density"] == "all"]))
