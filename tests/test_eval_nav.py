@@ -12,8 +12,8 @@ import pytest
 from env_scenes import CORRIDOR, write_scene
 from testbed.cli import main
 from testbed.errors import UserError
-from testbed.experiments.eval_nav import (EvalNavConfig, PrefilledPredictor, read_episodes_csv, run_episode,
-                                          run_sweep, targets_check, write_outputs)
+from testbed.experiments.eval_nav import EvalNavConfig, PrefilledPredictor, run_episode, run_sweep
+from testbed.experiments.nav_summary import read_episodes_csv, targets_check, write_outputs
 
 
 @pytest.fixture(scope="module")

@@ -114,7 +114,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from testbed.experiments import eval_nav
+    from testbed.experiments import eval_nav, nav_summary
     from testbed.cli.args import backend_from_args
 
     if args.bench:
@@ -123,8 +123,8 @@ def run(args) -> int:
         return run_pool_study(args)
     if args.merge:
         records, cfg = eval_nav.merge_records(args.merge)
-        summary = eval_nav.write_outputs(records, cfg, args.out)
-        print(eval_nav.markdown_table(summary["by_density"]))
+        summary = nav_summary.write_outputs(records, cfg, args.out)
+        print(nav_summary.markdown_table(summary["by_density"]))
         print(f"\nmerged {len(records)} episodes from {len(args.merge)} folder(s) into {args.out}")
         return 0
     cfg = sweep_config(args)
@@ -146,9 +146,9 @@ def run(args) -> int:
               "again to go on", file=sys.stderr)
         return 130
     if records:
-        summary = eval_nav.write_outputs(records, cfg, args.out)
-        print(eval_nav.markdown_table(summary["by_density"]))
-        print(f"\ntargets at density {eval_nav.target_density(cfg):g}:")
+        summary = nav_summary.write_outputs(records, cfg, args.out)
+        print(nav_summary.markdown_table(summary["by_density"]))
+        print(f"\ntargets at density {nav_summary.target_density(cfg):g}:")
         for line in summary["targets"]:
             print(f"  {line}")
         print(f"\nwrote {args.out}/summary.md, summary.csv, episodes.csv, results.json, collision_rate.png, "

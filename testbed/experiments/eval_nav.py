@@ -16,20 +16,16 @@ fails is reported at the end and the others go on (:func:`run_episodes`).
   :class:`PrefilledPredictor` then puts back ``pool_warmup_s`` seconds of windows of the same
   layout and density simulated with a seed no episode uses (the scene's history from earlier
   visits, fully observed); the pool then grows online within the episode.
-- Outputs (``out``): ``episodes.csv`` (one row per episode), ``summary.csv`` / ``summary.md`` /
-  ``results.json`` (aggregates per agent x density over layouts and per agent x layout x density,
-  with Wilson 95 % intervals for the rates), ``collision_rate.png``, ``time_to_goal.png``,
-  ``prediction_error.png`` (online minADE/minFDE against pool size), and the targets check at
-  medium density (:func:`targets_check`). ``testbed eval-nav`` also appends every finished episode
-  to ``progress.jsonl`` as it goes, and resumes from it (:mod:`testbed.experiments.episode_log`).
+- Outputs: the tables, files and plots of the records and the targets check are
+  :mod:`testbed.experiments.nav_summary`'s. ``testbed eval-nav`` also appends every finished episode
+  to ``progress.jsonl`` as it goes, and resumes from it (:mod:`testbed.experiments.episode_log`);
+  :func:`merge_records` joins the episodes of several sweep folders.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -40,7 +36,6 @@ import numpy as np
 from testbed.errors import UserError
 from testbed.parallel import Backend, Job, RunReport, run_jobs, torch_threads
 from testbed.experiments.episode_log import EpisodeLog, episode_key
-from testbed.experiments.report import markdown_table as table_lines
 
 __all__ = [
     "DEFAULT_LAYOUTS",
@@ -55,9 +50,7 @@ __all__ = [
     "episode_jobs",
     "run_episodes",
     "run_sweep",
-    "summarise",
-    "targets_check",
-    "write_outputs",
+    "merge_records",
 ]
 
 DEFAULT_LAYOUTS = ("plaza_pillars", "obstacle_field", "station_concourse", "corridor_bidirectional",
@@ -309,183 +302,6 @@ def run_sweep(cfg: EvalNavConfig, progress: bool = True, backend: Backend | str 
     return records
 
 
-# -- summaries ------------------------------------------------------------------------------------
-def _label(agent: str, visible: bool, both: bool) -> str:
-    return f"{agent}{'' if not both else ('@visible' if visible else '@invisible')}"
-
-
-def summarise(records: list[dict]) -> dict:
-    """Aggregates: ``by_density`` (agent label x density, over layouts) and ``by_cell`` (agent label x
-    layout x density), each a list of dicts of :func:`~testbed.metrics.aggregate_navigation` fields
-    plus agent, density (and layout), act_ms_mean / act_ms_max."""
-    from testbed.metrics import NavEpisodeMetrics, aggregate_navigation, wilson_interval
-
-    names = [f.name for f in dataclasses.fields(NavEpisodeMetrics)]
-    both = len({r["visible"] for r in records}) > 1
-    groups: dict[tuple, list[dict]] = {}
-    cells: dict[tuple, list[dict]] = {}
-    for r in records:
-        label = _label(r["agent"], r["visible"], both)
-        groups.setdefault((label, r["density"]), []).append(r)
-        cells.setdefault((label, r["layout"], r["density"]), []).append(r)
-
-    def agg(rs: list[dict]) -> dict:
-        eps = [NavEpisodeMetrics(**{n: r[n] for n in names}) for r in rs]
-        out = aggregate_navigation(eps)
-        n = len(rs)
-        appeared = sum(bool(r.get("collision_appeared", False)) and r["outcome"] == "collision" for r in rs)
-        foreseeable = sum(r["outcome"] == "collision" for r in rs) - appeared
-        for name, k in (("collision_appeared", appeared), ("collision_foreseeable", foreseeable)):
-            lo, hi = wilson_interval(int(k), n)
-            out[name], out[f"{name}_lo"], out[f"{name}_hi"] = k / n, lo, hi
-        out["act_ms_mean"] = float(np.mean([r["act_ms_mean"] for r in rs]))
-        out["act_ms_max"] = float(np.max([r["act_ms_max"] for r in rs]))
-        return out
-
-    by_density = [{"agent": k[0], "density": k[1], **agg(v)} for k, v in groups.items()]
-    by_cell = [{"agent": k[0], "layout": k[1], "density": k[2], **agg(v)} for k, v in cells.items()]
-    return {"by_density": by_density, "by_cell": by_cell}
-
-
-def targets_check(summary: dict, density: float = MEDIUM_DENSITY, agent: str = "mpc_trajicl") -> list[str]:
-    """The issue's targets at ``density`` as lines ``PASS|FAIL|N/A: ...``: collision(agent) <= 0.5 x
-    collision(mpc_cv) and <= collision(mpc_oracle) + 1 pp; success(agent) >= 95 %; time to goal
-    within 15 % of the oracle-planner's; and whether mpc_cv collides in >= 5 % (the targets' premise)."""
-    rows = {r["agent"]: r for r in summary["by_density"] if abs(r["density"] - density) < 1e-9}
-    for label in list(rows):  # with both visibilities the targets are checked with the invisible robot
-        if label.endswith("@invisible"):
-            rows.setdefault(label[:-len("@invisible")], rows[label])
-    me, cv, orc = rows.get(agent), rows.get("mpc_cv"), rows.get("mpc_oracle")
-    lines = []
-
-    def line(ok, text):
-        lines.append(f"{'N/A ' if ok is None else 'PASS' if ok else 'FAIL'}: {text}")
-
-    def pct(x):
-        return f"{100 * x:.1f}%"
-
-    if me is None:
-        return [f"N/A : {agent} not in the sweep at density {density:g}"]
-    if cv is not None:
-        line(cv["collision"] >= 0.05, f"premise: mpc_cv collision rate {pct(cv['collision'])} >= 5%")
-        line(me["collision"] <= 0.5 * cv["collision"],
-             f"{agent} collision {pct(me['collision'])} <= half of mpc_cv's {pct(cv['collision'])}")
-    else:
-        line(None, "mpc_cv not in the sweep")
-    if orc is not None:
-        line(me["collision"] <= orc["collision"] + 0.01,
-             f"{agent} collision {pct(me['collision'])} within 1 pp of mpc_oracle's {pct(orc['collision'])}")
-        ok = None if not (math.isfinite(me["time_to_goal"]) and math.isfinite(orc["time_to_goal"])) else \
-            me["time_to_goal"] <= 1.15 * orc["time_to_goal"]
-        line(ok, f"{agent} time to goal {me['time_to_goal']:.2f} s within 15% of mpc_oracle's "
-                 f"{orc['time_to_goal']:.2f} s")
-    else:
-        line(None, "mpc_oracle not in the sweep")
-    line(me["success"] >= 0.95, f"{agent} success {pct(me['success'])} >= 95% "
-                                f"[{pct(me['success_lo'])}, {pct(me['success_hi'])}]"
-                                + (f" (mpc_oracle's: {pct(orc['success'])})" if orc is not None else ""))
-    for other in ("orca", "ppo"):
-        o = rows.get(other)
-        if o is not None:
-            line(me["collision"] < o["collision"] and me["success"] >= o["success"],
-                 f"{agent} collides less than {other} ({pct(me['collision'])} vs {pct(o['collision'])}) at equal or "
-                 f"better success ({pct(me['success'])} vs {pct(o['success'])})")
-    for r in summary["by_density"]:
-        if r["agent"] in ("mpc_oracle", "mpc_oracle@invisible"):
-            interval = f" [{pct(r['collision_lo'])}, {pct(r['collision_hi'])}]" if "collision_lo" in r else ""
-            line(r["collision"] <= 0.02, f"mpc_oracle collision {pct(r['collision'])}{interval} <= 2% at density "
-                 f"{r['density']:g}"
-                 + (f" (spawned onto the robot: {pct(r['collision_appeared'])})" if "collision_appeared" in r else ""))
-    return lines
-
-
-TABLE_COLUMNS = [("success", "success"), ("collision", "collision"), ("collision_human", "coll. human"),
-                 ("collision_obstacle", "coll. obstacle"), ("collision_appeared", "coll. spawned onto robot"),
-                 ("timeout", "timeout"), ("stalled", "stalled")]
-MEAN_COLUMNS = [("time_to_goal", "time to goal [s]"), ("path_efficiency", "path eff."), ("spl", "SPL"),
-                ("min_clearance", "min clear. [m]"), ("discomfort", "discomfort"),
-                ("intrusion_intimate", "intimate"), ("intrusion_personal", "personal"),
-                ("prediction_intrusion", "pred. intrusion"), ("jerk", "jerk [m/s^3]"),
-                ("act_ms_mean", "act [ms]")]
-
-
-def markdown_table(rows: list[dict], keys: tuple[str, ...] = ("agent", "density")) -> str:
-    """Markdown table of summary rows: rates as ``p% [lo, hi]`` (Wilson 95 %), then the means."""
-    head = list(keys) + ["n"] + [t for _, t in TABLE_COLUMNS] + [t for _, t in MEAN_COLUMNS]
-    body = []
-    for r in rows:
-        cells = [str(r[k]) if not isinstance(r[k], float) else f"{r[k]:g}" for k in keys]
-        cells.append(str(int(r["episodes"])))
-        cells += [f"{100 * r[k]:.1f}% [{100 * r[k + '_lo']:.1f}, {100 * r[k + '_hi']:.1f}]" if k in r else "-"
-                  for k, _ in TABLE_COLUMNS]
-        cells += [f"{r[k]:.3g}" if math.isfinite(r[k]) else "-" for k, _ in MEAN_COLUMNS]
-        body.append(cells)
-    return "\n".join(table_lines(head, body))
-
-
-def write_outputs(records: list[dict], cfg: EvalNavConfig, out: str | Path) -> dict:
-    """Write the tables, JSON and plots to ``out``; returns the summary (with ``targets``)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    from testbed.experiments.nav_compare import comparison_table, paired_comparisons
-
-    summary = summarise(records)
-    summary["targets"] = targets_check(summary, density=target_density(cfg))
-    summary["comparisons"] = paired_comparisons(records)
-    plain = [{k: v for k, v in r.items() if k != "errors"} for r in records]
-    with open(out / "episodes.jsonl", "w") as fh:  # full records (with the online errors): for --merge
-        for r in records:
-            fh.write(json.dumps(r, default=float) + "\n")
-    with open(out / "episodes.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(plain[0]))
-        w.writeheader()
-        w.writerows(plain)
-    rows = summary["by_density"] + summary["by_cell"]
-    fields = ["agent", "layout", "density"] + [k for k in summary["by_density"][0] if k not in ("agent", "density")]
-    with open(out / "summary.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=fields)
-        w.writeheader()
-        for r in rows:
-            w.writerow({"layout": r.get("layout", "all"), **r})
-    md = ["# Navigation safety sweep", "",
-          f"layouts: {', '.join(cfg.layouts)}; densities: {', '.join(f'{d:g}' for d in cfg.densities)}; "
-          f"{cfg.seeds} seeds per cell ({cfg.seed_start}-{cfg.seed_start + cfg.seeds - 1}); visibility: {cfg.visibility} (robot "
-          f"{'/'.join(sorted({'visible' if r['visible'] else 'invisible' for r in records}))}); "
-          f"pool warm-up {cfg.pool_warmup_s:g} s; the {cfg.n_max} nearest people observed"
-          f"{'; fast path (TrajICL for the people in reach, constant velocity for the rest)' if cfg.fast_path else ''}. "
-          "Rates: % [Wilson 95 % interval].", "",
-          "## Per agent and density (all layouts)", "", markdown_table(summary["by_density"]), "",
-          f"## Targets at density {target_density(cfg):g}", ""] + [f"- {t}" for t in summary["targets"]] + [
-          "", "## Paired comparisons (same layouts, densities and seeds)", "",
-          "Collision-rate difference A - B with a paired bootstrap 95 % interval; discordant episodes "
-          "(A collides and B not / B collides and A not) with McNemar's exact p; time to goal over the "
-          "episodes both reached.", "", comparison_table(summary["comparisons"]) if summary["comparisons"] else
-          "(no pair of compared agents in this sweep)",
-          "", "## Per layout", "", markdown_table(summary["by_cell"], ("agent", "layout", "density")), ""]
-    (out / "summary.md").write_text("\n".join(md))
-    curve = error_curve(records)
-    summary["error_curve"] = curve
-    with open(out / "results.json", "w") as fh:
-        json.dump({"config": {**dataclasses.asdict(cfg), "layouts": list(cfg.layouts)}, "summary": summary,
-                   "episodes": plain}, fh, indent=1, default=float)
-    plot_results(summary, curve, out)
-    return summary
-
-
-def read_episodes_csv(path: str | Path) -> list[dict]:
-    """The episodes of an ``episodes.csv`` (:func:`write_outputs`), the fields the comparisons read typed
-    again: visible (bool), density, time_to_goal [s] (float; nan: goal not reached), seed, steps (int)."""
-    out = []
-    with open(path, newline="") as fh:
-        for n, r in enumerate(csv.DictReader(fh), 2):
-            try:
-                out.append({**r, "visible": r["visible"] == "True", "density": float(r["density"]), "seed": int(r["seed"]),
-                            "steps": int(r["steps"]), "time_to_goal": float(r["time_to_goal"] or "nan")})
-            except (KeyError, TypeError, ValueError) as err:
-                raise UserError(f"{path}:{n}: not an eval-nav episode row ({err!r})") from None
-    return out
-
-
 def merge_records(folders: list[str | Path]) -> tuple[list[dict], EvalNavConfig]:
     """The episodes of several sweep outputs (each folder's progress log, which also holds a stopped
     run's episodes, or its ``episodes.jsonl`` when it has none), later folders
@@ -529,72 +345,3 @@ def merge_records(folders: list[str | Path]) -> tuple[list[dict], EvalNavConfig]
                         fast_path=all(r.get("fast_path", False) for r in records),
                         n_max=int(records[0].get("n_max", 16)), env=dict(records[0].get("env_overrides", {})))
     return records, cfg
-
-
-def target_density(cfg: EvalNavConfig) -> float:
-    """The density the targets are checked at: medium (1.0) when swept, else the highest swept."""
-    return MEDIUM_DENSITY if MEDIUM_DENSITY in cfg.densities else max(cfg.densities)
-
-
-def error_curve(records: list[dict], bins: int = 8) -> dict:
-    """Online prediction error against pool size per agent: ``{agent: {"pool": [...], "min_ade": [...],
-    "min_fde": [...], "count": [...]}}`` (means in log-spaced pool-size bins)."""
-    out = {}
-    for agent in sorted({r["agent"] for r in records}):
-        e = np.array([x for r in records if r["agent"] == agent for x in r["errors"]], dtype=float).reshape(-1, 3)
-        if len(e) == 0:
-            continue
-        edges = np.unique(np.geomspace(max(e[:, 0].min(), 1.0), max(e[:, 0].max(), 2.0), bins + 1))
-        which = np.clip(np.searchsorted(edges, e[:, 0], side="right") - 1, 0, len(edges) - 2)
-        rows = [(e[which == b, 0].mean(), e[which == b, 1].mean(), e[which == b, 2].mean(), int((which == b).sum()))
-                for b in range(len(edges) - 1) if (which == b).any()]
-        out[agent] = {"pool": [r[0] for r in rows], "min_ade": [r[1] for r in rows], "min_fde": [r[2] for r in rows],
-                      "count": [r[3] for r in rows]}
-    return out
-
-
-def plot_results(summary: dict, curve: dict, out: Path) -> None:
-    """collision_rate.png, time_to_goal.png (per agent and density) and prediction_error.png."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = summary["by_density"]
-    agents = list(dict.fromkeys(r["agent"] for r in rows))
-    dens = sorted({r["density"] for r in rows})
-    width = 0.8 / max(len(agents), 1)
-    for key, fname, ylabel in (("collision", "collision_rate.png", "collision rate"),
-                               ("time_to_goal", "time_to_goal.png", "time to goal [s] (successes)")):
-        fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(dens) * len(agents) / 2), 4))
-        for i, a in enumerate(agents):
-            vals, lo, hi = [], [], []
-            for d in dens:
-                r = next((r for r in rows if r["agent"] == a and r["density"] == d), None)
-                v = r[key] if r else np.nan
-                vals.append(v)
-                if key == "collision" and r:
-                    lo.append(v - r["collision_lo"]), hi.append(r["collision_hi"] - v)
-            x = np.arange(len(dens)) + (i - (len(agents) - 1) / 2) * width
-            ax.bar(x, vals, width, label=a, yerr=[lo, hi] if key == "collision" else None, capsize=2)
-        ax.set_xticks(np.arange(len(dens)), [f"density {d:g}" for d in dens])
-        ax.set_ylabel(ylabel)
-        ax.legend(fontsize=7, ncol=2)
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=120)
-        plt.close(fig)
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
-    for agent, c in curve.items():
-        axes[0].plot(c["pool"], c["min_ade"], marker="o", label=agent)
-        axes[1].plot(c["pool"], c["min_fde"], marker="o", label=agent)
-    for ax, name in zip(axes, ("minADE [m]", "minFDE [m]")):
-        if curve:
-            ax.set_xscale("log")
-        ax.set_xlabel("pool windows at prediction time")
-        ax.set_ylabel(name)
-    if curve:
-        axes[0].legend(fontsize=7)
-    fig.suptitle("online prediction error in the closed loop")
-    fig.tight_layout()
-    fig.savefig(out / "prediction_error.png", dpi=120)
-    plt.close(fig)

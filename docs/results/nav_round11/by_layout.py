@@ -9,7 +9,7 @@ repository root:
 """
 from pathlib import Path
 
-from testbed.experiments.eval_nav import read_episodes_csv
+from testbed.experiments.nav_summary import read_episodes_csv
 from testbed.experiments.nav_compare import comparison_table, paired_comparisons
 from testbed.metrics import wilson_interval
 
