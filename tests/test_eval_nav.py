@@ -13,7 +13,7 @@ from env_scenes import CORRIDOR, write_scene
 from testbed.cli import main
 from testbed.errors import UserError
 from testbed.experiments.eval_nav import EvalNavConfig, PrefilledPredictor, run_episode, run_sweep
-from testbed.experiments.nav_summary import read_episodes_csv, targets_check, write_outputs
+from testbed.experiments.nav_summary import read_episodes_csv, target_agents, targets_check, write_outputs
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +98,21 @@ def test_targets_check_compares_against_cv_and_oracle():
     assert sum(line.startswith("FAIL") for line in lines) == 4, lines
     assert any("success 90.0% >= 95%" in line and "(mpc_oracle's: 97.0%)" in line for line in lines), lines
     assert targets_check({"by_density": []})[0].startswith("N/A")
+
+
+def test_targets_are_checked_for_every_trajicl_agent_with_examples_in_the_sweep():
+    rows = [_row("mpc_cv@invisible", 0.10, 0.9, 12.0), _row("mpc_oracle", 0.02, 0.97, 11.0),
+            _row("mpc_trajicl_zs@invisible", 0.5, 0.5, 20.0), _row("mpc_trajicl_cv@invisible", 0.04, 0.96, 12.0),
+            _row("mpc_trajicl_cv@visible", 0.5, 0.5, 20.0), _row("mpc_trajicl@invisible", 0.06, 0.9, 14.0)]
+    lines = targets_check({"by_density": rows})
+    assert target_agents(r["agent"] for r in rows) == ("mpc_trajicl_cv", "mpc_trajicl")
+    assert not any("mpc_trajicl_zs" in line for line in lines), lines
+    assert sum(line.startswith("PASS: premise") for line in lines) == 1, lines
+    cv_lines = [line for line in lines if "mpc_trajicl_cv " in line]
+    assert len(cv_lines) == 4 and cv_lines[0].startswith("PASS") and cv_lines[1].startswith("FAIL"), cv_lines
+    assert "collision 4.0% <=" in cv_lines[0]  # the invisible robot's row, not the visible one
+    assert sum(line.startswith("FAIL") and "mpc_trajicl " in line for line in lines) == 4, lines
+    assert target_agents(["orca", "mpc_cv"]) == ("mpc_trajicl",)
 
 
 def test_prefilled_predictor_refills_on_reset():

@@ -114,7 +114,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from testbed.experiments import eval_nav, nav_summary
+    from testbed.experiments import eval_nav
     from testbed.cli.args import backend_from_args
 
     if args.bench:
@@ -123,8 +123,7 @@ def run(args) -> int:
         return run_pool_study(args)
     if args.merge:
         records, cfg = eval_nav.merge_records(args.merge)
-        summary = nav_summary.write_outputs(records, cfg, args.out)
-        print(nav_summary.markdown_table(summary["by_density"]))
+        _write_and_print(records, cfg, args.out)
         print(f"\nmerged {len(records)} episodes from {len(args.merge)} folder(s) into {args.out}")
         return 0
     cfg = sweep_config(args)
@@ -146,13 +145,7 @@ def run(args) -> int:
               "again to go on", file=sys.stderr)
         return 130
     if records:
-        summary = nav_summary.write_outputs(records, cfg, args.out)
-        print(nav_summary.markdown_table(summary["by_density"]))
-        print(f"\ntargets at density {nav_summary.target_density(cfg):g}:")
-        for line in summary["targets"]:
-            print(f"  {line}")
-        print(f"\nwrote {args.out}/summary.md, summary.csv, episodes.csv, results.json, collision_rate.png, "
-              f"time_to_goal.png, prediction_error.png")
+        _write_and_print(records, cfg, args.out)
     print(report.summary())
     if report.failures:
         print(f"testbed eval-nav: {len(report.failures)} episode(s) failed; "
@@ -160,6 +153,19 @@ def run(args) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+def _write_and_print(records: list[dict], cfg, out) -> None:
+    """Write the sweep's outputs to ``out`` and print its table and targets check."""
+    from testbed.experiments import nav_summary
+
+    summary = nav_summary.write_outputs(records, cfg, out)
+    print(nav_summary.markdown_table(summary["by_density"]))
+    print(f"\ntargets at density {nav_summary.target_density(cfg):g}:")
+    for line in summary["targets"]:
+        print(f"  {line}")
+    print(f"\nwrote {out}/summary.md, summary.csv, episodes.csv, results.json, collision_rate.png, "
+          f"time_to_goal.png, prediction_error.png")
 
 
 def sweep_config(args):

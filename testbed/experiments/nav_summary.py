@@ -23,8 +23,8 @@ from testbed.errors import UserError
 from testbed.experiments.eval_nav import MEDIUM_DENSITY, EvalNavConfig
 from testbed.experiments.report import markdown_table as table_lines
 
-__all__ = ["summarise", "targets_check", "markdown_table", "write_outputs", "read_episodes_csv", "target_density",
-           "error_curve", "plot_results"]
+__all__ = ["summarise", "target_agents", "targets_check", "markdown_table", "write_outputs", "read_episodes_csv",
+           "target_density", "error_curve", "plot_results"]
 
 
 def _label(agent: str, visible: bool, both: bool) -> str:
@@ -64,15 +64,30 @@ def summarise(records: list[dict]) -> dict:
     return {"by_density": by_density, "by_cell": by_cell}
 
 
-def targets_check(summary: dict, density: float = MEDIUM_DENSITY, agent: str = "mpc_trajicl") -> list[str]:
-    """The issue's targets at ``density`` as lines ``PASS|FAIL|N/A: ...``: collision(agent) <= 0.5 x
-    collision(mpc_cv) and <= collision(mpc_oracle) + 1 pp; success(agent) >= 95 %; time to goal
-    within 15 % of the oracle-planner's; and whether mpc_cv collides in >= 5 % (the targets' premise)."""
+def target_agents(labels) -> tuple[str, ...]:
+    """The agents among summary ``labels`` (``agent`` or ``agent@visibility``) the targets are about:
+    the MPC on TrajICL with online examples (``mpc_trajicl``, ``mpc_trajicl_cv``, ...), in order;
+    ``("mpc_trajicl",)`` when none is there."""
+    from agents import AGENTS
+
+    names = dict.fromkeys(label.split("@")[0] for label in labels)
+    found = tuple(n for n in names if n in AGENTS and AGENTS[n].predictor == "trajicl"
+                  and AGENTS[n].predictor_kwargs.get("selection", "pg_es") != "none")
+    return found or ("mpc_trajicl",)
+
+
+def targets_check(summary: dict, density: float = MEDIUM_DENSITY, agents: tuple[str, ...] | None = None) -> list[str]:
+    """The issue's targets at ``density`` as lines ``PASS|FAIL|N/A: ...``: whether mpc_cv collides in
+    >= 5 % (the targets' premise); for each of ``agents`` (None: :func:`target_agents` of the sweep)
+    collision <= 0.5 x mpc_cv's and <= mpc_oracle's + 1 pp, time to goal within 15 % of the
+    oracle's, success >= 95 %, fewer collisions than orca and ppo at equal or better success; and
+    mpc_oracle's collisions <= 2 % at every density. With both visibilities, the invisible robot's rows."""
     rows = {r["agent"]: r for r in summary["by_density"] if abs(r["density"] - density) < 1e-9}
     for label in list(rows):  # with both visibilities the targets are checked with the invisible robot
         if label.endswith("@invisible"):
             rows.setdefault(label[:-len("@invisible")], rows[label])
-    me, cv, orc = rows.get(agent), rows.get("mpc_cv"), rows.get("mpc_oracle")
+    agents = target_agents(r["agent"] for r in summary["by_density"]) if agents is None else agents
+    cv, orc = rows.get("mpc_cv"), rows.get("mpc_oracle")
     lines = []
 
     def line(ok, text):
@@ -81,32 +96,36 @@ def targets_check(summary: dict, density: float = MEDIUM_DENSITY, agent: str = "
     def pct(x):
         return f"{100 * x:.1f}%"
 
-    if me is None:
-        return [f"N/A : {agent} not in the sweep at density {density:g}"]
     if cv is not None:
         line(cv["collision"] >= 0.05, f"premise: mpc_cv collision rate {pct(cv['collision'])} >= 5%")
-        line(me["collision"] <= 0.5 * cv["collision"],
-             f"{agent} collision {pct(me['collision'])} <= half of mpc_cv's {pct(cv['collision'])}")
-    else:
-        line(None, "mpc_cv not in the sweep")
-    if orc is not None:
-        line(me["collision"] <= orc["collision"] + 0.01,
-             f"{agent} collision {pct(me['collision'])} within 1 pp of mpc_oracle's {pct(orc['collision'])}")
-        ok = None if not (math.isfinite(me["time_to_goal"]) and math.isfinite(orc["time_to_goal"])) else \
-            me["time_to_goal"] <= 1.15 * orc["time_to_goal"]
-        line(ok, f"{agent} time to goal {me['time_to_goal']:.2f} s within 15% of mpc_oracle's "
-                 f"{orc['time_to_goal']:.2f} s")
-    else:
-        line(None, "mpc_oracle not in the sweep")
-    line(me["success"] >= 0.95, f"{agent} success {pct(me['success'])} >= 95% "
-                                f"[{pct(me['success_lo'])}, {pct(me['success_hi'])}]"
-                                + (f" (mpc_oracle's: {pct(orc['success'])})" if orc is not None else ""))
-    for other in ("orca", "ppo"):
-        o = rows.get(other)
-        if o is not None:
-            line(me["collision"] < o["collision"] and me["success"] >= o["success"],
-                 f"{agent} collides less than {other} ({pct(me['collision'])} vs {pct(o['collision'])}) at equal or "
-                 f"better success ({pct(me['success'])} vs {pct(o['success'])})")
+    for agent in agents:
+        me = rows.get(agent)
+        if me is None:
+            lines.append(f"N/A : {agent} not in the sweep at density {density:g}")
+            continue
+        if cv is not None:
+            line(me["collision"] <= 0.5 * cv["collision"],
+                 f"{agent} collision {pct(me['collision'])} <= half of mpc_cv's {pct(cv['collision'])}")
+        else:
+            line(None, f"{agent} against mpc_cv: mpc_cv not in the sweep")
+        if orc is not None:
+            line(me["collision"] <= orc["collision"] + 0.01,
+                 f"{agent} collision {pct(me['collision'])} within 1 pp of mpc_oracle's {pct(orc['collision'])}")
+            ok = None if not (math.isfinite(me["time_to_goal"]) and math.isfinite(orc["time_to_goal"])) else \
+                me["time_to_goal"] <= 1.15 * orc["time_to_goal"]
+            line(ok, f"{agent} time to goal {me['time_to_goal']:.2f} s within 15% of mpc_oracle's "
+                     f"{orc['time_to_goal']:.2f} s")
+        else:
+            line(None, f"{agent} against mpc_oracle: mpc_oracle not in the sweep")
+        line(me["success"] >= 0.95, f"{agent} success {pct(me['success'])} >= 95% "
+                                    f"[{pct(me['success_lo'])}, {pct(me['success_hi'])}]"
+                                    + (f" (mpc_oracle's: {pct(orc['success'])})" if orc is not None else ""))
+        for other in ("orca", "ppo"):
+            o = rows.get(other)
+            if o is not None:
+                line(me["collision"] < o["collision"] and me["success"] >= o["success"],
+                     f"{agent} collides less than {other} ({pct(me['collision'])} vs {pct(o['collision'])}) at "
+                     f"equal or better success ({pct(me['success'])} vs {pct(o['success'])})")
     for r in summary["by_density"]:
         if r["agent"] in ("mpc_oracle", "mpc_oracle@invisible"):
             interval = f" [{pct(r['collision_lo'])}, {pct(r['collision_hi'])}]" if "collision_lo" in r else ""
