@@ -1,7 +1,9 @@
 """Round 10's test on the standard layouts: mpc_trajicl_cv (cv_mode = 0.5) against mpc_trajicl,
 mpc_cv and mpc_oracle on the same episodes (the seeds of its episode files here, both
 visibilities; the others' episodes are round 7's and the oracle's 100-seed run). Paired differences with
-testbed.experiments.nav_compare (paired bootstrap, McNemar's exact p). Run from the repository root:
+testbed.experiments.nav_compare (paired bootstrap, McNemar's exact p), then the same pairs over the five
+layouts that are not t_junction and over t_junction alone (both densities pooled; round 11's split).
+Run from the repository root:
 
     python docs/results/nav_round10/standard_pair.py
 """
@@ -42,3 +44,9 @@ for agent in ("mpc_trajicl_cv", "mpc_trajicl", "mpc_cv", "mpc_oracle"):
 print()
 pairs = (("mpc_trajicl_cv", "mpc_trajicl"), ("mpc_trajicl_cv", "mpc_cv"), ("mpc_trajicl_cv", "mpc_oracle"))
 print(comparison_table(paired_comparisons(recs, pairs)))
+
+JAM = "t_junction"
+for name, sel in ((f"every layout but {JAM}", [r for r in recs if r["layout"] != JAM]),
+                  (f"{JAM} alone", [r for r in recs if r["layout"] == JAM])):
+    print(f"\n**{name}** (both densities):\n")
+    print(comparison_table([r for r in paired_comparisons(sel, pairs) if r["density"] == "all"]))
