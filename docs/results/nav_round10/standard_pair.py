@@ -1,6 +1,6 @@
 """Round 10's test on the standard layouts: mpc_trajicl_cv (cv_mode = 0.5) against mpc_trajicl,
 mpc_cv and mpc_oracle on the same episodes (the seeds of its episode files here, both
-visibilities; the others' episodes are round 7's and the oracle's 100-seed run). Paired differences with
+visibilities; the others' episodes are round 7's, the oracle's 100-seed run and round 8's ORCA and PPO). Paired differences with
 testbed.experiments.nav_compare (paired bootstrap, McNemar's exact p), then the same pairs over the five
 layouts that are not t_junction and over t_junction alone (both densities pooled; round 11's split).
 Run from the repository root:
@@ -16,19 +16,23 @@ from testbed.metrics import wilson_interval
 VARIANT = sorted(Path("docs/results/nav_round10").glob("episodes_trajicl_cv_seeds*.csv"))
 OTHERS = (sorted(Path("docs/results/nav_round7").glob("episodes_trajicl_seeds*.csv"))
           + sorted(Path("docs/results/nav_round7").glob("episodes_cv_seeds*.csv"))
-          + [Path("docs/results/nav_standard_100seeds_oracle_spawn/episodes.csv")])
+          + [Path("docs/results/nav_standard_100seeds_oracle_spawn/episodes.csv")]
+          + [Path("docs/results/nav_standard_all_agents/episodes.csv")]  # orca and ppo, seeds 0-19
+          + sorted(Path("docs/results/nav_round8").glob("episodes_orca_ppo_seeds*.csv")))
+BASELINES = ("orca", "ppo")
 
 
 def records():
     seeds = {r["seed"] for f in VARIANT for r in read_episodes_csv(f)}
     print(f"seeds {min(seeds)}-{max(seeds)} ({len(seeds)})\n")
     for f in VARIANT + OTHERS:
-        yield from (r for r in read_episodes_csv(f) if r["seed"] in seeds)
+        first20 = f.parent.name == "nav_standard_all_agents"  # every agent: only its orca and ppo here
+        yield from (r for r in read_episodes_csv(f) if r["seed"] in seeds and (not first20 or r["agent"] in BASELINES))
 
 
 recs = list(records())
 print("| agent | robot | episodes | collision [Wilson 95%] | success [Wilson 95%] | timeout |\n|---|---|---|---|---|---|")
-for agent in ("mpc_trajicl_cv", "mpc_trajicl", "mpc_cv", "mpc_oracle"):
+for agent in ("mpc_trajicl_cv", "mpc_trajicl", "mpc_cv", "mpc_oracle", *BASELINES):
     for visible in (False, True):
         sel = [r for r in recs if r["agent"] == agent and r["visible"] == visible]
         if not sel:
@@ -42,7 +46,8 @@ for agent in ("mpc_trajicl_cv", "mpc_trajicl", "mpc_cv", "mpc_oracle"):
         timeouts = sum(r["outcome"] == "timeout" for r in sel)
         print(f"| {agent} | {'visible' if visible else 'invisible'} | {n} | {cells[0]} | {cells[1]} | {100 * timeouts / n:.1f}% |")
 print()
-pairs = (("mpc_trajicl_cv", "mpc_trajicl"), ("mpc_trajicl_cv", "mpc_cv"), ("mpc_trajicl_cv", "mpc_oracle"))
+pairs = (("mpc_trajicl_cv", "mpc_trajicl"), ("mpc_trajicl_cv", "mpc_cv"), ("mpc_trajicl_cv", "mpc_oracle"),
+         ("mpc_trajicl_cv", "orca"), ("mpc_trajicl_cv", "ppo"))
 print(comparison_table(paired_comparisons(recs, pairs)))
 
 JAM = "t_junction"
