@@ -1,7 +1,9 @@
 """``testbed demo``: one closed-loop episode, the prediction-aware robot among the crowd, then the viewer.
 
 Runs the sampling MPC on TrajICL predictions with online in-context examples (PG-ES, the shipped
-checkpoint; constant velocity when no checkpoint is shipped, with a message) on a built-in scene,
+checkpoint), each person's constant-velocity extrapolation carrying half of their risk
+(``mpc_trajicl_cv``, the recommended TrajICL planner: docs/navigation.md, round 12; constant
+velocity alone when no checkpoint is shipped, with a message) on a built-in scene,
 prints the outcome and the episode's metrics, writes the episode recording (``--out``/episode.npz:
 people, robot, predictions, TrajICL's selected in-context examples, planned path, per-step metrics) and, unless ``--headless``, replays it in
 the viewer at http://127.0.0.1:8080 until Ctrl-C.
@@ -41,7 +43,7 @@ def register(sub) -> None:
     p.add_argument("--scene", default="plaza_pillars", help="scene spec (default plaza_pillars)")
     p.add_argument("--density", type=density, default=1.0, help="crowd density multiplier (default 1.0)")
     p.add_argument("--seed", type=seed, default=0, help="episode seed (default 0)")
-    p.add_argument("--agent", default="mpc_trajicl", help="agent name (default mpc_trajicl; see agents.AGENTS)")
+    p.add_argument("--agent", default="mpc_trajicl_cv", help="agent name (default mpc_trajicl_cv; see agents.AGENTS)")
     p.add_argument("--checkpoint", default=None, help="TrajICL checkpoint (default: the shipped one)")
     p.add_argument("--pool-warmup", type=real(ge=0.0, le=MAX_DURATION_S), default=60.0, metavar="SECONDS",
                    help="seconds of the scene's history in the example pool at the start (default 60)")

@@ -53,7 +53,7 @@ def register(sub) -> None:
 
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
                    help="a named sweep (standard: 6 layouts incl. held-out procedural ones x 2 high densities x "
-                        "100 seeds x 7 agents, robot visible and invisible; testbed.experiments.nav_compare); "
+                        "100 seeds x 8 agents, robot visible and invisible; testbed.experiments.nav_compare); "
                         "--layouts/--densities/--seeds/--agents/--visibility given explicitly slice it")
     p.add_argument("--layouts", type=comma_list, default=None,
                    help="comma-separated scene specs (default: %s)" % ",".join(DEFAULT_LAYOUTS))
