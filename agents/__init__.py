@@ -23,7 +23,8 @@ Names (:data:`AGENTS`):
 - ``mpc_trajicl_density``: ``mpc_trajicl`` with each mode's expected collisions weighted by its
   kernel density among the K (``MPCConfig(mode_weights="density")``) instead of 1/K.
 - ``mpc_trajicl_cv``: ``mpc_trajicl`` with each person's constant-velocity extrapolation as one more
-  mode carrying half of their expected collisions (``MPCConfig(cv_mode=0.5)``; docs/navigation.md, round 10).
+  mode carrying half of their expected collisions (``MPCConfig(cv_mode=0.5)``; docs/navigation.md, round 10);
+  the recommended TrajICL planner (round 12: more successes, as many collisions over 100 standard seeds).
 - ``mpc_oracle``: MPC on the true future (needs ``privileged_future``: testbed/CrowdNav-invisible-v0).
 - ``orca``: ORCA through the ``pyrvo`` binding of RVO2 (optional extra ``orca``; :class:`ORCARobot`).
 - ``ppo``: a CrowdNav-style MLP policy trained with Stable-Baselines3 PPO, shipped as safetensors
