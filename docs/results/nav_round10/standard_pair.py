@@ -10,7 +10,7 @@ Run from the repository root:
 from pathlib import Path
 
 from testbed.experiments.nav_summary import read_episodes_csv
-from testbed.experiments.nav_compare import comparison_table, paired_comparisons
+from testbed.experiments.nav_compare import STANDARD_PAIRS, comparison_table, paired_comparisons
 from testbed.metrics import wilson_interval
 
 VARIANT = sorted(Path("docs/results/nav_round10").glob("episodes_trajicl_cv_seeds*.csv"))
@@ -23,9 +23,11 @@ BASELINES = ("orca", "ppo")
 
 
 def records():
-    seeds = {r["seed"] for f in VARIANT for r in read_episodes_csv(f)}
+    variant = [r for f in VARIANT for r in read_episodes_csv(f)]
+    seeds = {r["seed"] for r in variant}
     print(f"seeds {min(seeds)}-{max(seeds)} ({len(seeds)})\n")
-    for f in VARIANT + OTHERS:
+    yield from variant
+    for f in OTHERS:
         first20 = f.parent.name == "nav_standard_all_agents"  # every agent: only its orca and ppo here
         yield from (r for r in read_episodes_csv(f) if r["seed"] in seeds and (not first20 or r["agent"] in BASELINES))
 
@@ -46,8 +48,7 @@ for agent in ("mpc_trajicl_cv", "mpc_trajicl", "mpc_cv", "mpc_oracle", *BASELINE
         timeouts = sum(r["outcome"] == "timeout" for r in sel)
         print(f"| {agent} | {'visible' if visible else 'invisible'} | {n} | {cells[0]} | {cells[1]} | {100 * timeouts / n:.1f}% |")
 print()
-pairs = (("mpc_trajicl_cv", "mpc_trajicl"), ("mpc_trajicl_cv", "mpc_cv"), ("mpc_trajicl_cv", "mpc_oracle"),
-         ("mpc_trajicl_cv", "orca"), ("mpc_trajicl_cv", "ppo"))
+pairs = [pair for pair in STANDARD_PAIRS if pair[0] == "mpc_trajicl_cv"]  # vs trajicl, cv, oracle, orca, ppo
 print(comparison_table(paired_comparisons(recs, pairs)))
 
 JAM = "t_junction"
